@@ -35,6 +35,10 @@ import numpy as np
 
 from .joints import NUM_HUMAN_JOINTS
 from .landmarks import BONES, FINGER_CHAINS, NUM_LANDMARKS, THUMB, WRIST, mirror_x
+from .vec3 import cross as _cross
+from .vec3 import dot as _dot
+from .vec3 import norm as _norm
+from .vec3 import unit as _unit
 
 # A palm whose index MCP lies within this fraction of the wrist-middle MCP
 # distance from that line is treated as collinear (no hand frame).
@@ -52,25 +56,6 @@ _CHILD = np.array([b for _, b in BONES])
 
 class InvalidLandmarksError(ValueError):
     """The landmarks cannot give joint angles (shape, non-finite, degenerate palm)."""
-
-
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """a x b over the last axis (np.cross is ~20x slower on small arrays)."""
-    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
-    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
-    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
-
-
-def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    return (a * b).sum(axis=-1)
-
-
-def _norm(v: np.ndarray) -> np.ndarray:
-    return np.sqrt((v * v).sum(axis=-1))
-
-
-def _unit(v: np.ndarray) -> np.ndarray:
-    return v / _norm(v)[..., None]
 
 
 def _signed_angle(u: np.ndarray, v: np.ndarray, axis: np.ndarray) -> np.ndarray:

@@ -25,6 +25,7 @@ import numpy as np
 
 from .joints import JOINT_INDEX, NUM_HUMAN_JOINTS
 from .landmarks import FINGER_CHAINS, NUM_LANDMARKS, THUMB, WRIST, mirror_x
+from .vec3 import cross, unit
 
 
 @dataclass(frozen=True)
@@ -77,11 +78,7 @@ def _rotate(u: np.ndarray, axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
     """Rotate u (..., 3), perpendicular to the unit `axis`, by `angle` (...,) about it."""
     c = np.cos(angle)[..., None]
     s = np.sin(angle)[..., None]
-    return u * c + np.cross(axis, u) * s
-
-
-def _unit(v: np.ndarray) -> np.ndarray:
-    return v / np.linalg.norm(v, axis=-1, keepdims=True)
+    return u * c + cross(axis, u) * s
 
 
 def forward_kinematics(
@@ -114,9 +111,9 @@ def forward_kinematics(
         base = 4 + 4 * f
         mcp, pip, dip, abd = (q[..., base + k] for k in range(4))
         mcp_point = palm[2 + f]
-        y_f = np.broadcast_to(_unit(mcp_point - palm[0]), batch + (3,))
-        x_f = _unit(np.cross(y_f, z))
-        z_f = np.cross(x_f, y_f)
+        y_f = np.broadcast_to(unit(mcp_point - palm[0]), batch + (3,))
+        x_f = unit(cross(y_f, z))
+        z_f = cross(x_f, y_f)
         ca, sa, cm, sm = np.cos(abd), np.sin(abd), np.cos(mcp), np.sin(mcp)
         p = (sa * cm)[..., None] * x_f + (ca * cm)[..., None] * y_f + sm[..., None] * z_f
         axis = ca[..., None] * x_f - sa[..., None] * y_f
@@ -129,12 +126,12 @@ def forward_kinematics(
 
     rot, abd = q[..., JOINT_INDEX["thumb_cmc_rotation"]], q[..., JOINT_INDEX["thumb_cmc_abduction"]]
     t_mcp, t_ip = q[..., JOINT_INDEX["thumb_mcp"]], q[..., JOINT_INDEX["thumb_ip"]]
-    y_t = _unit(palm[2] * np.array([1.0, 1.0, 0.0]) - palm[0])
+    y_t = unit(palm[2] * np.array([1.0, 1.0, 0.0]) - palm[0])
     y_t = np.broadcast_to(y_t, batch + (3,))
-    x_t = _unit(np.cross(y_t, z))
+    x_t = unit(cross(y_t, z))
     m = (-np.sin(rot) * np.cos(abd))[..., None] * x_t + (np.cos(rot) * np.cos(abd))[..., None] * y_t
     m = m + np.sin(abd)[..., None] * z
-    z_t = np.cross(_unit(np.cross(m, z)), m)
+    z_t = cross(unit(cross(m, z)), m)
     prox = _rotate(m, z_t, t_mcp)
     dist = _rotate(m, z_t, t_mcp + t_ip)
     out[..., THUMB[1], :] = palm[1] + thumb_bones[0] * m
