@@ -11,7 +11,11 @@ command that arrived and every bad one, counted on arrival).
 Latency: the ALLEGRO_COMMAND utime is the utime (publish time) of the
 HAND_LANDMARKS message it answers, so receipt time minus utime is the
 landmarks-publish -> command-receipt latency; it is measured here on its own
-LCM handle and reported in the heartbeat and in --summary.
+LCM handle and reported in the heartbeat and in --summary. The same handle
+reads HAND_LANDMARKS (publish utime -> camera-frame capture utime), and the
+Allegro receiver reports the moment each command becomes the plant's joint
+target, which gives `applied_latency_ms`: camera-frame capture -> target
+applied in the plant, and landmarks publish -> applied.
 
     synteleop sim [--config sim/scene.yaml] [--meshcat on|off] [--duration S] [--summary out.json]
 """
@@ -19,6 +23,7 @@ LCM handle and reported in the heartbeat and in --summary.
 from __future__ import annotations
 
 import argparse
+import collections
 import json
 import logging
 import threading
@@ -31,6 +36,8 @@ from .runtime import ProcessRuntime, add_common_arguments, now_utime, setup_logg
 
 log = logging.getLogger("synteleop.sim")
 CHUNK_S = 0.05  # sim time advanced per paced step [s]
+CAPTURE_MEMORY = 300  # landmarks frames remembered for the capture -> applied latency (10 s at 30 fps)
+LANDMARKS_CHANNEL = "HAND_LANDMARKS"
 
 
 class CommandLatency:
@@ -43,10 +50,18 @@ class CommandLatency:
     before the simulation saw them (which then never reached it either).
     """
 
-    def __init__(self, lcm_url: str, channel: str, max_samples: int = 200_000, count_channels=None):
+    def __init__(
+        self, lcm_url: str, channel: str, max_samples: int = 200_000, count_channels=None, landmarks_channel=None
+    ):
         import lcm
 
         self._lcm = lcm.LCM(lcm_url)
+        # Landmarks publish utime -> capture utime, the newest CAPTURE_MEMORY frames.
+        self.capture_of: collections.OrderedDict[int, int] = collections.OrderedDict()
+        self.applied_from_publish: list[float] = []
+        self.applied_from_capture: list[float] = []
+        if landmarks_channel:
+            self._lcm.subscribe(landmarks_channel, self._on_landmarks)
         self._check = dict(count_channels or {})
         self.received: dict[str, int] = dict.fromkeys((channel, *self._check), 0)
         self.received_bad: dict[str, int] = dict.fromkeys(self._check, 0)
@@ -87,6 +102,33 @@ class CommandLatency:
         else:
             self.rejected += 1
 
+    def _on_landmarks(self, _channel, data: bytes) -> None:
+        from synteleop_lcm import hand_landmarks_t
+
+        try:
+            msg = hand_landmarks_t.decode(data)
+        except Exception:  # noqa: BLE001 - bad landmarks are the retargeting service's to count
+            return
+        self.capture_of[int(msg.utime)] = int(msg.capture_utime)
+        while len(self.capture_of) > CAPTURE_MEMORY:
+            self.capture_of.popitem(last=False)
+
+    def on_applied(self, utime: int) -> None:
+        """Called by the Allegro receiver when the command stamped `utime` becomes the plant's target."""
+        now = now_utime()
+        if len(self.applied_from_publish) >= self._max:
+            return
+        from_publish = (now - utime) / 1e3
+        if 0.0 <= from_publish < 60_000:
+            self.applied_from_publish.append(from_publish)
+            capture = self.capture_of.get(utime)
+            if capture is not None and 0 < capture <= utime:
+                self.applied_from_capture.append((now - capture) / 1e3)
+
+    def applied_summary(self) -> dict:
+        """{"from_publish": {median, p99, count}, "from_capture": {...}} [ms]."""
+        return {"from_publish": _stats(self.applied_from_publish), "from_capture": _stats(self.applied_from_capture)}
+
     def _loop(self) -> None:
         while not self._stop.is_set():
             try:
@@ -99,10 +141,14 @@ class CommandLatency:
         self._thread.join(timeout=2.0)
 
     def summary(self) -> dict:
-        if not self.samples:
-            return {"median": None, "p99": None, "count": 0}
-        a = np.array(self.samples)
-        return {"median": float(np.median(a)), "p99": float(np.percentile(a, 99)), "count": int(a.size)}
+        return _stats(self.samples)
+
+
+def _stats(samples: list[float]) -> dict:
+    if not samples:
+        return {"median": None, "p99": None, "count": 0}
+    a = np.array(samples)
+    return {"median": float(np.median(a)), "p99": float(np.percentile(a, 99)), "count": int(a.size)}
 
 
 def object_summary(server, initial_z: dict[str, float]) -> dict:
@@ -164,7 +210,9 @@ def run(args: argparse.Namespace) -> int:
             config.lcm.iiwa_command_channel: (lcmt_iiwa_command, len(IIWA_JOINT_NAMES)),
             config.lcm.allegro_command_channel: (lcmt_allegro_command, len(ALLEGRO_JOINT_NAMES)),
         },
+        landmarks_channel=LANDMARKS_CHANNEL,
     )
+    server.allegro_receiver.on_accept = latency.on_applied
     rt.state = "running"
     wall_start = time.perf_counter()
     try:
@@ -181,6 +229,7 @@ def run(args: argparse.Namespace) -> int:
             "realtime_factor": server.time / wall if wall > 0 else None,
             "objects": object_summary(server, initial_z),
             "latency_ms": latency.summary(),
+            "applied_latency_ms": latency.applied_summary(),
             "receivers": _jsonable(server.counters()),
         }
         rt.state = "stopped"
@@ -209,6 +258,10 @@ def _publish_counters(rt: ProcessRuntime, server, latency: CommandLatency) -> No
     if stats["count"]:
         rt.counters["latency_median_us"] = int(stats["median"] * 1e3)
         rt.counters["latency_p99_us"] = int(stats["p99"] * 1e3)
+    capture = _stats(latency.applied_from_capture[-1000:])
+    if capture["count"]:
+        rt.counters["capture_to_applied_median_us"] = int(capture["median"] * 1e3)
+        rt.counters["capture_to_applied_p99_us"] = int(capture["p99"] * 1e3)
 
 
 def _jsonable(value):

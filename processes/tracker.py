@@ -186,8 +186,9 @@ def _synthetic_frames(args, config: TrackerConfig, rt: ProcessRuntime):
         if args.start_on:
             rt.drain(0.0)
         script_t = 0.0 if trigger["index"] is None else (index - trigger["index"]) * period
+        # Capture = when the frame is rendered (paced), or its nominal time in --fast mode (reproducible stamps).
+        capture = t0 + int(round(index * period * 1e6)) if args.fast else now_utime()
         frame = op.frame(script_t)
-        capture = t0 + int(round(index * period * 1e6))
 
         def build(frame=frame, capture=capture, index=index):
             return landmarks_message(

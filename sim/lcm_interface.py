@@ -84,6 +84,9 @@ def _receiver_class():
             self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
             self.DeclareInitializationDiscreteUpdateEvent(self._initialize)
             self._EventStatus = EventStatus
+            # Optional observer, called as on_accept(utime) the moment a new valid command becomes the
+            # position target (for wall-clock latency measurement only; it must not touch the context).
+            self.on_accept = None
 
         @property
         def joint_names(self) -> tuple[str, ...]:
@@ -131,6 +134,8 @@ def _receiver_class():
                     meta[_T_LAST] = t
                     meta[_MODE] = MODE_COMMANDED
                     position.SetFromVector(q)
+                    if self.on_accept is not None:
+                        self.on_accept(int(msg.utime))
             if meta[_MODE] == MODE_COMMANDED and t - meta[_T_LAST] > self._timeout:
                 meta[_MODE] = MODE_HOLD_WATCHDOG
                 meta[_TIMEOUTS] += 1

@@ -74,6 +74,12 @@ def test_scripted_grasp_through_synteleop_up(tmp_path, lcm_url, drake_models_dir
     for _, msg in messages["ALLEGRO_STATUS"]:
         assert np.isfinite(msg.joint_position_measured).all()
     assert result["latency_ms"]["median"] is not None and result["latency_ms"]["median"] < 50
+    # Every applied command is one the sim received; capture precedes publish, so its latency is the larger.
+    applied = result["applied_latency_ms"]
+    n_commands = len(messages["ALLEGRO_COMMAND"])
+    assert 0.5 * n_commands <= applied["from_publish"]["count"] <= n_commands
+    assert applied["from_capture"]["count"] >= 0.9 * applied["from_publish"]["count"]
+    assert 0.0 <= applied["from_publish"]["median"] <= applied["from_capture"]["median"] + 1.0 < 100.0
 
 
 @pytest.mark.slow

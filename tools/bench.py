@@ -8,8 +8,10 @@ Rows (each measured in this run):
   call timed separately with perf_counter_ns after a warm-up.
 - `retarget_vs_dex`: optimisation retargeting vs dex-retargeting (when installed).
 - `tracker_ms`: MediaPipe ms/frame, lite and full models, on the real video.
-- `sim_rtf`: real-time factor of the full scene during a grasp (queue clock), with and without Meshcat.
-- `latency_ms`: HAND_LANDMARKS publish -> ALLEGRO_COMMAND receipt in the sim process, over a `synteleop demo` run.
+- `sim_rtf`: real-time factor of the full scene during a grasp (queue clock), with and without Meshcat,
+  and while the tracker, retargeting and arm processes run.
+- `latency_ms`: HAND_LANDMARKS publish -> ALLEGRO_COMMAND receipt in the sim process, over a `synteleop demo`
+  run; camera-frame capture -> joint target applied in the plant, with the real video played as a camera.
 - `filter_lag_frames`: the One Euro filter's step response and ramp lag at 30 fps.
 - `experiment_trials_per_min`: experiment throughput with 1 and 2 jobs.
 """
@@ -17,10 +19,14 @@ Rows (each measured in this run):
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import json
 import os
 import platform
+import signal
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -107,14 +113,65 @@ def tracker_row(max_frames: int) -> dict:
     return row
 
 
+def _private_lcm_url() -> str:
+    """A host-local multicast URL on a port of this process's own (no cross-talk with other runs)."""
+    return f"udpm://239.255.76.67:{21000 + os.getpid() % 20000}?ttl=0"
+
+
+@contextlib.contextmanager
+def background_processes(names: list[str], lcm_url: str, duration_s: float, out_dir: Path):
+    """Run pipeline processes (tracker on the real video as a camera, retarget, arm, sim) while the block runs.
+
+    Each is `synteleop NAME ... --duration duration_s` in its own process group; all are stopped
+    (SIGINT, then SIGKILL after 5 s) when the block ends, also on an exception. Yields {name: Popen}.
+    """
+    video = shared.real_video()
+    if "tracker" in names and video is None:
+        raise FileNotFoundError("the tracker needs the real video in the shared folder")
+    base = [sys.executable, "-m", "synteleop.cli"]
+    common = ["--lcm-url", lcm_url, "--duration", f"{duration_s:g}", "--log-level", "WARNING"]
+    argv = {
+        "tracker": [*base, "tracker", "--camera", str(video), *common],
+        "retarget": [*base, "retarget", *common],
+        "arm": [*base, "arm", "--scripted", "--headless", *common],
+        "sim": [*base, "sim", "--meshcat", "off", "--summary", str(out_dir / "sim_summary.json"), *common],
+    }
+    procs = {}
+    try:
+        for name in names:
+            log_file = open(out_dir / f"{name}.log", "w")  # noqa: SIM115 - closed with the process below
+            procs[name] = (subprocess.Popen(argv[name], stdout=log_file, stderr=subprocess.STDOUT,
+                                            start_new_session=True), log_file)  # fmt: skip
+        yield {name: p for name, (p, _) in procs.items()}
+    finally:
+        for proc, _ in procs.values():
+            if proc.poll() is None:
+                os.killpg(proc.pid, signal.SIGINT)
+        deadline = time.monotonic() + 5.0
+        for proc, log_file in procs.values():
+            try:
+                proc.wait(timeout=max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                os.killpg(proc.pid, signal.SIGKILL)
+                proc.wait(timeout=5.0)
+            log_file.close()
+
+
 def sim_row(sim_seconds: float) -> dict:
-    """Real-time factor of the full scene (1 ms step) during a grasp, with and without Meshcat."""
+    """Real-time factor of the full scene (1 ms step) during a grasp: with and without Meshcat, and with
+    the tracker (MediaPipe on the real video, as a camera), the retargeting service and the scripted arm
+    running as processes at the same time (on their own LCM URL; the measured simulation is this process's)."""
+    import tempfile
+
     from synteleop.deterministic import TrialConfig, run_trial
     from synteleop.sim.check import object_preset
     from synteleop.sim.config import load_sim_config
 
     row = {}
-    for label, with_meshcat in (("no_meshcat", False), ("meshcat", True)):
+    cases = [("no_meshcat", False, False), ("meshcat", True, False)]
+    if shared.real_video() is not None:
+        cases.append(("no_meshcat_with_other_processes", False, True))
+    for label, with_meshcat, with_others in cases:
         config = load_sim_config()
         config.objects = [object_preset("cube", 0.8).object]
         trial = TrialConfig(operator_script="top_grasp", close_at_s=2.5, tail_s=0.0)
@@ -127,7 +184,13 @@ def sim_row(sim_seconds: float) -> dict:
             params = MeshcatParams()
             params.host = "localhost"
             meshcat = Meshcat(params)
-        result = run_trial(config, trial, meshcat=meshcat)
+        if with_others:
+            with tempfile.TemporaryDirectory() as tmp:
+                with background_processes(["tracker", "retarget", "arm"], _private_lcm_url(), 60.0, Path(tmp)):
+                    time.sleep(3.0)  # the processes import and build (MediaPipe, Drake IK) before the clock starts
+                    result = run_trial(config, trial)
+        else:
+            result = run_trial(config, trial, meshcat=meshcat)
         row[label] = {"realtime_factor": result["realtime_factor"], "sim_time_s": result["sim_time_s"],
                       "lifted": result["lifted"]}  # fmt: skip
     return row
@@ -174,15 +237,43 @@ def experiment_row(trials: int) -> dict:
     return row
 
 
-def latency_row() -> dict:
-    """HAND_LANDMARKS publish -> ALLEGRO_COMMAND receipt in the sim process, over a `synteleop demo` run."""
+def latency_row(camera_seconds: float) -> dict:
+    """Latencies between processes [ms].
+
+    `demo`: HAND_LANDMARKS publish -> ALLEGRO_COMMAND receipt in the sim process, over a `synteleop demo`
+    run (synthetic operator at 30 Hz). `camera`: the tracker plays the real video as a camera (MediaPipe
+    on every frame, 30 fps) into the retargeting service and the simulation for `camera_seconds`:
+    camera-frame capture -> joint target applied in the plant (the Allegro receiver's output, the PD
+    set-point), landmarks publish -> applied, and publish -> receipt.
+    """
     import tempfile
 
     from synteleop.tools.demo import run_pipeline
 
     with tempfile.TemporaryDirectory() as tmp:
         result = run_pipeline(Path(tmp), meshcat="off")
-    return {**result["latency_ms"], "lifted": result["lifted"], "sim_realtime_factor": result["sim_realtime_factor"]}
+    row = {"demo": {**result["latency_ms"], "lifted": result["lifted"],
+                    "sim_realtime_factor": result["sim_realtime_factor"]}}  # fmt: skip
+    if shared.real_video() is None:
+        row["camera"] = {"skipped": "real video not in the shared folder"}
+        return row
+    with tempfile.TemporaryDirectory() as tmp:
+        with background_processes(["sim", "retarget", "tracker"], _private_lcm_url(), camera_seconds, Path(tmp)) as p:
+            for proc in p.values():
+                proc.wait(timeout=camera_seconds + 60.0)
+        summary_file = Path(tmp) / "sim_summary.json"
+        if not summary_file.exists():
+            row["camera"] = {"error": "the simulation wrote no summary: " + (Path(tmp) / "sim.log").read_text()[-500:]}
+            return row
+        sim = json.loads(summary_file.read_text())
+    applied = sim["applied_latency_ms"]
+    row["camera"] = {
+        "capture_to_applied": applied["from_capture"],
+        "publish_to_applied": applied["from_publish"],
+        "publish_to_receipt": sim["latency_ms"],
+        "sim_realtime_factor": sim["realtime_factor"],
+    }
+    return row
 
 
 def retarget_row(frames: np.ndarray) -> dict:
@@ -209,7 +300,7 @@ def run(args: argparse.Namespace) -> int:
         ("retarget_vs_dex", lambda: retarget_row(frames)),
         ("tracker_ms", lambda: tracker_row(150 if quick else 621)),
         ("sim_rtf", lambda: sim_row(6.0 if quick else 12.0)),
-        ("latency_ms", latency_row),
+        ("latency_ms", lambda: latency_row(12.0 if quick else 30.0)),
         ("filter_lag_frames", filter_lag_row),
         ("experiment_trials_per_min", lambda: experiment_row(1 if quick else 3)),
     ]

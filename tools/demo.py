@@ -7,7 +7,8 @@ the cube from above when the arm holds, all recorded with lcm-logger. Then
 prints a summary and, as its last line, the same as JSON: `lifted`, `log`
 (the recorded log), `messages` (channel -> count in the log), `latency_ms`
 ({median, p99} from HAND_LANDMARKS publish to ALLEGRO_COMMAND receipt in the
-simulation process). Exits 0 when the run completed (whether or not the cube
+simulation process), `applied_latency_ms` (frame capture and landmarks publish ->
+joint target applied in the plant). Exits 0 when the run completed (whether or not the cube
 was lifted; `lifted` says that), 1 when a process failed.
 
 `synteleop demo --hand-core` runs the hand-model core alone over the real
@@ -97,6 +98,7 @@ def run_pipeline(out: Path, *, meshcat: str = "on", lcm_port: int | None = None)
         "log": str(logs[-1]) if logs else None,
         "messages": dict(sorted(counts.items())),
         "latency_ms": {k: sim.get("latency_ms", {}).get(k) for k in ("median", "p99")},
+        "applied_latency_ms": sim.get("applied_latency_ms", {}),
         "objects": objects,
         "wall_time_s": wall,
         "sim_realtime_factor": sim.get("realtime_factor"),
@@ -119,9 +121,13 @@ def run(args: argparse.Namespace) -> int:
     if lat["median"] is not None:
         print(f"  latency HAND_LANDMARKS publish -> ALLEGRO_COMMAND receipt: median {lat['median']:.2f} ms, "
               f"p99 {lat['p99']:.2f} ms")  # fmt: skip
+    applied = result["applied_latency_ms"].get("from_capture", {})
+    if applied.get("median") is not None:
+        print(f"  latency frame capture -> joint target applied in the plant: median {applied['median']:.2f} ms, "
+              f"p99 {applied['p99']:.2f} ms")  # fmt: skip
     print(f"  log {result['log']}: " + ", ".join(f"{c} {n}" for c, n in result["messages"].items()))
     print(f"  wall time {result['wall_time_s']:.1f} s, simulation real-time factor {result['sim_realtime_factor']}")
-    print(json.dumps({k: result[k] for k in ("lifted", "log", "messages", "latency_ms")}))
+    print(json.dumps({k: result[k] for k in ("lifted", "log", "messages", "latency_ms", "applied_latency_ms")}))
     return 0 if result["up_exit_code"] == 0 else 1
 
 
