@@ -110,73 +110,128 @@ def test_flood_on_landmarks_is_dropped_bounded_and_leaves_no_backlog(lcm_url, dr
           f"{np.percentile(latency_ms, 99):.1f} ms; RSS {rss_before / 1e6:.1f} -> {rss_after / 1e6:.1f} MB")  # fmt: skip
 
 
+PIPELINE_YAML = """
+variables:
+  LCM_URL: "{lcm_url}"
+commands:
+  - name: sim
+    exec: ["${{PYTHON}}", "-m", "synteleop.cli", "sim", "--lcm-url", "${{LCM_URL}}", "--meshcat", "off",
+           "--summary", "{summary}"]
+    auto_respawn: true
+  - name: retarget
+    exec: ["${{PYTHON}}", "-m", "synteleop.cli", "retarget", "--lcm-url", "${{LCM_URL}}"]
+    auto_respawn: true
+  - name: tracker
+    exec: ["${{PYTHON}}", "-m", "synteleop.cli", "tracker", "--lcm-url", "${{LCM_URL}}", "--synthetic", "tour"]
+    auto_respawn: true
+  - name: arm
+    exec: ["${{PYTHON}}", "-m", "synteleop.cli", "arm", "--lcm-url", "${{LCM_URL}}"]
+    auto_respawn: true
+groups:
+  - name: pipeline
+    commands: []
+    include: [sim, retarget, tracker, arm]
+default: [pipeline]
+"""
+
+
+class BusRecorder(Listener):
+    """Listener plus arrival times of IIWA_COMMAND and ALLEGRO_STATUS (with the measured hand posture)."""
+
+    def __init__(self, lcm_url):
+        super().__init__(lcm_url)
+        from drake import lcmt_allegro_status
+
+        self.iiwa_times, self.status = [], []
+        self._lcm.subscribe("IIWA_COMMAND", lambda _c, _d: self.iiwa_times.append(time.time()))
+        self._lcm.subscribe("ALLEGRO_STATUS", lambda _c, d: self.status.append(
+            (time.time(), np.array(lcmt_allegro_status.decode(d).joint_position_measured))))  # fmt: skip
+
+
+def _after(times, t0):
+    return sum(1 for t in list(times) if t > t0)
+
+
+def _respawned_pid(up_pid: int, name: str, old: int, timeout: float) -> tuple[int | None, float]:
+    """(pid of the new `synteleop <name>` child of `up`, seconds from now until it appeared)."""
+    start = time.time()
+    while time.time() - start < timeout:
+        for child in psutil.Process(up_pid).children():
+            try:
+                words = child.cmdline()
+            except psutil.Error:
+                continue
+            if child.pid != old and name in words:
+                return child.pid, time.time() - start
+        time.sleep(0.01)
+    return None, time.time() - start
+
+
 @pytest.mark.slow
-def test_killed_processes_are_respawned_and_the_pipeline_resumes(lcm_url, drake_models_dir, tmp_path):
-    """SIGKILL retarget and sim under `synteleop up core`: respawned within 2 s, commands flow again."""
-    import lcm
+def test_each_killed_process_is_respawned_and_the_pipeline_resumes(lcm_url, drake_models_dir, tmp_path):
+    """SIGKILL tracker, retarget, arm and sim in turn under `synteleop up`, during a running pipeline.
 
-    listener = Listener(lcm_url)
-    up = subprocess.Popen([sys.executable, "-m", "synteleop.cli", "up", "core", "--headless", "--set",
-                           f"LCM_URL={lcm_url}", "--set", "MESHCAT=off", "--set", f"SIM_SUMMARY={tmp_path / 's.json'}"],
+    Each is respawned within 2 s and comes back on the bus; the flow it feeds resumes. While the
+    tracker or the retargeting service is down the simulation's watchdog holds the hand (posture
+    steady, watchdog counted); while the simulation is down the other three keep running (same
+    PIDs) and the new simulation receives their commands.
+    """
+    config = tmp_path / "procman.yaml"
+    config.write_text(PIPELINE_YAML.format(lcm_url=lcm_url, summary=tmp_path / "sim_summary.json"))
+    bus = BusRecorder(lcm_url)
+    up = subprocess.Popen([sys.executable, "-m", "synteleop.cli", "up", "--config", str(config), "pipeline"],
                           stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)  # fmt: skip
-    lc = lcm.LCM(lcm_url)
-    op = SyntheticOperator(make_script("tour", period_s=1.0))
-    stop = threading.Event()
-
-    def operator():
-        i = 0
-        while not stop.is_set():
-            f = op.frame(i / 30.0)
-            lc.publish(
-                "HAND_LANDMARKS", landmarks_message(i, int(time.time() * 1e6), world=f.world, image=f.image).encode()
-            )
-            i += 1
-            time.sleep(1 / 30.0)
-
-    feeder = threading.Thread(target=operator, daemon=True)
-    respawn = {}
+    names = ("tracker", "retarget", "arm", "sim")
+    report = {}
     try:
-        deadline = time.time() + 90
-        while not {"retarget", "sim"} <= set(listener.pids) and time.time() < deadline:
+        deadline = time.time() + 120
+        while not set(names) <= set(bus.pids) and time.time() < deadline:
             time.sleep(0.2)
-        feeder.start()
-        time.sleep(2.0)
-        for name in ("retarget", "sim"):
-            old = listener.pids[name]
+        assert set(names) <= set(bus.pids), f"not all processes came up: {sorted(bus.pids)}"
+        time.sleep(3.0)
+        for name in names:
+            old = bus.pids[name]
+            others = {n: bus.pids[n] for n in names if n != name}
+            watchdog_before = bus.counters.get("sim", {}).get("allegro_watchdog_timeouts", 0)
             psutil.Process(old).kill()
             killed = time.time()
-            while (
-                time.time() - killed < 30
-                and psutil.pid_exists(old)
-                and psutil.Process(old).status() != psutil.STATUS_ZOMBIE
-            ):
-                time.sleep(0.01)
-            new = None
-            while time.time() - killed < 60:
-                children = psutil.Process(up.pid).children()
-                names = [c for c in children if c.pid != old and name in " ".join(c.cmdline())]
-                if names:
-                    new = names[0].pid
-                    break
-                time.sleep(0.01)
-            respawn[name] = time.time() - killed
+            new, respawn_s = _respawned_pid(up.pid, name, old, timeout=30)
             assert new is not None, f"{name} was not respawned"
-            # The respawned process comes back on the bus (its first heartbeat).
-            while listener.pids.get(name) != new and time.time() - killed < 90:
+            while bus.pids.get(name) != new and time.time() - killed < 90:
                 time.sleep(0.1)
-            assert listener.pids.get(name) == new
-        n_before = len(listener.commands)
-        time.sleep(3.0)
-        resumed = len(listener.commands) - n_before
+            assert bus.pids.get(name) == new, f"{name}: the new process never sent a heartbeat"
+            back = time.time()
+            time.sleep(3.0)
+            entry = {"respawn_s": round(respawn_s, 3), "back_on_bus_s": round(back - killed, 2)}
+            # The flow downstream of the killed process resumes.
+            flows = {"tracker": bus.commands, "retarget": bus.commands, "arm": bus.iiwa_times, "sim": bus.status}
+            resumed = _after([x[0] if isinstance(x, tuple) else x for x in flows[name]], back)
+            entry["resumed_messages_3s"] = resumed
+            assert resumed > 30, (name, resumed)
+            if name in ("tracker", "retarget"):
+                # No ALLEGRO_COMMAND during the outage (after the last one in flight): the watchdog holds.
+                first_new = min([t for t, _ in list(bus.commands) if t > killed + 0.3], default=back)
+                outage = [q for t, q in list(bus.status) if killed + 0.7 < t < min(back, first_new)]
+                if len(outage) > 2:
+                    drift = float(np.max(np.abs(np.array(outage) - outage[0])))
+                    entry["held_posture_drift_rad"] = round(drift, 4)
+                    assert drift < 0.05, (name, drift)
+                    assert bus.counters["sim"]["allegro_watchdog_timeouts"] > watchdog_before, name
+            if name == "sim":
+                # The others kept running (no restart) and the new simulation hears them.
+                assert {n: bus.pids[n] for n in others} == others
+                received = bus.counters["sim"]
+                entry["new_sim_received"] = {k: received[k] for k in ("ALLEGRO_COMMAND_received",
+                                                                      "IIWA_COMMAND_received")}  # fmt: skip
+                assert received["ALLEGRO_COMMAND_received"] > 30 and received["IIWA_COMMAND_received"] > 30
+            report[name] = entry
     finally:
-        stop.set()
         up.terminate()
         try:
             up.wait(30)
         except subprocess.TimeoutExpired:
             up.kill()
             up.wait(5)
-        listener.close()
-    print(f"respawn times (SIGKILL -> new process started): {respawn}")
-    assert all(t < 2.0 for t in respawn.values()), respawn
-    assert resumed > 30, resumed
+        bus.close()
+    print(f"kill/respawn: {report}")
+    assert all(entry["respawn_s"] < 2.0 for entry in report.values()), report
