@@ -81,6 +81,8 @@ class SimulationServer:
     late_messages: int = 0
     # robot ("iiwa", "allegro") -> the tolerant serializer of its command subscriber (lcm mode).
     _serializers: dict = dc.field(default_factory=dict)
+    # A default context of the diagram (queue mode), what reset() restores.
+    _default_context: object = None
 
     @property
     def context(self):
@@ -133,6 +135,32 @@ class SimulationServer:
         for robot, serializer in self._serializers.items():
             out[robot]["rejected_decode"] = serializer.rejected_decode
         return out
+
+    def reset(self, object_offsets: dict[str, tuple[float, float, float]] | None = None) -> None:
+        """Queue mode: back to the state just after the build, objects moved by `object_offsets` [m, in W].
+
+        Time, state and parameters come from a default context and the command inputs hold empty
+        (utime 0) messages again, so a reset simulation runs exactly as a newly built one with the
+        objects placed at their default pose plus the offset (the experiment reuses one build per
+        worker and scene). The caller sets joint angles, then calls simulator.Initialize().
+        """
+        if self.command_source != "queue":
+            raise RuntimeError("reset needs command_source='queue'")
+        from drake import lcmt_allegro_command, lcmt_iiwa_command
+        from pydrake.math import RigidTransform
+
+        self.context.SetTimeStateAndParametersFrom(self._default_context)
+        for channel, msg_type in ((self.config.lcm.iiwa_command_channel, lcmt_iiwa_command),
+                                  (self.config.lcm.allegro_command_channel, lcmt_allegro_command)):  # fmt: skip
+            empty = msg_type()
+            empty.utime = 0
+            self.apply_message(channel, empty)
+        self.late_messages = 0
+        for name, offset in (object_offsets or {}).items():
+            body = self.handles.object_bodies[name]
+            X = self.plant.GetDefaultFloatingBaseBodyPose(body)
+            moved = RigidTransform(X.rotation(), X.translation() + np.asarray(offset, float))
+            self.plant.SetFloatingBaseBodyPoseInWorldFrame(self.plant_context, body, moved)
 
     def apply_message(self, channel: str, msg) -> None:
         """Queue mode: make `msg` the current message of its command channel (now).
@@ -332,6 +360,7 @@ def build_simulation(
             empty = msg_type()
             empty.utime = 0
             server._channels[channel] = port.FixValue(simulator.get_mutable_context(), empty)
+        server._default_context = diagram.CreateDefaultContext()
     simulator.Initialize()
     server.build_time_s = time.perf_counter() - start
     log.info("built simulation in %.3f s (%s, %s)", server.build_time_s, config.controller.type, command_source)

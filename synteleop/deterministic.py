@@ -74,11 +74,14 @@ def run_trial(
     on_sample=None,
     operator=None,
     meshcat=None,
+    server=None,
 ) -> dict:
     """Run one trial; returns a summary (object heights, grasp/lift verdicts, timings).
 
     `operator` (optional) replaces the synthetic script: a callable t -> RenderedFrame.
     `on_sample(t, server)` is called every status period (for traces); `meshcat` draws the run.
+    `server`: a queue-mode simulation of `sim_config` already reset (SimulationServer.reset) to
+    reuse instead of building one; the run is the same as with a new build.
     """
     from synteleop.processes.arm import iiwa_command
     from synteleop.processes.retarget import command_message, sample_from_message
@@ -91,7 +94,8 @@ def run_trial(
     from .allegro_map import AllegroLimits
 
     wall0 = time.perf_counter()
-    server = build_simulation(sim_config, meshcat=meshcat, command_source="queue")
+    if server is None:
+        server = build_simulation(sim_config, meshcat=meshcat, command_source="queue")
     plant = server.plant
     names = list(server.handles.object_bodies)
     obj = names[0]

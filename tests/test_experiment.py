@@ -56,8 +56,18 @@ def test_reduced_sweep_writes_consistent_results(tmp_path, capsys, drake_models_
 
 @pytest.mark.slow
 def test_same_seed_same_trial(tmp_path, drake_models_dir):
+    """A trial on a new build and the same trial on the worker's reused (reset) simulation, after a
+    trial with another object offset, are bit-identical."""
+    from synteleop.tools import experiment
+
     spec = TrialSpec("cube_mu0.8", "2", 0, 7, "top_grasp", "pd", 0.002, 0.01, str(tmp_path), False)
-    a, b = run_one(spec), run_one(spec)
+    other = TrialSpec("cube_mu0.8", "2", 1, 7, "top_grasp", "pd", 0.002, 0.01, str(tmp_path), False)
+    experiment._SIMULATIONS.clear()
+    a = run_one(spec)
+    c = run_one(other)
+    assert c["offset_x_m"] != a["offset_x_m"] and c["trace"] != a["trace"]
+    b = run_one(spec)
+    assert len(experiment._SIMULATIONS) == 1  # b ran on the reused simulation
     for key in ("grasped", "lifted", "lift_height_m", "max_object_speed", "offset_x_m"):
         assert a[key] == b[key], key
     assert a["trace"] == b["trace"]

@@ -148,7 +148,8 @@ def run_one(spec: TrialSpec) -> dict:
     )
     start = time.perf_counter()
     try:
-        result = run_trial(config, trial, log_path=log_path, operator=operator.frame)
+        server = _simulation(spec, config, preset.object, offset)
+        result = run_trial(config, trial, log_path=log_path, operator=operator.frame, server=server)
         error = ""
     except Exception as exc:  # noqa: BLE001 - a failed trial is a result, not a crash of the sweep
         result = {"grasped": False, "lifted": False, "lift_height_m": float("nan"), "max_object_speed": float("nan"),
@@ -174,6 +175,25 @@ def run_one(spec: TrialSpec) -> dict:
         "error": error,
         "trace": {"t": result["trace"]["t"][::10], "height": result["trace"]["height"][::10]},
     }
+
+
+_SIMULATIONS: dict = {}
+
+
+def _simulation(spec: TrialSpec, config, base_object, offset: np.ndarray):
+    """This worker's simulation of the trial's scene (object preset, controller, step), reset and with
+    the object moved by the trial's offset; built on first use. Reusing it saves the ~0.6 s build per
+    trial and changes nothing (tests/test_experiment.py checks a reused run against a new build)."""
+    from synteleop.sim.server import build_simulation
+
+    key = (spec.object_key, spec.controller, spec.time_step)
+    if key not in _SIMULATIONS:
+        built = dataclasses.replace(config, objects=[base_object])
+        _SIMULATIONS.clear()  # one scene per worker at a time: trials come grouped by scene
+        _SIMULATIONS[key] = build_simulation(built, command_source="queue")
+    server = _SIMULATIONS[key]
+    server.reset({base_object.name: (float(offset[0]), float(offset[1]), 0.0)})
+    return server
 
 
 _MOVEMENTS: dict = {}
