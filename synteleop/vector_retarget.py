@@ -319,6 +319,8 @@ def read_allegro_chains(models_dir: str | None = None) -> AllegroChains:
 
 
 _SIN_COS_PHASE = np.array([0.0, 0.5 * np.pi])
+# Joint pairs i <= j of a chain: the entries of the curvature computed directly (the rest mirrored).
+_UPPER = np.triu(np.ones((4, 4), dtype=bool))
 
 
 class AllegroKinematics:
@@ -340,12 +342,11 @@ class AllegroKinematics:
         links = np.array(chains.point_link)
         n = links.size
         # Points grouped by link: link 3 first (multiplied by T_3), then links 2, 1, 0 (extra columns of G_(l+1)).
-        self._groups = [np.flatnonzero(links == link) for link in (3, 2, 1, 0)]
-        starts = [g[0] if g.size else n for g in self._groups]
-        if any(not np.array_equal(g, np.arange(g.size) + st) for g, st in zip(self._groups, starts, strict=True)):
+        groups = [np.flatnonzero(links == link) for link in (3, 2, 1, 0)]
+        starts = [g[0] if g.size else n for g in groups]
+        if any(not np.array_equal(g, np.arange(g.size) + st) for g, st in zip(groups, starts, strict=True)):
             raise ValueError("points must be grouped by link, distal link first")
-        m = max(g.size for g in self._groups[1:])
-        self._m = m
+        m = max(g.size for g in groups[1:])
         # Basis (joint k, chain c, term, 4 x (5 + m)): G = B0 + sin q B1 + (1 - cos q) B2.
         width = 5 + m
         B = np.zeros((4, 4, 3, 4, width))
@@ -356,7 +357,7 @@ class AllegroKinematics:
         B[:, :, 0, :3, 3] = chains.t.transpose(1, 0, 2)
         B[:, :, 0, 3, 3] = 1.0
         B[:, :, 0, :3, 4] = (A @ chains.axis.transpose(1, 0, 2)[..., None])[..., 0]
-        for link, group in zip((2, 1, 0), self._groups[1:], strict=True):
+        for link, group in zip((2, 1, 0), groups[1:], strict=True):
             B[link + 1, :, 0, :3, 5 : 5 + group.size] = chains.points[:, group].transpose(0, 2, 1)
             B[link + 1, :, 0, 3, 5 : 5 + group.size] = 1.0
         # G = (B0 + B2) + [sin q, cos q] . [B1, -B2]
@@ -367,85 +368,138 @@ class AllegroKinematics:
         ext = np.zeros((6, 4))
         ext[[0, 1, 2, 3, 4, 5], [0, 1, 2, 0, 1, 3]] = 1.0
         self._ext = ext
-        self._Y = np.zeros((4, 4, 6, width))  # (joint, chain, rows x y z x y 1, columns T | axis | points)
-        g3 = self._groups[0]
+        g3 = groups[0]
         L3 = np.ones((4, 4, g3.size))
         L3[:, :3, :] = chains.points[:, g3].transpose(0, 2, 1)
         self._L3 = L3
-        self._P = np.zeros((4, 6, n))  # (chain, rows x y z x y 1, point)
-        self._group_sizes = tuple(g.size for g in self._groups[1:])
-        self._E = np.zeros((4, 3, n, 4, 4))
+        self._group_sizes = tuple(g.size for g in groups[1:])
         self._mask = (np.arange(4)[None, :] <= links[:, None]).astype(float)  # (point, joint)
         self._ar = np.arange(4)
-        self._cached_q: np.ndarray | None = None
         self.num_points = n
 
-    def _forward(self, q: np.ndarray) -> None:
+    def forward(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Frames Y and points P at q (16,) [rad], joint_0..joint_15, in R [m].
+
+        Y (joint k, chain, rows x y z x y 1, 5 + m): columns [T_k | axis of joint k | points of link k - 1];
+        P (chain, rows x y z x y 1, point): the chain points.
+        """
         sc = np.sin(q.reshape(4, 4).T[..., None, None] + _SIN_COS_PHASE)  # (joint, chain, 1, [sin q, cos q])
         G = (sc @ self._Bsc).reshape(4, 4, 4, self._width)
         G += self._Bconst
-        Y = self._Y
+        Y = np.empty((4, 4, 6, self._width))
         np.matmul(self._ext, G[0], out=Y[0])
         np.matmul(Y[0, :, :, :4], G[1], out=Y[1])
         np.matmul(Y[1, :, :, :4], G[2], out=Y[2])
         np.matmul(Y[2, :, :, :4], G[3], out=Y[3])
         # Link 3's points, then Y_(l+1)'s extra columns: T_l applied to link l's points.
         n2, n1, n0 = self._group_sizes
-        self._P = np.concatenate(
+        P = np.concatenate(
             [Y[3, :, :, :4] @ self._L3, Y[3, :, :, 5 : 5 + n2], Y[2, :, :, 5 : 5 + n1], Y[1, :, :, 5 : 5 + n0]], axis=2
         )
+        return Y, P
+
+    def jacobians(self, Y: np.ndarray, P: np.ndarray, k: int | None = None) -> np.ndarray:
+        """dP/dq (chain, xyz, point, joint of the chain) [m/rad] of the first k points (all: None) at the posture
+        of `forward`'s Y, P."""
+        O = Y[:, :, :5, 3].transpose(1, 2, 0)[:, :, None, :]  # joint origins (chain, rows, 1, joint)
+        W = Y[:, :, :5, 4].transpose(1, 2, 0)[:, :, None, :]  # joint axes
+        D = P[:, :5, :k, None] - O
+        J = W[:, 1:4] * D[:, 2:5]  # w x (p - o)
+        J -= W[:, 2:5] * D[:, 1:4]
+        J *= self._mask[:k]  # a point does not move with the joints beyond its link
+        return J
 
     def points(self, q: np.ndarray) -> np.ndarray:
         """Chain points (4, n, 3) in R [m] for joint angles q (16,) [rad], joint_0..joint_15."""
-        self._cached_q = None
-        self._forward(q)
-        return self._P[:, :3, :].transpose(0, 2, 1).copy()
+        return self.forward(q)[1][:, :3, :].transpose(0, 2, 1).copy()
 
     def points_and_jacobians(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Points (4 n, 3) [m] (row = chain * n + point) and their Jacobians (4 n, 3 * 16) [m/rad].
-
-        The last result is kept: the same q again (the next frame's warm start) costs a comparison.
-        """
-        if self._cached_q is not None and np.array_equal(q, self._cached_q):
-            return self._cached
-        self._forward(q)
-        Y, P = self._Y, self._P
-        O = Y[:, :, :5, 3].transpose(1, 2, 0)[:, :, None, :]  # (chain, rows, 1, joint)
-        D = P[:, :5, :, None] - O  # (chain, rows, point, joint)
-        W = Y[:, :, :5, 4].transpose(1, 2, 0)[:, :, None, :]
-        J = W[:, 1:4] * D[:, 2:5] - W[:, 2:5] * D[:, 1:4]  # w x (p - o), (chain, xyz, point, joint)
-        J *= self._mask  # a point does not move with the joints beyond its link
-        self._J = J
-        E = self._E
-        E[self._ar, :, :, self._ar, :] = J
+        """Points (4 n, 3) [m] (row = chain * n + point) and their dense Jacobians (4 n, 3 * 16) [m/rad]."""
+        Y, P = self.forward(q)
         n = self.num_points
+        E = np.zeros((4, 3, n, 4, 4))
+        E[self._ar, :, :, self._ar, :] = self.jacobians(Y, P)
         flat_j = E.reshape(4, 3, n, 16).transpose(0, 2, 1, 3).reshape(4 * n, 48)
-        self._cached_q = q.copy()
-        self._cached = P[:, :3, :].transpose(0, 2, 1).reshape(4 * n, 3), flat_j
-        return self._cached
+        return P[:, :3, :].transpose(0, 2, 1).reshape(4 * n, 3), flat_j
 
-    def curvature(self, forces: np.ndarray) -> np.ndarray:
-        """Per chain sum_p f_p . d2 p / dq_i dq_j (4, 4, 4) [m^2/rad^2 per m of force] at the last Jacobian's q.
+    @staticmethod
+    def curvature(Y: np.ndarray, forces: np.ndarray, J: np.ndarray) -> np.ndarray:
+        """Per chain sum_p f_p . d2 p / dq_i dq_j (4, 4, 4) [m^2/rad^2 per m of force].
 
-        forces (4 n, 3) are the residual "forces" on the points (rows as the points; only the fingertip and
-        intermediate points, the ones the vector terms use, are read). For revolute joints
-        i <= j of a chain, d2 p / dq_i dq_j = w_i x dp/dq_j, so the term is (f x w_i) . J_j, symmetrised.
+        forces (chain, rows x y z x y, k) act on the chain's first k points, J (chain, xyz, k, joint) are those
+        points' Jacobians. For revolute joints i <= j, d2 p / dq_i dq_j = w_i x dp/dq_j, so the entry is
+        (f x w_i) . J_j, mirrored below the diagonal.
         """
-        n = self.num_points
-        k = _FORCE_POINTS
-        f = forces.reshape(4, n, 3)[:, :k].transpose(0, 2, 1)[:, :, :, None]  # (chain, xyz, point, 1)
-        W = self._Y[:, :, :5, 4].transpose(1, 2, 0)[:, :, None, :]  # rows x y z x y
-        X = f[:, _ROLL1] * W[:, 2:5] - f[:, _ROLL2] * W[:, 1:4]  # f x w_i, (chain, xyz, point, i)
-        M = X.reshape(4, 3 * k, 4).transpose(0, 2, 1) @ self._J[:, :, :k].reshape(4, 3 * k, 4)
-        upper = M * _TRIU
-        return upper + upper.transpose(0, 2, 1) - M * _EYE4
+        W = Y[:, :, :5, 4].transpose(1, 2, 0)[:, :, None, :]
+        f = forces[..., None]
+        X = f[:, 1:4] * W[:, 2:5]  # f x w_i, (chain, xyz, point, i)
+        X -= f[:, 2:5] * W[:, 1:4]
+        k = forces.shape[2]
+        M = X.reshape(4, 3 * k, 4).transpose(0, 2, 1) @ J.reshape(4, 3 * k, 4)
+        return np.where(_UPPER, M, M.transpose(0, 2, 1))
 
 
-_FORCE_POINTS = 2  # P_TIP, P_MID
-_ROLL1 = np.array([1, 2, 0])
-_ROLL2 = np.array([2, 0, 1])
-_TRIU = np.triu(np.ones((4, 4)))
-_EYE4 = np.eye(4)
+def _chol4(h: list, s: float, g: list) -> list | None:
+    """x (4,) with (h + s I) x = -g by a closed-form Cholesky, h a symmetric 4 x 4 nested list; None if h + s I
+    is not positive definite."""
+    (a00, a01, a02, a03), (_, a11, a12, a13), (_, _, a22, a23), (_, _, _, a33) = h
+    g0, g1, g2, g3 = g
+    a00 += s
+    if a00 <= 0.0:
+        return None
+    l00 = math.sqrt(a00)
+    l10, l20, l30 = a01 / l00, a02 / l00, a03 / l00
+    d = a11 + s - l10 * l10
+    if d <= 0.0:
+        return None
+    l11 = math.sqrt(d)
+    l21, l31 = (a12 - l20 * l10) / l11, (a13 - l30 * l10) / l11
+    d = a22 + s - l20 * l20 - l21 * l21
+    if d <= 0.0:
+        return None
+    l22 = math.sqrt(d)
+    l32 = (a23 - l30 * l20 - l31 * l21) / l22
+    d = a33 + s - l30 * l30 - l31 * l31 - l32 * l32
+    if d <= 0.0:
+        return None
+    l33 = math.sqrt(d)
+    y0 = -g0 / l00
+    y1 = (-g1 - l10 * y0) / l11
+    y2 = (-g2 - l20 * y0 - l21 * y1) / l22
+    y3 = (-g3 - l30 * y0 - l31 * y1 - l32 * y2) / l33
+    x3 = y3 / l33
+    x2 = (y2 - l32 * x3) / l22
+    x1 = (y1 - l21 * x2 - l31 * x3) / l11
+    x0 = (y0 - l10 * x1 - l20 * x2 - l30 * x3) / l00
+    return [x0, x1, x2, x3]
+
+
+def _spd_solve4(h: list, h_gn: list, s: float, g: list, frozen: list | None = None) -> list:
+    """x (4,) with (h + s I) x = -g, x = 0 for the frozen joints. If h + s I is not positive definite (a Newton
+    Hessian near a saddle) the Gauss-Newton block h_gn is used instead, with more added to its diagonal
+    (1e-3, 1e-2, ...) should it still not be."""
+    if frozen is not None and any(frozen):
+        h, h_gn = _freeze(h, frozen), _freeze(h_gn, frozen)
+        g = [0.0 if f else v for v, f in zip(g, frozen, strict=True)]
+    x = _chol4(h, s, g)
+    if x is not None:
+        return x
+    x = _chol4(h_gn, s, g)
+    shift = 1e-3
+    while x is None:
+        s += shift
+        shift *= 10.0
+        x = _chol4(h, s, g)
+    return x
+
+
+def _freeze(h: list, frozen: list) -> list:
+    """h (4 x 4 nested list) with the rows and columns of the frozen joints replaced by the identity's."""
+    h = [[0.0 if fi or fj else v for v, fj in zip(row, frozen, strict=True)] for row, fi in zip(h, frozen, strict=True)]
+    for i in range(4):
+        if frozen[i]:
+            h[i][i] = 1.0
+    return h
 
 
 # Human side ---------------------------------------------------------------------------------------
@@ -462,25 +516,26 @@ def human_points(world_landmarks: np.ndarray, handedness: str = "right") -> np.n
         raise InvalidLandmarksError(f"landmarks are not numeric: {exc}") from None
     if points.shape != (NUM_LANDMARKS, 3):
         raise InvalidLandmarksError(f"landmarks must have shape (21, 3), got {points.shape}")
-    if not np.isfinite(points).all():
+    # A finite sum means finite entries; a non-finite one may still be an overflow of finite entries.
+    if not math.isfinite(points.sum()) and not np.isfinite(points).all():
         raise InvalidLandmarksError("landmarks contain NaN or inf")
-    side = str(handedness).strip().lower() or "right"
+    side = handedness if handedness == "right" else (str(handedness).strip().lower() or "right")
     if side not in ("right", "left"):
         raise ValueError(f"handedness must be 'right', 'left' or '', got {handedness!r}")
     rel = points - points[WRIST]
     if side == "left":
         rel[:, 0] *= -1.0
-    y = rel[9]
-    length = math.sqrt(y @ y)
-    x = rel[5] - y
+    (m0, m1, m2), (y0, y1, y2) = rel[5].tolist(), rel[9].tolist()
+    length = math.sqrt(y0 * y0 + y1 * y1 + y2 * y2)
+    x0, x1, x2 = m0 - y0, m1 - y1, m2 - y2
     if length > 0:
-        y = y / length
-        x = x - (x @ y) * y
-    width = math.sqrt(x @ x)
+        y0, y1, y2 = y0 / length, y1 / length, y2 / length
+        along = x0 * y0 + x1 * y1 + x2 * y2
+        x0, x1, x2 = x0 - along * y0, x1 - along * y1, x2 - along * y2
+    width = math.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
     if not length > 0 or not width > MIN_PALM_WIDTH_RATIO * length:
         raise InvalidLandmarksError("degenerate hand: wrist, index MCP and middle MCP are (nearly) collinear")
-    x = x / width
-    (x0, x1, x2), (y0, y1, y2) = x.tolist(), y.tolist()
+    x0, x1, x2 = x0 / width, x1 / width, x2 / width
     # Columns: R's axes in C, i.e. z_H = x_H cross y_H, x_H, y_H.
     R_CR = np.array([[x1 * y2 - x2 * y1, x0, y0], [x2 * y0 - x0 * y2, x1, y1], [x0 * y1 - x1 * y0, x2, y2]])
     return rel @ R_CR
@@ -507,6 +562,39 @@ def load_allegro_basis(path: str | None = None):
     )
 
 
+class _Targets:
+    """One frame's weighted targets [m]: chain vectors Tv (chain, rows x y z x y, [tip, intermediate]),
+    DexPilot pair rows Pw (6, 4) (+-weights of the tips) and targets Tp (6, rows), pinch rows (fingers, weights,
+    target distances)."""
+
+    __slots__ = ("Tv", "Pw", "Tp", "pinch")
+
+    def __init__(self, Tv, Pw=None, Tp=None, pinch=None):
+        self.Tv, self.Pw, self.Tp, self.pinch = Tv, Pw, Tp, pinch
+
+
+class _Pose:
+    """The target-independent part of an evaluation at q (reused by the next frame's warm start):
+    kinematics (Y, P; once needed the Jacobians J of the points the linearisation always uses and J_all of all
+    points), the collision pairs within the penalty buffer
+    (`near` = chains, points, centre differences [m], distances [m], clearances [m]; None if none), their
+    penalty cost [m^2], and whether any pair is inside the margin."""
+
+    __slots__ = ("q", "Y", "P", "J", "J_all", "near", "penalty", "violated", "sides")
+
+    def __init__(self, q, Y, P):
+        self.q, self.Y, self.P = q, Y, P
+        self.J = self.J_all = self.near = self.sides = None
+        self.penalty = 0.0
+        self.violated = False
+
+
+class _Eval:
+    """The cost E [m^2] at a pose for one frame's targets, with the weighted residuals it is made of."""
+
+    __slots__ = ("pose", "tg", "e", "hub", "ep", "hub_pair", "pinch", "d", "cost")
+
+
 class VectorRetargeter:
     """Stateful (previous solution) retargeter: world landmarks -> Allegro targets (16,) [rad], joint_0..15."""
 
@@ -525,64 +613,71 @@ class VectorRetargeter:
         self.upper = np.asarray(limits_upper, dtype=float).copy()
         if self.lower.shape != (16,) or self.upper.shape != (16,) or np.any(self.lower > self.upper):
             raise ValueError("limits must be two (16,) arrays with lower <= upper")
+        self._lo_list, self._hi_list = self.lower.tolist(), self.upper.tolist()
         self.chains = chains if chains is not None else read_allegro_chains(models_dir)
         self.kin = AllegroKinematics(self.chains)
         n = self.kin.num_points
-        flat = lambda c, p: c * n + p  # noqa: E731
         cfg = config
-        # Vector rows: tips, intermediates, tip-tip pairs; each a +1/-1 combination of points.
-        rows, weights = [], []
-        for c in range(4):
-            rows.append([(flat(c, P_TIP), 1.0)])
-            weights.append(cfg.tip_weight)
-        for c in range(4):
-            rows.append([(flat(c, P_MID), 1.0)])
-            weights.append(cfg.intermediate_weight)
-        if cfg.method == "dexpilot":
-            for a, b in TIP_PAIRS:
-                rows.append([(flat(a, P_TIP), 1.0), (flat(b, P_TIP), -1.0)])
-                weights.append(cfg.pair_weight)
-        self._S = np.zeros((len(rows), 4 * n))
-        for i, row in enumerate(rows):
-            for j, v in row:
-                self._S[i, j] = v
-        self._vec_sw = np.sqrt(np.array(weights))
-        self._vec_keep = keep = np.flatnonzero(self._vec_sw > 0)
-        # Human vector of each row: hp[a] - hp[b], scaled and weighted; kept rows (weight > 0) only.
-        t_a = list(HUMAN_TIPS) + list(HUMAN_MIDS) + [HUMAN_TIPS[a] for a, _ in TIP_PAIRS]
-        t_b = [WRIST] * 8 + [HUMAN_TIPS[b] for _, b in TIP_PAIRS]
-        self._t_a = np.array(t_a)[keep]
-        self._t_b = np.array(t_b)[keep]
-        self._t_scale = (cfg.scaling * self._vec_sw[keep])[:, None]
-        self._S_kept = self._vec_sw[keep, None] * self._S[keep]
-        self._row_ones = np.ones(keep.size)
-        self._thumb_pair_rows = np.array([i for i, row in enumerate(keep) if 8 <= row < 11], dtype=int)
+        # Chain vectors (wrist -> tip, and wrist -> intermediate point if weighted): weights and the human
+        # landmarks, rows x y z x y. The linearisation needs the Jacobians of the first _jk points.
+        self._kv = kv = 2 if cfg.intermediate_weight > 0 else 1
+        self._jk = P_SPHERE + 1 if cfg.pinch_weight > 0 else kv
+        self._swv = np.sqrt([cfg.tip_weight, cfg.intermediate_weight])[:kv]
+        self._swv4 = self._swv[None, None, :, None]
+        self._tv_idx = np.array([[HUMAN_TIPS[c], HUMAN_MIDS[c]] for c in range(4)])[:, None, :kv]
+        self._rows5 = np.array([0, 1, 2, 0, 1])[None, :, None]
+        self._tv_scale = cfg.scaling * self._swv
+        # DexPilot tip-tip rows: tip a minus tip b, weighted.
+        self._use_pairs = cfg.method == "dexpilot" and cfg.pair_weight > 0
+        sw_pair = math.sqrt(cfg.pair_weight)
+        self._Pw = np.zeros((len(TIP_PAIRS), 4))
+        for k, (a, b) in enumerate(TIP_PAIRS):
+            self._Pw[k, a], self._Pw[k, b] = sw_pair, -sw_pair
+        self._tp_a = np.array([HUMAN_TIPS[a] for a, _ in TIP_PAIRS])[:, None]
+        self._tp_b = np.array([HUMAN_TIPS[b] for _, b in TIP_PAIRS])[:, None]
+        self._tp_scale = cfg.scaling * sw_pair
         self._pinch_slope = 1.0 / (cfg.pinch_off_m - cfg.pinch_on_m)
         self._human_tip_idx = np.array(HUMAN_TIPS)
-        # Distance rows: pinch (thumb tip sphere - finger tip spheres) then collision pairs.
+        # Pinch (thumb tip sphere - finger tip spheres) and collision pairs of spheres.
         r = self.chains.radii
         margin = cfg.collision_margin_m
-        pairs, dmin = [], []
-        for f in range(3):
-            pairs.append((flat(THUMB, P_SPHERE), flat(f, P_SPHERE)))
         self._pinch_target = np.array([r[THUMB, P_SPHERE] + r[f, P_SPHERE] + margin + 1e-3 for f in range(3)])
         spheres = [np.flatnonzero(r[c] > 0) for c in range(4)]
-        for a, b in COLLISION_CHAIN_PAIRS:
-            for i in spheres[a]:
-                for j in spheres[b]:
-                    pairs.append((flat(a, i), flat(b, j)))
-                    dmin.append(r[a, i] + r[b, j] + margin)
-        ia = np.array([a for a, _ in pairs])
-        ib = np.array([b for _, b in pairs])
-        self._pia, self._pib = ia[:3], ib[:3]
-        self._cia, self._cib = ia[3:], ib[3:]
-        self._near: tuple | None = None
-        self._moved = 0.0
-        self._use_penalty = cfg.collision_weight > 0
-        self._col_min = np.array(dmin)
+        pairs = [(a, i, b, j) for a, b in COLLISION_CHAIN_PAIRS for i in spheres[a] for j in spheres[b]]
+        ca, pa, cb, pb = (np.array(v) for v in zip(*pairs, strict=True))
+        self._cia, self._cib = ca * n + pa, cb * n + pb
+        self._col_min = r[ca, pa] + r[cb, pb] + margin
         self._col_sw = math.sqrt(cfg.collision_weight)
-        self._near_d2 = (self._col_min + _NEAR_M) ** 2
-        self._ar4 = np.arange(4)
+        # Broad phase: with R_i = r_i + (margin + buffer) / 2, a_i = (p_i, |p_i|^2 - R_i^2, 1, R_i) and
+        # b = M a = (-2 p, 1, |p|^2 - R^2, -2 R), a_i . b_j = |p_i - p_j|^2 - (R_i + R_j)^2 < 0 exactly for the
+        # sphere pairs closer than the penalty threshold: one matmul over all spheres (chain blocks in order),
+        # rows the spheres of chains 0-2, columns those of chains 1-3, -inf where the pair is not checked.
+        # Those pairs are then evaluated exactly (lookups by flattened matrix index).
+        sphere_c = np.concatenate([np.full(s.size, c) for c, s in enumerate(spheres)])
+        sphere_p = np.concatenate(spheres)
+        start = np.cumsum([0] + [s.size for s in spheres])
+        self._sphere_flat = sphere_c * 6 * n + np.arange(3)[:, None] * n + sphere_p  # into P.ravel(), (3, spheres)
+        R = r[sphere_c, sphere_p] + 0.5 * (margin + _PENALTY_BUFFER_M)
+        self._R2 = R**2
+        self._A = np.zeros((6, sphere_c.size))
+        self._A[4], self._A[5] = 1.0, R
+        self._M = np.zeros((6, 6))
+        self._M[[0, 1, 2, 3, 4, 5], [0, 1, 2, 4, 3, 5]] = -2.0, -2.0, -2.0, 1.0, 1.0, -2.0
+        self._rows, self._cols = slice(0, start[3]), slice(start[1], start[4])
+        n_rows, n_cols = start[3], start[4] - start[1]
+        index = {(c, p): i for i, (c, p) in enumerate(zip(sphere_c.tolist(), sphere_p.tolist(), strict=True))}
+        lo_c, hi_c = np.minimum(ca, cb), np.maximum(ca, cb)
+        swap = ca > cb
+        pa_, pb_ = np.where(swap, pb, pa), np.where(swap, pa, pb)
+        si = np.array([index[c, p] for c, p in zip(lo_c.tolist(), pa_.tolist(), strict=True)])
+        sj = np.array([index[c, p] for c, p in zip(hi_c.tolist(), pb_.tolist(), strict=True)]) - start[1]
+        self._near_thr = np.full((n_rows, n_cols), -np.inf)
+        self._near_thr[si, sj] = 0.0
+        lookup = np.zeros((5, n_rows * n_cols))
+        lookup[:, si * n_cols + sj] = lo_c, pa_, hi_c, pb_, self._col_min
+        self._g_pair = lookup[:4].astype(int)
+        self._g_min = lookup[4]
+        self._use_penalty = cfg.collision_weight > 0
         self._huber = cfg.huber_delta_m
         self._mid = 0.5 * (self.lower + self.upper)
         self._half = 0.5 * (self.upper - self.lower) - 1e-12  # at a bound: |q - mid| >= half
@@ -607,27 +702,32 @@ class VectorRetargeter:
         self.iterations = 0
         self._prev_clear = False
         self._lam = _LAM_RESET
-        self._near = None
+        self._warm: _Pose | None = None
 
     def initial_posture(self) -> np.ndarray:
         return 0.5 * (self.lower + self.upper)
 
     # Targets --------------------------------------------------------------------------------------
-    def targets(self, hp: np.ndarray) -> dict:
+    def targets(self, hp: np.ndarray) -> _Targets:
         """Per-frame weighted targets from human points hp (21, 3) in R [m] (unscaled, wrist at 0)."""
-        T = (hp[self._t_a] - hp[self._t_b]) * self._t_scale
-        S, psw = self._S_kept, None
+        tg = _Targets(hp[self._tv_idx, self._rows5] * self._tv_scale)
+        if self._use_pairs:
+            rows = self._rows5[0, :, 0]
+            tg.Tp = (hp[self._tp_a, rows] - hp[self._tp_b, rows]) * self._tp_scale
+            tg.Pw = self._Pw
         if self._use_pinch:
             tips = hp[self._human_tip_idx]
             d = tips[THUMB] - tips[:3]
             rho = np.clip((self.config.pinch_off_m - np.sqrt(np.einsum("ij,ij->i", d, d))) * self._pinch_slope, 0, 1)
-            psw = np.sqrt(self.config.pinch_weight * rho)
-            if self._thumb_pair_rows.size and rho.any():
-                # The thumb-finger tip vectors give way to the pinch as it comes on.
-                w = self._row_ones.copy()
-                w[self._thumb_pair_rows] = np.sqrt(1.0 - rho)
-                S, T = S * w[:, None], T * w[:, None]
-        return {"S": S, "T": T, "pinch_sw": psw}
+            on = np.flatnonzero(rho)
+            if on.size:
+                tg.pinch = on, np.sqrt(self.config.pinch_weight * rho[on]), self._pinch_target[on]
+                if self._use_pairs:
+                    # The thumb-finger tip vectors (pairs 0-2) give way to the pinch as it comes on.
+                    w = np.ones(len(TIP_PAIRS))
+                    w[:3] = np.sqrt(1.0 - rho)
+                    tg.Pw, tg.Tp = tg.Pw * w[:, None], tg.Tp * w[:, None]
+        return tg
 
     # The solve ------------------------------------------------------------------------------------
     def __call__(self, world_landmarks: np.ndarray, handedness: str = "right") -> np.ndarray:
@@ -643,17 +743,20 @@ class VectorRetargeter:
         iterations = cfg.first_iterations if first else cfg.max_iterations
         # After a reset there is no previous solution to stay near: smooth_weight only damps the steps.
         ws = cfg.smooth_weight
-        if first:
-            q_prev = None
         if self.basis is None:
-            q0 = self.initial_posture() if first else self.q_prev
-            q, clearance, moved = self._solve_joint(q0.copy(), q_prev, tg, ws, iterations)
+            if first:
+                pose = self._pose(self.initial_posture())
+            else:
+                pose = self._warm if self._warm is not None else self._pose(q_prev)
+            pose = self._solve_joint(pose, q_prev, tg, ws, iterations)
+            q, violated = pose.q, pose.violated
+            self._warm = pose
         else:
             c0 = self.coefficients if self.coefficients is not None else np.zeros(self._V.shape[1])
-            q, self.coefficients, clearance, moved = self._solve_synergy(c0, q_prev, tg, ws, iterations)
-        # The last evaluated clearance bounds the final one: no point moved more than `moved`.
-        if self._use_collision and clearance - moved < 0.0:
-            self._near = None  # the corrections below move the points: re-select the near pairs next time
+            q, self.coefficients = self._solve_synergy(c0, q_prev, tg, ws, iterations)
+            violated = self._use_collision and self._pose(q).violated
+        if violated:
+            self._warm = None  # the corrections below move the posture
             q, ok = self._enforce_margin(q)
             if not ok and self._prev_clear and q_prev is not None:
                 q = self._backtrack(q_prev, q)
@@ -664,66 +767,123 @@ class VectorRetargeter:
         self.q_prev = q
         return q.copy()
 
-    def _residuals(self, q: np.ndarray, tg: dict, jacobian: bool = True):
-        """Stacked weighted residuals r [m], Jacobian J [m/rad] (rows, 16; None unless asked) and a lower bound
-        [m] on the least clearance (distance minus radii minus margin) of the collision pairs at q.
+    def _pose(self, q: np.ndarray) -> _Pose:
+        """Kinematics at q and the collision pairs within the penalty buffer (broad phase: one matmul)."""
+        Y, P = self.kin.forward(q)
+        pose = _Pose(q, Y, P)
+        if not self._use_collision:
+            return pose
+        A = self._A
+        np.take(P.ravel(), self._sphere_flat, out=A[:3])
+        np.einsum("ij,ij->j", A[:3], A[:3], out=A[3])
+        A[3] -= self._R2
+        S = A[:, self._rows].T @ (self._M @ A)[:, self._cols]
+        hit = np.flatnonzero(S < self._near_thr)
+        if hit.size:
+            ca, pa, cb, pb = self._g_pair[:, hit]
+            diff = P[ca, :3, pa] - P[cb, :3, pb]
+            dist = np.sqrt(np.einsum("ij,ij->i", diff, diff))
+            clear = dist - self._g_min[hit]
+            pose.near = ca, pa, cb, pb, diff, dist, clear
+            pose.violated = bool(clear.min() < 0.0)
+            if self._use_penalty:
+                res = clear - _PENALTY_BUFFER_M
+                pose.penalty = self.config.collision_weight * float(res @ res)
+        return pose
 
-        Only the pairs in `self._near` are evaluated (all when it is None, which then selects the pairs
-        within _NEAR_M); the others were at least _NEAR_M clear and no point has moved by more than
-        `self._moved` since (the selection carries over frames, whose warm start is the last posture).
-        """
-        if jacobian:
-            pts, JF = self.kin.points_and_jacobians(q)
-        else:
-            pts, JF = self.kin.points(q).reshape(-1, 3), None
-        S = tg["S"]
-        e = S @ pts - tg["T"]
-        J = S @ JF if jacobian else None
+    def _evaluate(self, pose: _Pose, tg: _Targets, q_prev: np.ndarray | None, ws: float) -> _Eval:
+        """Weighted residuals and the cost E [m^2] of the frame's targets at pose."""
+        P = pose.P
+        ev = _Eval()
+        ev.pose, ev.tg = pose, tg
+        e = P[:, :5, : self._kv] * self._swv
+        e -= tg.Tv
+        ev.hub = ev.hub_pair = ev.ep = ev.pinch = ev.d = None
         if self._huber > 0:
-            # IRLS weights of the Huber loss on each vector's error norm: 1 inside delta, delta / ||e|| outside.
-            w = np.sqrt(np.minimum(1.0, self._huber / np.sqrt(np.einsum("ij,ij->i", e, e) + 1e-18)))
-            e *= w[:, None]
-            if jacobian:
-                J *= w[:, None]
-        self._vector_residual = e
-        r = e.ravel()
-        if jacobian:
-            J = J.reshape(-1, 16)
-        rows = []
-        psw = tg["pinch_sw"]
-        if psw is not None:
-            on = np.flatnonzero(psw)
-            if on.size:
-                ia, ib = self._pia[on], self._pib[on]
-                diff = pts[ia] - pts[ib]
-                dist = np.sqrt(np.einsum("ij,ij->i", diff, diff))
-                rows.append((ia, ib, diff, dist, psw[on], dist - self._pinch_target[on]))
-        if self._near is None:
-            diff = pts[self._cia] - pts[self._cib]
-            near = np.flatnonzero(np.einsum("ij,ij->i", diff, diff) < self._near_d2)
-            self._near = ia, ib, col_min = self._cia[near], self._cib[near], self._col_min[near]
-            self._moved = 0.0
-            diff = diff[near]
-            near_clear = np.sqrt(np.einsum("ij,ij->i", diff, diff)) - col_min
-        else:
-            ia, ib, col_min = self._near
-            diff = pts[ia] - pts[ib]
-            near_clear = np.sqrt(np.einsum("ij,ij->i", diff, diff)) - col_min
-        min_clear = _NEAR_M - 2.0 * self._moved
-        if near_clear.size:
-            min_clear = min(min_clear, float(near_clear.min()))
-            if min_clear < _PENALTY_BUFFER_M and self._use_penalty:
-                hit = np.flatnonzero(near_clear < _PENALTY_BUFFER_M)
-                dist = near_clear[hit] + col_min[hit]
-                res = near_clear[hit] - _PENALTY_BUFFER_M
-                rows.append((ia[hit], ib[hit], diff[hit], dist, np.full(hit.size, self._col_sw), res))
-        for ia, ib, diff, dist, sw, res in rows:
-            r = np.concatenate([r, sw * res])
-            if jacobian:
-                u = diff / dist[:, None]
-                Jd = (JF[ia] - JF[ib]).reshape(-1, 3, 16)
-                J = np.concatenate([J, np.einsum("ik,ikj->ij", u * sw[:, None], Jd)])
-        return r, J, min_clear
+            ev.hub = self._huber_weights(e)[:, None, :]
+            e *= ev.hub
+        cost = float(np.einsum("ijk,ijk->", e[:, :3], e[:, :3])) + pose.penalty
+        ev.e = e
+        if tg.Pw is not None:
+            ep = tg.Pw @ P[:, :5, P_TIP]
+            ep -= tg.Tp
+            if self._huber > 0:
+                ev.hub_pair = self._huber_weights(ep.T[None])[0]
+                ep *= ev.hub_pair[:, None]
+            cost += float(np.einsum("ij,ij->", ep[:, :3], ep[:, :3]))
+            ev.ep = ep
+        if tg.pinch is not None:
+            on, psw, target = tg.pinch
+            diff = P[THUMB, :3, P_SPHERE] - P[on, :3, P_SPHERE]
+            dist = np.sqrt(np.einsum("ij,ij->i", diff, diff))
+            res = psw * (dist - target)
+            cost += float(res @ res)
+            ev.pinch = diff, dist, res
+        if q_prev is not None:
+            ev.d = pose.q - q_prev
+            cost += ws * float(ev.d @ ev.d)
+        ev.cost = cost
+        return ev
+
+    def _huber_weights(self, e: np.ndarray) -> np.ndarray:
+        """IRLS weights (chain, point) of the Huber loss on each vector's error norm: 1 inside delta,
+        sqrt(delta / ||e||) outside; e (chain, rows x y z .., point)."""
+        norm = np.sqrt(np.einsum("ijk,ijk->ik", e[:, :3], e[:, :3]) + 1e-18)
+        return np.sqrt(np.minimum(1.0, self._huber / norm))
+
+    def _jacobians(self, pose: _Pose) -> np.ndarray:
+        """Jacobians (chain, xyz, point, joint) [m/rad] of the first _jk points at pose."""
+        if pose.J is None:
+            pose.J = self.kin.jacobians(pose.Y, pose.P, self._jk)
+        return pose.J
+
+    def _chain_rows(self, ev: _Eval) -> tuple[np.ndarray, np.ndarray]:
+        """The chain-vector rows: weighted Jacobians (chain, 3 kv, joint) and residuals (chain, 3 kv) [m]."""
+        sw = self._swv4 if ev.hub is None else self._swv4 * ev.hub[..., None]
+        kv = self._kv
+        Jv = (self._jacobians(ev.pose)[:, :, :kv, :] * sw).reshape(4, 3 * kv, 4)
+        return Jv, ev.e[:, :3].reshape(4, 3 * kv)
+
+    def _coupling_rows(self, ev: _Eval) -> tuple[np.ndarray, np.ndarray] | None:
+        """The rows that couple chains: residuals r [m] and Jacobian rows (m, 16) [m/rad] of the tip-tip vectors,
+        the pinch and the collision penalty; None if there are none."""
+        J = self._jacobians(ev.pose)
+        rs, Js = [], []
+        if ev.ep is not None:
+            Pw = self._pair_weights(ev)
+            Js.append(np.einsum("kc,cxj->kxcj", Pw, J[:, :, P_TIP, :]).reshape(-1, 16))
+            rs.append(ev.ep[:, :3].ravel())
+        if ev.pinch is not None:
+            diff, dist, res = ev.pinch
+            on, psw, _ = ev.tg.pinch
+            thumb, sphere = np.full(on.size, THUMB), np.full(on.size, P_SPHERE)
+            Js.append(self._distance_rows(J, thumb, sphere, on, sphere, diff * (psw / dist)[:, None]))
+            rs.append(res)
+        near = ev.pose.near
+        if near is not None and self._use_penalty:
+            ca, pa, cb, pb, diff, dist, clear = near
+            pose = ev.pose
+            if pose.J_all is None:
+                pose.J_all = self.kin.jacobians(pose.Y, pose.P)
+            Js.append(self._distance_rows(pose.J_all, ca, pa, cb, pb, diff * (self._col_sw / dist)[:, None]))
+            rs.append(self._col_sw * (clear - _PENALTY_BUFFER_M))
+        if not rs:
+            return None
+        return np.concatenate(rs), np.concatenate(Js)
+
+    def _pair_weights(self, ev: _Eval) -> np.ndarray:
+        Pw = ev.tg.Pw
+        return Pw if ev.hub_pair is None else Pw * ev.hub_pair[:, None]
+
+    @staticmethod
+    def _distance_rows(J, ca, pa, cb, pb, u) -> np.ndarray:
+        """Rows (m, 16) u . (dp_a/dq - dp_b/dq) of point pairs (chain ca, point pa) - (cb, pb), u (m, 3)."""
+        m = u.shape[0]
+        rows = np.zeros((m, 4, 4))
+        ar = np.arange(m)
+        rows[ar, ca] = np.einsum("mx,mxj->mj", u, J[ca, :, pa, :])
+        rows[ar, cb] = -np.einsum("mx,mxj->mj", u, J[cb, :, pb, :])
+        return rows.reshape(m, 16)
 
     def _newton_step(self, H: np.ndarray, g: np.ndarray, q: np.ndarray | None) -> np.ndarray:
         """Solve H x = -g, H symmetric (damped until positive definite). Joints of q at a bound whose
@@ -745,67 +905,122 @@ class VectorRetargeter:
             blocked |= outwards
         return x
 
-    def _solve_joint(self, q, q_prev, tg, ws, iterations):
-        """Levenberg-Marquardt from q: a step is kept only if it lowers the cost, else the damping grows."""
+    def _block_step(self, pose: _Pose, Hb: list, Hb_gn: list, g: list, shift: float) -> list:
+        """The projected Newton step of `_newton_step` (16,) [rad] for a block-diagonal Hessian: one closed-form
+        4 x 4 solve (H_c + shift I) x_c = -g_c per chain (Hb, g nested lists), the chain's Gauss-Newton block
+        Hb_gn where H_c + shift I is not positive definite."""
+        if pose.sides is None:
+            # +1 at the upper bound, -1 at the lower, 0 inside.
+            pose.sides = [
+                (v >= b) - (v <= a) for v, a, b in zip(pose.q.tolist(), self._lo_list, self._hi_list, strict=True)
+            ]
+        x = []
+        for c in range(4):
+            gc = g[4 * c : 4 * c + 4]
+            side = pose.sides[4 * c : 4 * c + 4]
+            if not any(side):
+                x += _spd_solve4(Hb[c], Hb_gn[c], shift, gc)
+                continue
+            blocked = [s * v < 0.0 for s, v in zip(side, gc, strict=True)]
+            for _ in range(3):
+                xc = _spd_solve4(Hb[c], Hb_gn[c], shift, gc, blocked)
+                outwards = [s * v > 0.0 for s, v in zip(side, xc, strict=True)]
+                if not any(outwards):
+                    break
+                blocked = [b or o for b, o in zip(blocked, outwards, strict=True)]
+            x += xc
+        return x
+
+    def _solve_joint(self, pose: _Pose, q_prev, tg: _Targets, ws: float, iterations: int) -> _Pose:
+        """Levenberg-Marquardt from pose: a step is kept only if it lowers the cost, else the damping grows.
+
+        The Hessian is block diagonal (one 4 x 4 block per chain, solved in closed form) unless rows couple the
+        chains (tip-tip vectors, pinch, collision penalty): then one 16 x 16 solve.
+        """
         cfg = self.config
-        lo, hi = self.lower, self.upper
+        lo, hi = self._lo_list, self._hi_list
         lam = self._lam
-        best_cost = math.inf
+        best = None
         for it in range(iterations + 1):
-            last = it == iterations
-            # The last evaluation also computes the Jacobian: the next frame starts there (cached).
-            r, J, clearance = self._residuals(q, tg)
-            cost = r @ r
-            d = None
-            if q_prev is not None:
-                d = q - q_prev
-                cost += ws * (d @ d)
-            if cost <= best_cost:
-                best_q, best_r, best_J, best_cost, best_clear, best_d = q, r, J, cost, clearance, d
-                best_e = self._vector_residual
+            ev = self._evaluate(pose, tg, q_prev, ws)
+            if best is None or ev.cost <= best.cost:
+                best, linear = ev, None
                 lam = max(lam * _LAM_DOWN, cfg.damping)
             else:
                 lam = min(lam * _LAM_UP, _LAM_MAX)
-            if last:
+            if it == iterations:
                 break
-            g = best_J.T @ best_r
-            if best_d is not None:
-                g += ws * best_d
-            if q_prev is not None and np.abs(g).max() < cfg.gradient_tolerance:
-                break  # warm and stationary enough: no step needed (after a reset it converges fully)
-            H = best_J.T @ best_J
-            if cfg.newton:
-                # Full Newton on the vector terms: the residual-weighted curvature of the points.
-                H4 = H.reshape(4, 4, 4, 4)
-                H4[self._ar4, :, self._ar4, :] += self.kin.curvature(tg["S"].T @ best_e)
-            H.flat[::17] += ws + lam
-            step = self._newton_step(H, g, best_q)
-            size = np.abs(step)
-            largest = size.max()
-            if largest > cfg.max_step_rad:
-                step *= cfg.max_step_rad / largest
-                size *= cfg.max_step_rad / largest
-            q = np.minimum(np.maximum(best_q + step, lo), hi)
-            moved = _MAX_LEVER_M * float(size.sum())
+            if linear is None:
+                linear = self._linearise(best, ws)
+                if q_prev is not None and max(map(abs, linear[1])) < cfg.gradient_tolerance:
+                    break  # warm and stationary enough: no step needed (after a reset it converges fully)
+            H, g, H_gn = linear
+            if H_gn is not None:
+                step = self._block_step(best.pose, H, H_gn, g, ws + lam)
+            else:
+                Hd = H.copy()
+                Hd.flat[::17] += ws + lam
+                step = self._newton_step(Hd, np.array(g), best.pose.q).tolist()
+            largest = max(map(abs, step))
             if largest < cfg.step_tolerance_rad:
-                # Converged: the evaluated posture is kept (the next frame continues from it, cached).
-                break
-            self._moved += moved
-            if self._moved > 0.25 * _NEAR_M:
-                self._near = None
+                break  # converged: the evaluated posture is kept (the next frame continues from it)
+            scale = min(1.0, cfg.max_step_rad / largest)
+            q = [
+                min(max(a + scale * s, lo_i), hi_i)
+                for a, s, lo_i, hi_i in zip(best.pose.q.tolist(), step, lo, hi, strict=True)
+            ]
+            pose = self._pose(np.array(q))
         self._lam = lam
         self.iterations = it + 1
-        return best_q, best_clear, 0.0
+        return best.pose
+
+    def _linearise(self, ev: _Eval, ws: float) -> tuple[list | np.ndarray, list, list | None]:
+        """Hessian and gradient (16,) of E at ev (Newton: the vector residuals' exact curvature, Gauss-Newton for
+        the distance rows), without the damping. When no row couples the chains: the Hessian as four 4 x 4 blocks
+        (nested lists) and their Gauss-Newton parts; else (16, 16) and None."""
+        pose = ev.pose
+        Jv, e = self._chain_rows(ev)
+        JvT = Jv.transpose(0, 2, 1)
+        g = (JvT @ e[:, :, None]).reshape(16)
+        if ev.d is not None:
+            g += ws * ev.d
+        Hb = JvT @ Jv
+        Hb_gn = Hb.tolist()
+        if self.config.newton:
+            J = self._jacobians(pose)
+            # Forces on the tip and intermediate points: the chain vectors' weighted residuals, plus the pairs'.
+            sw = self._swv if ev.hub is None else self._swv * ev.hub
+            Hb += self.kin.curvature(pose.Y, ev.e * sw, J[:, :, : self._kv])
+            if ev.ep is not None:
+                forces = self._pair_weights(ev).T @ ev.ep
+                Hb += self.kin.curvature(pose.Y, forces[:, :, None], J[:, :, :1])
+        coupling = self._coupling_rows(ev)
+        if coupling is None:
+            return Hb.tolist(), g.tolist(), Hb_gn
+        r, Jc = coupling
+        H = np.zeros((4, 4, 4, 4))
+        H[self.kin._ar, :, self.kin._ar, :] = Hb
+        H = H.reshape(16, 16) + Jc.T @ Jc
+        return H, (g + Jc.T @ r).tolist(), None
 
     def _solve_synergy(self, c, q_prev, tg, ws, iterations):
+        """Damped Gauss-Newton over the synergy coefficients c; (q, c)."""
         cfg = self.config
         V, mean, lo, hi = self._V, self._mean, self.lower, self.upper
+        blocks = np.zeros((4, 3 * self._kv, 4, 4))
+        ar = self.kin._ar
         for it in range(iterations):
             self.iterations = it + 1
             raw = mean + V @ c
             q = np.minimum(np.maximum(raw, lo), hi)
             Vf = V * ((raw > lo) & (raw < hi))[:, None]
-            r, J, clearance = self._residuals(q, tg)
+            ev = self._evaluate(self._pose(q), tg, None, ws)
+            Jv, e = self._chain_rows(ev)
+            blocks[ar, :, ar, :] = Jv
+            J, r = blocks.reshape(-1, 16), e.ravel()
+            coupling = self._coupling_rows(ev)
+            if coupling is not None:
+                r, J = np.concatenate([r, coupling[0]]), np.concatenate([J, coupling[1]])
             Jc = J @ Vf
             H = Jc.T @ Jc + ws * (Vf.T @ Vf) + cfg.damping * (Vf.T @ Vf)
             H.flat[:: H.shape[0] + 1] += 1e-9
@@ -817,16 +1032,11 @@ class VectorRetargeter:
             largest = np.abs(dq).max()
             if largest > cfg.max_step_rad:
                 step *= cfg.max_step_rad / largest
-                dq *= cfg.max_step_rad / largest
             c = c + step
-            moved = _MAX_LEVER_M * float(np.abs(dq).sum())
-            self._moved += moved
             if largest < cfg.step_tolerance_rad:
                 break
-            if self._moved > 0.25 * _NEAR_M:
-                self._near = None
         q = np.minimum(np.maximum(mean + V @ c, lo), hi)
-        return q, c, clearance, 2.0 * moved
+        return q, c
 
     def collision_clearance(self, q: np.ndarray) -> np.ndarray:
         """Clearance [m] of every collision pair (centre distance minus both radii) at q."""
