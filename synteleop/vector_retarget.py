@@ -50,11 +50,21 @@ the damping adapts between `damping` and 1), with projected bounds (a joint at
 a bound whose gradient or step points outwards is frozen), warm-started from
 the previous solution; at most `max_iterations` steps per frame
 (`first_iterations` after a reset), stopping once the largest step is below
-`step_tolerance_rad` or half the gradient of E below `gradient_tolerance`. The penalty acts from 0.5 mm above the margin. The
-margin is then a hard floor: if any pair is closer than r_i + r_j + margin,
-minimum-norm linearised corrections push it out, and if they fail the result
-is the posture furthest along the straight path from the previous (clear)
-solution that stays clear. Spheres cover the boxes, so clear spheres mean no
+`step_tolerance_rad` or half the gradient of E below `gradient_tolerance`.
+The chains are independent unless a row couples them (tip-tip vectors, pinch,
+collision penalty): then the Hessian is block diagonal and each chain's 4 x 4
+system is solved in closed form (Cholesky on Python floats); a chain whose
+Newton block is not positive definite (near a saddle) takes its Gauss-Newton
+block instead. Coupled frames solve the 16 x 16 system. The kinematics and
+the collision check of the posture a frame ends on are reused by the next
+frame's first evaluation. Collision broad phase: one matmul gives
+|c_i - c_j|^2 - (r_i + r_j + margin + buffer)^2 for every sphere pair (see
+`VectorRetargeter._pose`); only pairs below 0 are evaluated exactly. The
+penalty acts from 0.5 mm (the buffer) above the margin. The margin is then a
+hard floor: if any pair is closer than r_i + r_j + margin, minimum-norm
+linearised corrections push it out, and if they fail the result is the
+posture furthest along the straight path from the previous (clear) solution
+that stays clear. Spheres cover the boxes, so clear spheres mean no
 finger-finger penetration of Drake's collision geometry.
 
 Synergy space (`synergies = k > 0`): q = clip(mean + V_k c, lower, upper), V_k
@@ -95,12 +105,8 @@ DEFAULT_BASIS_FILE = "allegro_synergies.json"
 # Levenberg-Marquardt damping factors after a kept / rejected step, and the largest damping [m^2/rad^2].
 _LAM_DOWN, _LAM_UP, _LAM_MAX = 0.3, 10.0, 1.0
 _LAM_RESET = 1e-3
-# Collision pairs with more clearance than this [m] are not re-evaluated within a frame until the points
-# may have moved a quarter of it (the clearance half); the penalty acts from this clearance [m] up.
-_NEAR_M = 0.02
+# The collision penalty acts from this clearance [m] above the margin.
 _PENALTY_BUFFER_M = 5e-4
-# Upper bound [m] on the distance of any chain point from any joint axis (bounds point motion per radian).
-_MAX_LEVER_M = 0.3
 # Hand frame from camera axes to R: columns of R_CH reordered (z, x, y).
 _PERM = (2, 0, 1)
 
@@ -478,12 +484,17 @@ def _spd_solve4(h: list, h_gn: list, s: float, g: list, frozen: list | None = No
     """x (4,) with (h + s I) x = -g, x = 0 for the frozen joints. If h + s I is not positive definite (a Newton
     Hessian near a saddle) the Gauss-Newton block h_gn is used instead, with more added to its diagonal
     (1e-3, 1e-2, ...) should it still not be."""
-    if frozen is not None and any(frozen):
-        h, h_gn = _freeze(h, frozen), _freeze(h_gn, frozen)
+    freeze = frozen is not None and any(frozen)
+    if freeze:
+        if all(frozen):
+            return [0.0, 0.0, 0.0, 0.0]
+        h = _freeze(h, frozen)
         g = [0.0 if f else v for v, f in zip(g, frozen, strict=True)]
     x = _chol4(h, s, g)
     if x is not None:
         return x
+    if freeze:
+        h_gn = _freeze(h_gn, frozen)
     x = _chol4(h_gn, s, g)
     shift = 1e-3
     while x is None:

@@ -150,6 +150,71 @@ def test_jacobians_match_finite_differences(chains):
         assert np.abs(J[:, :, j] - numeric).max() < 1e-7
 
 
+def _dense_hessian(H) -> np.ndarray:
+    if isinstance(H, list):  # four 4 x 4 chain blocks
+        out = np.zeros((16, 16))
+        for c in range(4):
+            out[4 * c : 4 * c + 4, 4 * c : 4 * c + 4] = H[c]
+        return out
+    return H
+
+
+@pytest.mark.parametrize(
+    "fields",
+    [{}, {"intermediate_weight": 0.7}, {"method": "dexpilot", "pair_weight": 0.2}],
+    ids=["vector", "intermediate", "dexpilot"],
+)
+def test_newton_hessian_and_gradient_match_finite_differences(chains, fields):
+    # Half gradient and half Hessian of E (no distance rows active: margin and penalty off, pinch off).
+    rt = _retargeter(chains, collision_weight=0.0, collision_margin_m=0.0, **fields)
+    rng = np.random.default_rng(11)
+    for _ in range(3):
+        hp = human_points(posture_landmarks(chains, rng.uniform(chains.lower, chains.upper), scaling=1.3))
+        tg = rt.targets(hp)
+        q = rng.uniform(chains.lower + 0.1, chains.upper - 0.1)
+
+        def half_cost(x, tg=tg):
+            return 0.5 * rt._evaluate(rt._pose(x), tg, None, 0.0).cost
+
+        H, g, _ = rt._linearise(rt._evaluate(rt._pose(q), tg, None, 0.0), 0.0)
+        H = _dense_hessian(H)
+        h = 1e-5
+        eye = np.eye(16) * h
+        g_num = np.array([(half_cost(q + e) - half_cost(q - e)) / (2 * h) for e in eye])
+        H_num = np.array(
+            [
+                [
+                    (half_cost(q + a + b) - half_cost(q + a - b) - half_cost(q - a + b) + half_cost(q - a - b))
+                    / (4 * h * h)
+                    for b in eye
+                ]
+                for a in eye
+            ]
+        )
+        assert np.abs(np.array(g) - g_num).max() < 1e-5 * np.abs(g_num).max()
+        assert np.abs(H - H_num).max() < 1e-4 * np.abs(H_num).max()
+
+
+def test_block_step_is_the_projected_16x16_newton_step(chains):
+    # Where every chain block is positive definite the closed-form 4 x 4 solves give the 16 x 16 step,
+    # with the same joints frozen at the bounds.
+    rt = _retargeter(chains, collision_weight=0.0, collision_margin_m=0.0)
+    rng = np.random.default_rng(12)
+    checked = 0
+    while checked < 10:
+        hp = human_points(posture_landmarks(chains, rng.uniform(chains.lower, chains.upper)))
+        q = np.clip(rng.uniform(chains.lower - 0.3, chains.upper + 0.3), chains.lower, chains.upper)
+        pose = rt._pose(q)
+        H, g, H_gn = rt._linearise(rt._evaluate(pose, rt.targets(hp), None, 0.0), 0.0)
+        shift = 1e-3
+        dense = _dense_hessian(H) + shift * np.eye(16)
+        if np.linalg.eigvalsh(dense).min() <= 0:
+            continue
+        checked += 1
+        block = np.array(rt._block_step(pose, H, H_gn, g, shift))
+        assert np.abs(block - rt._newton_step(dense, np.array(g), q)).max() < 1e-9
+
+
 # Recovery of known postures ---------------------------------------------------------------------------
 
 

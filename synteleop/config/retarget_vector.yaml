@@ -14,7 +14,7 @@ collision_margin_m: 0.0005   # on top of spheres that already cover the boxes
 collision_weight: 100.0
 smooth_weight: 1.0e-4     # m^2/rad^2
 damping: 1.0e-5           # m^2/rad^2 (Levenberg-Marquardt; plus smooth_weight)
-max_iterations: 10        # per frame; stops earlier once the largest step is below step_tolerance_rad
+max_iterations: 7         # per frame (bounds the p99); stops earlier once the largest step is below step_tolerance_rad
 first_iterations: 30
 step_tolerance_rad: 0.003
 max_step_rad: 0.5
