@@ -12,7 +12,10 @@ export SYNTELEOP_DRAKE_MODELS ?= $(abspath $(SHARED)/drake_models)
 endif
 export SYNTELEOP_SHARED ?= $(abspath $(SHARED))
 
-.PHONY: install demo test lint format clean
+BENCH_VENV ?= .venv-bench
+BENCH_STAMP := $(BENCH_VENV)/.installed
+
+.PHONY: install demo test lint format clean bench bench-venv
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -28,6 +31,20 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	$(PY) -m pytest $(PYTEST_ARGS)
+
+# The full benchmark, with the dex-retargeting peer row, in a venv of its own
+# (torch and dex-retargeting stay out of .venv and its `pip check`).
+$(BENCH_STAMP): pyproject.toml
+	test -x $(BENCH_VENV)/bin/python || $(PYTHON) -m venv $(BENCH_VENV)
+	$(BENCH_VENV)/bin/python -m pip install --quiet --upgrade pip
+	$(BENCH_VENV)/bin/python -m pip install --quiet -e '.[bench]'
+	$(BENCH_VENV)/bin/python -m pip install --quiet --no-deps $$($(BENCH_VENV)/bin/python -c "import tomllib; t = tomllib.load(open('pyproject.toml','rb'))['tool']['synteleop']; print(' '.join(t['install-no-deps'] + t['bench-no-deps']))")
+	touch $(BENCH_STAMP)
+
+bench-venv: $(BENCH_STAMP)
+
+bench: $(BENCH_STAMP)
+	$(BENCH_VENV)/bin/synteleop bench $(BENCH_ARGS)
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .

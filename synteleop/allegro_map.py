@@ -102,10 +102,13 @@ class AllegroMap:
 
 
 def load_map_rules(path: str | Path | None = None) -> dict[str, JointRule]:
-    """Rules from a YAML file (None: the packaged default). Unknown keys are errors."""
-    if path is None:
-        text = resources.files("synteleop.config").joinpath(DEFAULT_MAP_FILE).read_text()
-        where = f"synteleop/config/{DEFAULT_MAP_FILE}"
+    """Rules from a YAML file (None: the packaged default; a bare name not found as a file: the packaged
+    map of that name, e.g. allegro_map_dip_coupled.yaml). Unknown keys are errors."""
+    packaged = resources.files("synteleop.config")
+    if path is None or (not Path(path).exists() and Path(path).name == str(path) and packaged.joinpath(path).is_file()):
+        name = DEFAULT_MAP_FILE if path is None else str(path)
+        text = packaged.joinpath(name).read_text()
+        where = f"synteleop/config/{name}"
     else:
         text, where = Path(path).read_text(), str(path)
     try:

@@ -47,9 +47,16 @@ def rezero(movement: np.ndarray) -> np.ndarray:
     return out
 
 
-def movement_script(movement: np.ndarray, close_at_s: float, grasp_s: float = 2.0) -> Callable[[float], np.ndarray]:
-    """Script t [s] -> angles [rad] playing one (200, 20) movement from close_at_s over grasp_s."""
+def movement_script(
+    movement: np.ndarray, close_at_s: float, grasp_s: float = 2.0, amplitude: float = 1.0
+) -> Callable[[float], np.ndarray]:
+    """Script t [s] -> angles [rad] playing one (200, 20) movement from close_at_s over grasp_s.
+
+    amplitude scales every joint's excursion from the movement's first sample (1: as recorded; 1.5:
+    an operator who closes half as far again, as a person watching the robot's fingers might).
+    """
     moves = rezero(np.asarray(movement, dtype=float))
+    moves = moves[:1] + float(amplitude) * (moves - moves[:1])
     phase = np.linspace(0.0, 1.0, moves.shape[0])
 
     def script(t: float) -> np.ndarray:

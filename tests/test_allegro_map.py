@@ -106,3 +106,12 @@ def test_map_yaml_variants_and_errors(tmp_path):
         AllegroMap({**rules, "joint_1": JointRule("index_knuckle", 1.0, 0.0)}, WIDE)
     with pytest.raises(ValueError, match="exactly joint_0..joint_15"):
         AllegroMap({k: v for k, v in rules.items() if k != "joint_3"}, WIDE)
+
+
+def test_packaged_dip_coupled_variant_differs_only_in_the_distal_rows():
+    published, coupled = load_map_rules(None), load_map_rules("allegro_map_dip_coupled.yaml")
+    changed = {name for name in published if published[name] != coupled[name]}
+    assert changed == {"joint_3", "joint_7", "joint_11"}
+    for joint, finger in (("joint_3", "index"), ("joint_7", "middle"), ("joint_11", "ring")):
+        rule = coupled[joint]
+        assert (rule.source, rule.gain, rule.offset) == (f"{finger}_pip", 0.67, 0.0)

@@ -70,6 +70,8 @@ class TrialSpec:
     out_dir: str
     record: bool
     retargeter: str = "direct"
+    map_file: str = ""
+    amplitude: float = 1.0
 
 
 def wilson(successes: int, n: int, z: float = 1.959964) -> tuple[float, float]:
@@ -127,7 +129,9 @@ def run_one(spec: TrialSpec) -> dict:
         movements = _movements(str(path))
         subject, movement = int(rng.integers(movements.shape[0])), int(rng.integers(movements.shape[1]))
         movement_id = f"s{subject}m{movement}"
-        script = movement_script(movements[subject, movement], close_at_s=close_at, grasp_s=2.0)
+        script = movement_script(
+            movements[subject, movement], close_at_s=close_at, grasp_s=2.0, amplitude=spec.amplitude
+        )
         noise = default_jitter()
     else:
         script = make_script(spec.operator, close_at_s=close_at)
@@ -137,7 +141,9 @@ def run_one(spec: TrialSpec) -> dict:
         operator_script=spec.operator,
         close_at_s=close_at,
         trajectory=trajectory,
-        retarget=RetargetConfig(k=CONDITIONS[spec.condition.split("_")[0]], retargeter=spec.retargeter),
+        retarget=RetargetConfig(
+            k=CONDITIONS[spec.condition.split("_")[0]], retargeter=spec.retargeter, map_file=spec.map_file
+        ),
         p_HG=list(preset.center_in_hand),
         seed=noise_seed,
     )
@@ -162,6 +168,8 @@ def run_one(spec: TrialSpec) -> dict:
         "operator": spec.operator,
         "movement": movement_id or "",
         "retargeter": spec.retargeter,
+        "map": spec.map_file or "published",
+        "amplitude": spec.amplitude,
         "controller": spec.controller,
         "offset_x_m": float(offset[0]),
         "offset_y_m": float(offset[1]),
@@ -223,6 +231,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="direct: the published map (k = human synergies); vector/dexpilot: optimisation (k = Allegro synergies)",
     )  # fmt: skip
     parser.add_argument(
+        "--amplitude",
+        type=float,
+        default=1.0,
+        help="human operator: scale of each recorded movement's excursion (1: as recorded)",
+    )
+    parser.add_argument(
+        "--map", help="direct retargeter: a map YAML (default: the published map, config/allegro_map.yaml)"
+    )
+    parser.add_argument(
         "--time-step", type=float, default=0.002, help="plant step [s] (2 ms: all sim-check objects lift)"
     )
     parser.add_argument("--offset", type=float, default=0.01, help="largest random object offset in x and y [m]")
@@ -251,11 +268,11 @@ def run(args: argparse.Namespace) -> int:
     if args.operator == "camera":
         return _run_camera(args, objects, conditions, out)
     specs = [TrialSpec(o, c, i, args.seed, args.operator, "pd", args.time_step, args.offset, str(out), not args.no_logs,
-                       args.retargeter)
+                       args.retargeter, args.map or "", args.amplitude)
              for o in objects for c in conditions for i in range(args.trials)]  # fmt: skip
     if args.control_row:
         specs += [TrialSpec(o, CONTROL, i, args.seed, args.operator, "inverse_dynamics", args.time_step, args.offset,
-                            str(out), not args.no_logs, args.retargeter) for o in objects for i in range(args.trials)]  # fmt: skip
+                            str(out), not args.no_logs, args.retargeter, args.map or "", args.amplitude) for o in objects for i in range(args.trials)]  # fmt: skip
     start = time.perf_counter()
     rows = _run_all(specs, args.jobs, quiet=args.json)
     wall = time.perf_counter() - start
