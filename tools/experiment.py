@@ -378,6 +378,17 @@ def write_outputs(out: Path, rows: list[dict], summary: dict, objects: list[str]
     _plots(out, rows, summary, objects)
 
 
+def _setup_label(rows: list[dict]) -> str:
+    """Operator, retargeter, map and amplitude of the trials (what the plots compare)."""
+    first = rows[0] if rows else {}
+    label = f"operator {first.get('operator', '?')}, retargeter {first.get('retargeter', '?')}"
+    if first.get("retargeter") == "direct":
+        label += f", map {Path(str(first.get('map', 'published'))).stem}"
+    if first.get("amplitude", 1.0) != 1.0:
+        label += f", amplitude {first['amplitude']:g}"
+    return label
+
+
 def _plots(out: Path, rows: list[dict], summary: dict, objects: list[str]) -> None:
     import matplotlib
 
@@ -388,15 +399,16 @@ def _plots(out: Path, rows: list[dict], summary: dict, objects: list[str]) -> No
     for measure in ("lift_rate", "grasp_rate"):
         cells = [[summary[measure][o].get(c) for c in conds] for o in objects]
         grid = np.array([[np.nan if v is None else v for v in row] for row in cells], dtype=float)
-        fig, ax = plt.subplots(figsize=(1.6 * len(conds) + 3, 0.7 * len(objects) + 2))
-        im = ax.imshow(grid, vmin=0, vmax=1, cmap="viridis")
+        fig, ax = plt.subplots(figsize=(1.3 * len(conds) + 3.5, 0.6 * len(objects) + 1.8))
+        im = ax.imshow(grid, vmin=0, vmax=1, cmap="viridis", aspect="auto")
         ax.set_xticks(range(len(conds)), [c.replace("_", "\n") for c in conds])
         ax.set_yticks(range(len(objects)), objects)
+        ax.set_xlabel("condition: all DOF, or k synergies")
         for i in range(len(objects)):
             for j in range(len(conds)):
                 if np.isfinite(grid[i, j]):
                     ax.text(j, i, f"{grid[i, j]:.0%}", ha="center", va="center", color="w" if grid[i, j] < 0.6 else "k")
-        ax.set_title(f"{measure.replace('_', ' ')} (synergies: all DOF, 1-4)")
+        ax.set_title(f"{measure.replace('_', ' ')}, {len(rows)} trials\n{_setup_label(rows)}", fontsize=10)
         fig.colorbar(im, ax=ax)
         fig.tight_layout()
         fig.savefig(out / ("heatmap.png" if measure == "lift_rate" else "heatmap_grasp.png"), dpi=100)
