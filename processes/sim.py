@@ -3,6 +3,8 @@
 Channels in: IIWA_COMMAND (lcmt_iiwa_command), ALLEGRO_COMMAND
 (lcmt_allegro_command); invalid commands are rejected or clamped by the
 simulation's receivers, counted and logged, and never reach the plant.
+HAND_LANDMARKS is read for the latency measurement only (undecodable ones are
+counted as HAND_LANDMARKS_rejected_decode).
 Channels out: IIWA_STATUS (200 Hz), ALLEGRO_STATUS (~333 Hz), OBJECT_STATE
 (100 Hz), SYNTELEOP_STATUS (heartbeat with the receivers' counters, the
 command latency, and `<channel>_received` / `<channel>_received_bad`: every
@@ -60,6 +62,7 @@ class CommandLatency:
         self.capture_of: collections.OrderedDict[int, int] = collections.OrderedDict()
         self.applied_from_publish: list[float] = []
         self.applied_from_capture: list[float] = []
+        self.landmarks_rejected_decode = 0
         if landmarks_channel:
             self._lcm.subscribe(landmarks_channel, self._on_landmarks)
         self._check = dict(count_channels or {})
@@ -107,7 +110,8 @@ class CommandLatency:
 
         try:
             msg = hand_landmarks_t.decode(data)
-        except Exception:  # noqa: BLE001 - bad landmarks are the retargeting service's to count
+        except Exception:  # noqa: BLE001 - undecodable landmarks only lose their latency sample
+            self.landmarks_rejected_decode += 1
             return
         self.capture_of[int(msg.utime)] = int(msg.capture_utime)
         while len(self.capture_of) > CAPTURE_MEMORY:
@@ -258,6 +262,7 @@ def _publish_counters(rt: ProcessRuntime, server, latency: CommandLatency) -> No
     if stats["count"]:
         rt.counters["latency_median_us"] = int(stats["median"] * 1e3)
         rt.counters["latency_p99_us"] = int(stats["p99"] * 1e3)
+    rt.counters["HAND_LANDMARKS_rejected_decode"] = latency.landmarks_rejected_decode
     capture = _stats(latency.applied_from_capture[-1000:])
     if capture["count"]:
         rt.counters["capture_to_applied_median_us"] = int(capture["median"] * 1e3)

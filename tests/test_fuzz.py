@@ -15,7 +15,7 @@ bad messages, interleaved with valid ones, at a bounded rate:
     values      the right type with out-of-range enums, integers and strings
 
 Channels: retarget HAND_LANDMARKS, TELEOP_MODE; sim IIWA_COMMAND,
-ALLEGRO_COMMAND; arm IIWA_STATUS, ALLEGRO_STATUS, OBJECT_STATE; tracker its
+ALLEGRO_COMMAND, HAND_LANDMARKS (latency only); arm IIWA_STATUS, ALLEGRO_STATUS, OBJECT_STATE; tracker its
 --start-on channel (IIWA_COMMAND). 1,000 messages per channel by default,
 10,000 with `pytest --long`.
 
@@ -52,7 +52,7 @@ MAX_HEARTBEAT_GAP_S = 10.0
 KINDS = ("random", "truncated", "fingerprint", "nonfinite", "size", "values")
 SUBSCRIPTIONS = {
     "retarget": ("HAND_LANDMARKS", "TELEOP_MODE"),
-    "sim": ("IIWA_COMMAND", "ALLEGRO_COMMAND"),
+    "sim": ("IIWA_COMMAND", "ALLEGRO_COMMAND", "HAND_LANDMARKS"),
     "arm": ("IIWA_STATUS", "ALLEGRO_STATUS", "OBJECT_STATE"),
     "tracker": ("IIWA_COMMAND",),
 }
@@ -482,6 +482,7 @@ EXPECTED_REJECTIONS = {
         "allegro_rejected",
         "IIWA_COMMAND_received_bad",
         "ALLEGRO_COMMAND_received_bad",
+        "HAND_LANDMARKS_rejected_decode",
     ),
     "arm": ("IIWA_STATUS_rejected_decode", "ALLEGRO_STATUS_rejected_decode", "OBJECT_STATE_rejected_decode"),
 }
