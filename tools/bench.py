@@ -310,6 +310,7 @@ def run(args: argparse.Namespace) -> int:
             results[name] = fn()
             if not args.json:
                 print(f"{name}: done in {time.perf_counter() - t0:.1f} s", flush=True)
+    results["ratios"] = ratios(results)
     table = markdown_table(results)
     if args.markdown:
         Path(args.markdown).parent.mkdir(parents=True, exist_ok=True)
@@ -319,10 +320,58 @@ def run(args: argparse.Namespace) -> int:
     else:
         print(f"input: {source}")
         print(table)
-        if "core_us" in results:
-            target = results["core_us"]["projection_plus_map_k2"]["median"]
-            print(f"projection + map (k=2): {target:.1f} us median = {target / 20.0:.2f} x the 20 us target")
     return 0
+
+
+# The issues' targets the ratios are taken against.
+TARGETS = {
+    "projection_plus_map_us": 20.0,  # hand core: projection + map, median
+    "vector_median_ms": 0.23,  # optimisation retargeting, median per frame
+    "vector_p99_ms": 1.0,
+    "trials_per_min": 25.0,  # 250 trials (5 objects x 5 conditions x 10) in 10 minutes
+}
+FRAME_MS = 1000.0 / 30.0
+
+
+def ratios(results: dict) -> dict:
+    """Figures as ratios to their target, peer or physical limit (> 1 is worse for times, better for rates)."""
+
+    def get(*keys):
+        value = results
+        for k in keys:
+            if not isinstance(value, dict) or k not in value:
+                return None
+            value = value[k]
+        return value
+
+    out = {}
+    core = get("core_us", "projection_plus_map_k2", "median")
+    if core is not None:
+        out["projection_plus_map_vs_20us_target"] = core / TARGETS["projection_plus_map_us"]
+    for name in ("vector", "dexpilot"):
+        median, p99 = (
+            get("retarget_vs_dex", f"ours_{name}", "median_ms"),
+            get("retarget_vs_dex", f"ours_{name}", "p99_ms"),
+        )
+        if median is not None and name == "vector":
+            out["vector_median_vs_0.23ms_target"] = median / TARGETS["vector_median_ms"]
+            out["vector_p99_vs_1ms_target"] = p99 / TARGETS["vector_p99_ms"]
+        speedup = get("retarget_vs_dex", f"ratio_{name}", "median_speedup")
+        if speedup is not None:
+            out[f"dex_over_ours_{name}_median"] = speedup
+            out[f"ours_over_dex_{name}_tip_error"] = get("retarget_vs_dex", f"ratio_{name}", "error_ratio")
+    for label in ("no_meshcat", "meshcat", "no_meshcat_with_other_processes"):
+        rtf = get("sim_rtf", label, "realtime_factor")
+        if rtf is not None:
+            out[f"sim_{label}_vs_realtime"] = rtf
+    capture = get("latency_ms", "camera", "capture_to_applied", "median")
+    if capture is not None:
+        out["capture_to_applied_in_frames_at_30fps"] = capture / FRAME_MS
+    for jobs in ("jobs_1", "jobs_2"):
+        rate = get("experiment_trials_per_min", jobs)
+        if rate is not None:
+            out[f"trials_per_min_{jobs}_vs_25_target"] = rate / TARGETS["trials_per_min"]
+    return out
 
 
 def markdown_table(results: dict) -> str:
