@@ -97,6 +97,9 @@ def test_tracking_loss_holds_then_eases_to_open_without_jumps(limits, lost_s):
         np.testing.assert_allclose(lost[-1].command, core.open_command, atol=1e-9)
     easing_steps = np.abs(np.diff([o.command for o in lost], axis=0)).max()
     assert easing_steps <= config.ease_rate_rad_s / FPS + 1e-12
+    print(f"tracking lost {lost_s:g} s: held {len(holding)} frames; largest target step "
+          f"{np.abs(np.diff(cmds, axis=0)).max():.4f} rad/frame (rate limit {config.max_rate_rad_s / FPS:.4f}), "
+          f"while easing {easing_steps:.4f} (limit {config.ease_rate_rad_s / FPS:.4f})")  # fmt: skip
     assert outs[-1].state == "tracking"
 
 
