@@ -114,11 +114,16 @@ def _receiver_class():
 
         def _update(self, context, discrete_state):
             t = context.get_time()
-            meta = np.array(context.get_discrete_state(self._meta).value())
-            position = discrete_state.get_mutable_vector(self._position)
+            current = context.get_discrete_state(self._meta).value()
             msg = self._msg_port.Eval(context)
             utime_hi, utime_lo = _utime_halves(msg.utime)
-            if msg.utime != 0 and (utime_hi, utime_lo) != (meta[_UTIME_HI], meta[_UTIME_LO]):
+            new_message = msg.utime != 0 and (utime_hi, utime_lo) != (current[_UTIME_HI], current[_UTIME_LO])
+            if not new_message and not (current[_MODE] == MODE_COMMANDED and t - current[_T_LAST] > self._timeout):
+                # Nothing to do (the common tick): discrete_state already holds the current values.
+                return self._EventStatus.Succeeded()
+            meta = np.array(current)
+            position = discrete_state.get_mutable_vector(self._position)
+            if new_message:
                 meta[_UTIME_HI], meta[_UTIME_LO] = utime_hi, utime_lo
                 q, reason, n_clamped = self.validate(msg)
                 if q is None:
