@@ -78,7 +78,8 @@ def run_trial(
 ) -> dict:
     """Run one trial; returns a summary (object heights, grasp/lift verdicts, timings).
 
-    `operator` (optional) replaces the synthetic script: a callable t -> RenderedFrame.
+    `operator` (optional) replaces the synthetic script: a callable t -> RenderedFrame, or an object
+    with frames(times) -> [RenderedFrame] (SyntheticOperator: all frames rendered in one batch).
     `on_sample(t, server)` is called every status period (for traces); `meshcat` draws the run.
     `server`: a queue-mode simulation of `sim_config` already reset (SimulationServer.reset) to
     reuse instead of building one; the run is the same as with a new build.
@@ -117,17 +118,17 @@ def run_trial(
     server.simulator.Initialize()
 
     if operator is None:
-        op = SyntheticOperator(
+        operator = SyntheticOperator(
             make_script(trial.operator_script, close_at_s=trial.close_at_s),
             noise_m=trial.noise_mm / 1000.0,
             dropout=trial.dropout,
             seed=trial.seed,
         )
-        operator = op.frame
     writer = LogWriter(log_path) if log_path else None
     end = traj_cfg.duration + trial.tail_s
     frame_period = 1.0 / trial.operator_fps
     n_frames = int(np.floor(end / frame_period)) + 1
+    rendered = operator.frames([i * frame_period for i in range(n_frames)]) if hasattr(operator, "frames") else None
     n_arm = int(np.floor(end / trial.arm_period_s)) + 1
 
     heights, palm_distance, times = [], [], []
@@ -146,7 +147,7 @@ def run_trial(
         while next_frame < n_frames and next_frame * frame_period <= t_status + 1e-9:
             t = next_frame * frame_period
             utime = int(round(t * 1e6))
-            frame = operator(t)
+            frame = rendered[next_frame] if rendered is not None else operator(t)
             lm = landmarks_message(
                 next_frame, utime, world=frame.world if frame.tracking else None,
                 image=frame.image if frame.tracking else None, size=IMAGE_SIZE,

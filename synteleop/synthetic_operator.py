@@ -98,9 +98,19 @@ class SyntheticOperator:
         self.dropout = float(dropout)
         self.rng = np.random.default_rng(seed)
 
+    def frames(self, times) -> list[RenderedFrame]:
+        """frame(t) for each t of `times` in order, the hand rendered in one batch [m]; the noise and
+        dropout draws are those of calling frame() at the same times in the same order."""
+        angles = np.array([self.script(float(t)) for t in times])
+        cameras = forward_kinematics(angles, rotation=R_CAMERA_HAND, translation=np.array([0.0, 0.05, HAND_DISTANCE_M]))
+        return [self._render(camera) for camera in cameras]
+
     def frame(self, t: float) -> RenderedFrame:
         angles = self.script(t)
         camera = forward_kinematics(angles, rotation=R_CAMERA_HAND, translation=np.array([0.0, 0.05, HAND_DISTANCE_M]))
+        return self._render(camera)
+
+    def _render(self, camera: np.ndarray) -> RenderedFrame:
         if np.any(self.noise_m > 0):
             camera = camera + self.rng.normal(0.0, self.noise_m, camera.shape)
         lost = self.dropout > 0 and self.rng.random() < self.dropout

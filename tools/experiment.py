@@ -114,7 +114,7 @@ def run_one(spec: TrialSpec) -> dict:
     obj = dataclasses.replace(
         preset.object, xyz=[preset.object.xyz[0] + offset[0], preset.object.xyz[1] + offset[1], preset.object.xyz[2]]
     )
-    config = load_sim_config()
+    config = _base_sim_config(load_sim_config)
     config.plant = dataclasses.replace(config.plant, time_step=spec.time_step)
     config.controller = dataclasses.replace(config.controller, type=spec.controller)
     config.objects = [obj]
@@ -155,7 +155,7 @@ def run_one(spec: TrialSpec) -> dict:
     start = time.perf_counter()
     try:
         server = _simulation(spec, config, preset.object, offset)
-        result = run_trial(config, trial, log_path=log_path, operator=operator.frame, server=server)
+        result = run_trial(config, trial, log_path=log_path, operator=operator, server=server)
         error = ""
     except Exception as exc:  # noqa: BLE001 - a failed trial is a result, not a crash of the sweep
         result = {"grasped": False, "lifted": False, "lift_height_m": float("nan"), "max_object_speed": float("nan"),
@@ -186,6 +186,16 @@ def run_one(spec: TrialSpec) -> dict:
 
 
 _SIMULATIONS: dict = {}
+_SIM_CONFIG: list = []
+
+
+def _base_sim_config(load):
+    """A fresh copy of the default scene config, parsed once per worker."""
+    import copy
+
+    if not _SIM_CONFIG:
+        _SIM_CONFIG.append(load())
+    return copy.deepcopy(_SIM_CONFIG[0])
 
 
 def _simulation(spec: TrialSpec, config, base_object, offset: np.ndarray):
