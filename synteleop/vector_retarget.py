@@ -19,7 +19,7 @@ radius along the distal link's z: 0.0387 m / 0.0543 m from the distal joint,
 dex-urdf's `link_*_tip`); the intermediate point is the distal joint's origin
 (DIP, thumb IP). Collision spheres: the tip sphere, and spheres that cover
 each collision box of the finger links (`AllegroChains`). Forward kinematics
-and Jacobians are plain numpy, all four chains at once; no Drake call per frame.
+is plain numpy, all four chains at once; no Drake call per frame.
 
 Human vectors (unscaled, m, in R): wrist -> fingertip h_f (landmarks 8, 12, 16,
 4 for index, middle, ring, thumb), wrist -> DIP/IP h_mid_f (7, 11, 15, 3), and
@@ -50,14 +50,21 @@ the damping adapts between `damping` and 1), with projected bounds (a joint at
 a bound whose gradient or step points outwards is frozen), warm-started from
 the previous solution; at most `max_iterations` steps per frame
 (`first_iterations` after a reset), stopping once the largest step is below
-`step_tolerance_rad` or half the gradient of E below `gradient_tolerance`.
+`step_tolerance_rad`, half the gradient of E below `gradient_tolerance`, or
+the next step's predicted decrease of E (the quadratic model) below
+`decrease_tolerance` (a step that only moves a chain along the null space of
+its tip, which the smoothness term alone resolves, changes E by ~1e-7 m^2).
 The chains are independent unless a row couples them (tip-tip vectors, pinch,
 collision penalty): then the Hessian is block diagonal and each chain's 4 x 4
 system is solved in closed form (Cholesky on Python floats); a chain whose
 Newton block is not positive definite (near a saddle) takes its Gauss-Newton
 block instead. Coupled frames solve the 16 x 16 system. The kinematics and
 the collision check of the posture a frame ends on are reused by the next
-frame's first evaluation. Collision broad phase: one matmul gives
+frame's first evaluation. The kinematics of a posture is numpy (all points of
+all chains at once, `AllegroKinematics`); residuals, Jacobian columns
+(w_k x (p - o_k) from the joint origins and axes) and the chain blocks of the
+Hessian and gradient are Python floats, the coupled 16 x 16 Hessian numpy.
+Collision broad phase: one matmul gives
 |c_i - c_j|^2 - (r_i + r_j + margin + buffer)^2 for every sphere pair (see
 `VectorRetargeter._pose`); only pairs below 0 are evaluated exactly. The
 penalty acts from 0.5 mm (the buffer) above the margin. The margin is then a
@@ -142,6 +149,8 @@ class VectorRetargetConfig:
     max_step_rad: float = 0.5
     # ... or once the largest component of half the gradient of E is below this [m^2/rad] (0 = off).
     gradient_tolerance: float = 1e-4
+    # ... or once the next step's predicted decrease of E (quadratic model) is below this [m^2] (0 = off).
+    decrease_tolerance: float = 0.0
     # Newton steps (the points' curvature weighted by the vector residuals) instead of Gauss-Newton.
     newton: bool = True
     # Synergy space: 0 = all 16 joints, k > 0 = k coefficients of the Allegro basis.
@@ -445,6 +454,9 @@ class AllegroKinematics:
         return np.where(_UPPER, M, M.transpose(0, 2, 1))
 
 
+_SQRT = math.sqrt
+
+
 def _chol4(h: list, s: float, g: list) -> list | None:
     """x (4,) with (h + s I) x = -g by a closed-form Cholesky, h a symmetric 4 x 4 nested list; None if h + s I
     is not positive definite."""
@@ -574,36 +586,124 @@ def load_allegro_basis(path: str | None = None):
 
 
 class _Targets:
-    """One frame's weighted targets [m]: chain vectors Tv (chain, rows x y z x y, [tip, intermediate]),
-    DexPilot pair rows Pw (6, 4) (+-weights of the tips) and targets Tp (6, rows), pinch rows (fingers, weights,
-    target distances)."""
+    """One frame's weighted targets [m] (Python floats): chain vectors Tv[c][p] (3,) of the chain's first kv
+    points; DexPilot pairs (a, b, w_a, w_b) with targets Tp (3,) each; pinch rows (finger, weight, target)."""
 
-    __slots__ = ("Tv", "Pw", "Tp", "pinch")
+    __slots__ = ("Tv", "pairs", "Tp", "pinch")
 
-    def __init__(self, Tv, Pw=None, Tp=None, pinch=None):
-        self.Tv, self.Pw, self.Tp, self.pinch = Tv, Pw, Tp, pinch
+    def __init__(self, Tv, pairs=None, Tp=None, pinch=None):
+        self.Tv, self.pairs, self.Tp, self.pinch = Tv, pairs, Tp, pinch
 
 
 class _Pose:
-    """The target-independent part of an evaluation at q (reused by the next frame's warm start):
-    kinematics (Y, P; once needed the Jacobians J of the points the linearisation always uses and J_all of all
-    points), the collision pairs within the penalty buffer
-    (`near` = chains, points, centre differences [m], distances [m], clearances [m]; None if none), their
-    penalty cost [m^2], and whether any pair is inside the margin."""
+    """The target-independent part of an evaluation at q (reused by the next frame's warm start): the numpy
+    kinematics (Y, P of `AllegroKinematics.forward`), as Python floats the positions of the points the cost
+    uses (pts[c][i], i < _jk), once needed all points (Pl[c][i]), the joint origins and axes (OW[c][k]) and
+    Jacobian columns (J[(c, i)]); the collision pairs within the penalty buffer (`near`: [(ca, pa, cb, pb,
+    diff, dist, clearance)], None if none), their penalty cost [m^2], and whether any pair is inside the
+    margin."""
 
-    __slots__ = ("q", "Y", "P", "J", "J_all", "near", "penalty", "violated", "sides")
+    __slots__ = ("ql", "Y", "P", "pts", "Pl", "OW", "J", "near", "penalty", "violated", "sides")
 
-    def __init__(self, q, Y, P):
-        self.q, self.Y, self.P = q, Y, P
-        self.J = self.J_all = self.near = self.sides = None
+    def __init__(self, ql, Y, P, pts):
+        self.ql, self.Y, self.P, self.pts = ql, Y, P, pts
+        self.J = {}
+        self.Pl = self.OW = self.near = self.sides = None
         self.penalty = 0.0
         self.violated = False
 
+    @property
+    def q(self) -> np.ndarray:
+        return np.array(self.ql)
+
+    def points(self) -> list:
+        """All points [c][i] (3,) as Python floats."""
+        if self.Pl is None:
+            self.Pl = self.P[:, :3, :].transpose(0, 2, 1).tolist()
+        return self.Pl
+
+    def joints(self) -> list:
+        """Joint origins and axes [c][k] = [origin (3,), axis (3,)] in R as Python floats."""
+        if self.OW is None:
+            self.OW = self.Y[:, :, :3, 3:5].transpose(1, 0, 3, 2).tolist()
+        return self.OW
+
 
 class _Eval:
-    """The cost E [m^2] at a pose for one frame's targets, with the weighted residuals it is made of."""
+    """The cost E [m^2] at a pose for one frame's targets, with the weighted residuals it is made of:
+    chain vectors e[c][p] (3,) with their row weights a[c][p], pair rows (pairs with the Huber factor in
+    the weights, residuals ep), pinch rows (finger, centre difference, distance, residual, weight), d."""
 
-    __slots__ = ("pose", "tg", "e", "hub", "ep", "hub_pair", "pinch", "d", "cost")
+    __slots__ = ("pose", "tg", "e", "a", "pairs", "ep", "pinch", "d", "cost")
+
+
+def _dot(a, b) -> float:
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+def _add_scaled(H, M, s) -> None:
+    """H += s M for 4 x 4 nested lists."""
+    for h, m in zip(H, M, strict=True):
+        for j in range(4):
+            h[j] += s * m[j]
+
+
+def _point_terms(cols, a: float, e, f, axes) -> tuple[list, list, list | None]:
+    """One point's share of a chain's gradient and Hessian: a J^T e (4,), a^2 J^T J and, for a force f (None:
+    Gauss-Newton only), the curvature sum_ij (f x w_i) . J_j of `_curvature` (4 x 4 nested lists)."""
+    (x0, y0, z0), (x1, y1, z1), (x2, y2, z2), (x3, y3, z3) = cols
+    e0, e1, e2 = e
+    g = [
+        a * (x0 * e0 + y0 * e1 + z0 * e2),
+        a * (x1 * e0 + y1 * e1 + z1 * e2),
+        a * (x2 * e0 + y2 * e1 + z2 * e2),
+        a * (x3 * e0 + y3 * e1 + z3 * e2),
+    ]
+    s = a * a
+    h00 = s * (x0 * x0 + y0 * y0 + z0 * z0)
+    h01 = s * (x0 * x1 + y0 * y1 + z0 * z1)
+    h02 = s * (x0 * x2 + y0 * y2 + z0 * z2)
+    h03 = s * (x0 * x3 + y0 * y3 + z0 * z3)
+    h11 = s * (x1 * x1 + y1 * y1 + z1 * z1)
+    h12 = s * (x1 * x2 + y1 * y2 + z1 * z2)
+    h13 = s * (x1 * x3 + y1 * y3 + z1 * z3)
+    h22 = s * (x2 * x2 + y2 * y2 + z2 * z2)
+    h23 = s * (x2 * x3 + y2 * y3 + z2 * z3)
+    h33 = s * (x3 * x3 + y3 * y3 + z3 * z3)
+    gn = [[h00, h01, h02, h03], [h01, h11, h12, h13], [h02, h12, h22, h23], [h03, h13, h23, h33]]
+    if f is None:
+        return g, gn, None
+    f0, f1, f2 = f
+    X = []
+    for w in axes:
+        X.append((f1 * w[2] - f2 * w[1], f2 * w[0] - f0 * w[2], f0 * w[1] - f1 * w[0]))
+    (a0, b0, c0), (a1, b1, c1), (a2, b2, c2), (a3, b3, c3) = X
+    m01 = a0 * x1 + b0 * y1 + c0 * z1
+    m02 = a0 * x2 + b0 * y2 + c0 * z2
+    m03 = a0 * x3 + b0 * y3 + c0 * z3
+    m12 = a1 * x2 + b1 * y2 + c1 * z2
+    m13 = a1 * x3 + b1 * y3 + c1 * z3
+    m23 = a2 * x3 + b2 * y3 + c2 * z3
+    n = [
+        [h00 + a0 * x0 + b0 * y0 + c0 * z0, h01 + m01, h02 + m02, h03 + m03],
+        [h01 + m01, h11 + a1 * x1 + b1 * y1 + c1 * z1, h12 + m12, h13 + m13],
+        [h02 + m02, h12 + m12, h22 + a2 * x2 + b2 * y2 + c2 * z2, h23 + m23],
+        [h03 + m03, h13 + m13, h23 + m23, h33 + a3 * x3 + b3 * y3 + c3 * z3],
+    ]
+    return g, gn, n
+
+
+def _predicted_decrease(H, g: list, x: list) -> float:
+    """-(g . x + x^T H x / 2): the decrease of E that the quadratic model (H four 4 x 4 blocks or (16, 16))
+    predicts for the step x."""
+    if isinstance(H, np.ndarray):
+        xa = np.array(x)
+        return -float(np.dot(g, xa) + 0.5 * xa @ H @ xa)
+    quad = 0.0
+    for c, h in enumerate(H):
+        xc = x[4 * c : 4 * c + 4]
+        quad += sum(xi * sum(hij * xj for hij, xj in zip(row, xc, strict=True)) for row, xi in zip(h, xc, strict=True))
+    return -(sum(a * b for a, b in zip(g, x, strict=True)) + 0.5 * quad)
 
 
 class VectorRetargeter:
@@ -630,29 +730,22 @@ class VectorRetargeter:
         n = self.kin.num_points
         cfg = config
         # Chain vectors (wrist -> tip, and wrist -> intermediate point if weighted): weights and the human
-        # landmarks, rows x y z x y. The linearisation needs the Jacobians of the first _jk points.
+        # landmarks. The cost uses the positions of the first _jk points of each chain.
         self._kv = kv = 2 if cfg.intermediate_weight > 0 else 1
         self._jk = P_SPHERE + 1 if cfg.pinch_weight > 0 else kv
-        self._swv = np.sqrt([cfg.tip_weight, cfg.intermediate_weight])[:kv]
-        self._swv4 = self._swv[None, None, :, None]
-        self._tv_idx = np.array([[HUMAN_TIPS[c], HUMAN_MIDS[c]] for c in range(4)])[:, None, :kv]
-        self._rows5 = np.array([0, 1, 2, 0, 1])[None, :, None]
-        self._tv_scale = cfg.scaling * self._swv
+        self._swv_list = [math.sqrt(cfg.tip_weight), math.sqrt(cfg.intermediate_weight)][:kv]
+        self._tv_idx_list = [[HUMAN_TIPS[c], HUMAN_MIDS[c]][:kv] for c in range(4)]
+        self._tv_scale_list = [cfg.scaling * w for w in self._swv_list]
         # DexPilot tip-tip rows: tip a minus tip b, weighted.
         self._use_pairs = cfg.method == "dexpilot" and cfg.pair_weight > 0
-        sw_pair = math.sqrt(cfg.pair_weight)
-        self._Pw = np.zeros((len(TIP_PAIRS), 4))
-        for k, (a, b) in enumerate(TIP_PAIRS):
-            self._Pw[k, a], self._Pw[k, b] = sw_pair, -sw_pair
-        self._tp_a = np.array([HUMAN_TIPS[a] for a, _ in TIP_PAIRS])[:, None]
-        self._tp_b = np.array([HUMAN_TIPS[b] for _, b in TIP_PAIRS])[:, None]
-        self._tp_scale = cfg.scaling * sw_pair
+        self._sw_pair = math.sqrt(cfg.pair_weight)
+        self._tp_scale = cfg.scaling * self._sw_pair
         self._pinch_slope = 1.0 / (cfg.pinch_off_m - cfg.pinch_on_m)
         self._human_tip_idx = np.array(HUMAN_TIPS)
         # Pinch (thumb tip sphere - finger tip spheres) and collision pairs of spheres.
         r = self.chains.radii
         margin = cfg.collision_margin_m
-        self._pinch_target = np.array([r[THUMB, P_SPHERE] + r[f, P_SPHERE] + margin + 1e-3 for f in range(3)])
+        self._pinch_target_list = [float(r[THUMB, P_SPHERE] + r[f, P_SPHERE] + margin + 1e-3) for f in range(3)]
         spheres = [np.flatnonzero(r[c] > 0) for c in range(4)]
         pairs = [(a, i, b, j) for a, b in COLLISION_CHAIN_PAIRS for i in spheres[a] for j in spheres[b]]
         ca, pa, cb, pb = (np.array(v) for v in zip(*pairs, strict=True))
@@ -677,17 +770,16 @@ class VectorRetargeter:
         self._rows, self._cols = slice(0, start[3]), slice(start[1], start[4])
         n_rows, n_cols = start[3], start[4] - start[1]
         index = {(c, p): i for i, (c, p) in enumerate(zip(sphere_c.tolist(), sphere_p.tolist(), strict=True))}
-        lo_c, hi_c = np.minimum(ca, cb), np.maximum(ca, cb)
-        swap = ca > cb
-        pa_, pb_ = np.where(swap, pb, pa), np.where(swap, pa, pb)
-        si = np.array([index[c, p] for c, p in zip(lo_c.tolist(), pa_.tolist(), strict=True)])
-        sj = np.array([index[c, p] for c, p in zip(hi_c.tolist(), pb_.tolist(), strict=True)]) - start[1]
         self._near_thr = np.full((n_rows, n_cols), -np.inf)
-        self._near_thr[si, sj] = 0.0
-        lookup = np.zeros((5, n_rows * n_cols))
-        lookup[:, si * n_cols + sj] = lo_c, pa_, hi_c, pb_, self._col_min
-        self._g_pair = lookup[:4].astype(int)
-        self._g_min = lookup[4]
+        self._hit_info: list = [None] * (n_rows * n_cols)
+        for a, i, b, j, cmin in zip(
+            ca.tolist(), pa.tolist(), cb.tolist(), pb.tolist(), self._col_min.tolist(), strict=True
+        ):
+            if a > b:
+                a, i, b, j = b, j, a, i
+            si, sj = index[a, i], index[b, j]
+            self._near_thr[si, sj - start[1]] = 0.0
+            self._hit_info[si * n_cols + sj - start[1]] = (a, i, b, j, cmin)
         self._use_penalty = cfg.collision_weight > 0
         self._huber = cfg.huber_delta_m
         self._mid = 0.5 * (self.lower + self.upper)
@@ -721,23 +813,37 @@ class VectorRetargeter:
     # Targets --------------------------------------------------------------------------------------
     def targets(self, hp: np.ndarray) -> _Targets:
         """Per-frame weighted targets from human points hp (21, 3) in R [m] (unscaled, wrist at 0)."""
-        tg = _Targets(hp[self._tv_idx, self._rows5] * self._tv_scale)
-        if self._use_pairs:
-            rows = self._rows5[0, :, 0]
-            tg.Tp = (hp[self._tp_a, rows] - hp[self._tp_b, rows]) * self._tp_scale
-            tg.Pw = self._Pw
+        h = hp.tolist()
+        scales = self._tv_scale_list
+        Tv = [
+            [(h[k][0] * s, h[k][1] * s, h[k][2] * s) for k, s in zip(idx, scales, strict=False)]
+            for idx in self._tv_idx_list
+        ]
+        tg = _Targets(Tv)
+        pair_w = None
         if self._use_pinch:
-            tips = hp[self._human_tip_idx]
-            d = tips[THUMB] - tips[:3]
-            rho = np.clip((self.config.pinch_off_m - np.sqrt(np.einsum("ij,ij->i", d, d))) * self._pinch_slope, 0, 1)
-            on = np.flatnonzero(rho)
-            if on.size:
-                tg.pinch = on, np.sqrt(self.config.pinch_weight * rho[on]), self._pinch_target[on]
-                if self._use_pairs:
-                    # The thumb-finger tip vectors (pairs 0-2) give way to the pinch as it comes on.
-                    w = np.ones(len(TIP_PAIRS))
-                    w[:3] = np.sqrt(1.0 - rho)
-                    tg.Pw, tg.Tp = tg.Pw * w[:, None], tg.Tp * w[:, None]
+            t = h[HUMAN_TIPS[THUMB]]
+            rho = []
+            for f in range(3):
+                p = h[HUMAN_TIPS[f]]
+                dist = _SQRT((t[0] - p[0]) ** 2 + (t[1] - p[1]) ** 2 + (t[2] - p[2]) ** 2)
+                rho.append(min(max((self.config.pinch_off_m - dist) * self._pinch_slope, 0.0), 1.0))
+            rows = [
+                (f, _SQRT(self.config.pinch_weight * r), self._pinch_target_list[f]) for f, r in enumerate(rho) if r > 0
+            ]
+            if rows:
+                tg.pinch = rows
+                # The thumb-finger tip vectors (pairs 0-2) give way to the pinch as it comes on.
+                pair_w = [_SQRT(1.0 - r) for r in rho]
+        if self._use_pairs:
+            s, sw = self._tp_scale, self._sw_pair
+            pairs, Tp = [], []
+            for k, (a, b) in enumerate(TIP_PAIRS):
+                pa, pb = h[HUMAN_TIPS[a]], h[HUMAN_TIPS[b]]
+                w = 1.0 if pair_w is None or k >= 3 else pair_w[k]
+                pairs.append((a, b, w * sw, -w * sw))
+                Tp.append(((pa[0] - pb[0]) * s * w, (pa[1] - pb[1]) * s * w, (pa[2] - pb[2]) * s * w))
+            tg.pairs, tg.Tp = pairs, Tp
         return tg
 
     # The solve ------------------------------------------------------------------------------------
@@ -759,8 +865,8 @@ class VectorRetargeter:
                 pose = self._pose(self.initial_posture())
             else:
                 pose = self._warm if self._warm is not None else self._pose(q_prev)
-            pose = self._solve_joint(pose, q_prev, tg, ws, iterations)
-            q, violated = pose.q, pose.violated
+            pose = self._solve_joint(pose, None if first else q_prev.tolist(), tg, ws, iterations)
+            q, violated = np.array(pose.ql), pose.violated
             self._warm = pose
         else:
             c0 = self.coefficients if self.coefficients is not None else np.zeros(self._V.shape[1])
@@ -778,10 +884,14 @@ class VectorRetargeter:
         self.q_prev = q
         return q.copy()
 
-    def _pose(self, q: np.ndarray) -> _Pose:
-        """Kinematics at q and the collision pairs within the penalty buffer (broad phase: one matmul)."""
+    def _pose(self, q) -> _Pose:
+        """Kinematics at q (16,) and the collision pairs within the penalty buffer (broad phase: one matmul)."""
+        if isinstance(q, np.ndarray):
+            ql = q.tolist()
+        else:
+            ql, q = list(q), np.array(q)
         Y, P = self.kin.forward(q)
-        pose = _Pose(q, Y, P)
+        pose = _Pose(ql, Y, P, P[:, :3, : self._jk].transpose(0, 2, 1).tolist())
         if not self._use_collision:
             return pose
         A = self._A
@@ -791,110 +901,195 @@ class VectorRetargeter:
         S = A[:, self._rows].T @ (self._M @ A)[:, self._cols]
         hit = np.flatnonzero(S < self._near_thr)
         if hit.size:
-            ca, pa, cb, pb = self._g_pair[:, hit]
-            diff = P[ca, :3, pa] - P[cb, :3, pb]
-            dist = np.sqrt(np.einsum("ij,ij->i", diff, diff))
-            clear = dist - self._g_min[hit]
-            pose.near = ca, pa, cb, pb, diff, dist, clear
-            pose.violated = bool(clear.min() < 0.0)
+            pts = pose.points()
+            near = []
+            penalty, least = 0.0, math.inf
+            info = self._hit_info
+            for h in hit.tolist():
+                ca, pa, cb, pb, cmin = info[h]
+                a, b = pts[ca][pa], pts[cb][pb]
+                diff = (a[0] - b[0], a[1] - b[1], a[2] - b[2])
+                dist = _SQRT(diff[0] * diff[0] + diff[1] * diff[1] + diff[2] * diff[2])
+                clear = dist - cmin
+                near.append((ca, pa, cb, pb, diff, dist, clear))
+                penalty += (clear - _PENALTY_BUFFER_M) ** 2
+                least = min(least, clear)
+            pose.near = near
+            pose.violated = least < 0.0
             if self._use_penalty:
-                res = clear - _PENALTY_BUFFER_M
-                pose.penalty = self.config.collision_weight * float(res @ res)
+                pose.penalty = self.config.collision_weight * penalty
         return pose
 
-    def _evaluate(self, pose: _Pose, tg: _Targets, q_prev: np.ndarray | None, ws: float) -> _Eval:
-        """Weighted residuals and the cost E [m^2] of the frame's targets at pose."""
-        P = pose.P
+    def _evaluate(self, pose: _Pose, tg: _Targets, q_prev, ws: float) -> _Eval:
+        """Weighted residuals and the cost E [m^2] of the frame's targets at pose (q_prev a list or None)."""
         ev = _Eval()
         ev.pose, ev.tg = pose, tg
-        e = P[:, :5, : self._kv] * self._swv
-        e -= tg.Tv
-        ev.hub = ev.hub_pair = ev.ep = ev.pinch = ev.d = None
-        if self._huber > 0:
-            ev.hub = self._huber_weights(e)[:, None, :]
-            e *= ev.hub
-        cost = float(np.einsum("ijk,ijk->", e[:, :3], e[:, :3])) + pose.penalty
-        ev.e = e
-        if tg.Pw is not None:
-            ep = tg.Pw @ P[:, :5, P_TIP]
-            ep -= tg.Tp
-            if self._huber > 0:
-                ev.hub_pair = self._huber_weights(ep.T[None])[0]
-                ep *= ev.hub_pair[:, None]
-            cost += float(np.einsum("ij,ij->", ep[:, :3], ep[:, :3]))
-            ev.ep = ep
+        huber = self._huber
+        sw = self._swv_list
+        cost = pose.penalty
+        E, W = [], []
+        for pts, Tv in zip(pose.pts, tg.Tv, strict=True):
+            ec, wc = [], []
+            for p, t, w in zip(pts, Tv, sw, strict=False):
+                e0, e1, e2 = w * p[0] - t[0], w * p[1] - t[1], w * p[2] - t[2]
+                n2 = e0 * e0 + e1 * e1 + e2 * e2
+                if huber > 0:
+                    hub = _SQRT(min(1.0, huber / _SQRT(n2 + 1e-18)))
+                    e0, e1, e2, n2, w = hub * e0, hub * e1, hub * e2, hub * hub * n2, hub * w
+                cost += n2
+                ec.append((e0, e1, e2))
+                wc.append(w)
+            E.append(ec)
+            W.append(wc)
+        ev.e, ev.a = E, W
+        ev.pairs = ev.ep = ev.pinch = ev.d = None
+        if tg.pairs is not None:
+            tips = [pts[P_TIP] for pts in pose.pts]
+            pairs, ep = [], []
+            for (a, b, wa, wb), t in zip(tg.pairs, tg.Tp, strict=True):
+                pa, pb = tips[a], tips[b]
+                e0 = wa * pa[0] + wb * pb[0] - t[0]
+                e1 = wa * pa[1] + wb * pb[1] - t[1]
+                e2 = wa * pa[2] + wb * pb[2] - t[2]
+                n2 = e0 * e0 + e1 * e1 + e2 * e2
+                if huber > 0:
+                    hub = _SQRT(min(1.0, huber / _SQRT(n2 + 1e-18)))
+                    e0, e1, e2, n2, wa, wb = hub * e0, hub * e1, hub * e2, hub * hub * n2, hub * wa, hub * wb
+                cost += n2
+                pairs.append((a, b, wa, wb))
+                ep.append((e0, e1, e2))
+            ev.pairs, ev.ep = pairs, ep
         if tg.pinch is not None:
-            on, psw, target = tg.pinch
-            diff = P[THUMB, :3, P_SPHERE] - P[on, :3, P_SPHERE]
-            dist = np.sqrt(np.einsum("ij,ij->i", diff, diff))
-            res = psw * (dist - target)
-            cost += float(res @ res)
-            ev.pinch = diff, dist, res
+            rows = []
+            ct = pose.pts[THUMB][P_SPHERE]
+            for f, psw, target in tg.pinch:
+                cf = pose.pts[f][P_SPHERE]
+                diff = (ct[0] - cf[0], ct[1] - cf[1], ct[2] - cf[2])
+                dist = _SQRT(diff[0] * diff[0] + diff[1] * diff[1] + diff[2] * diff[2])
+                res = psw * (dist - target)
+                cost += res * res
+                rows.append((f, diff, dist, res, psw))
+            ev.pinch = rows
         if q_prev is not None:
-            ev.d = pose.q - q_prev
-            cost += ws * float(ev.d @ ev.d)
+            if isinstance(q_prev, np.ndarray):
+                q_prev = q_prev.tolist()
+            ev.d = d = [a - b for a, b in zip(pose.ql, q_prev, strict=True)]
+            cost += ws * sum(x * x for x in d)
         ev.cost = cost
         return ev
 
-    def _huber_weights(self, e: np.ndarray) -> np.ndarray:
-        """IRLS weights (chain, point) of the Huber loss on each vector's error norm: 1 inside delta,
-        sqrt(delta / ||e||) outside; e (chain, rows x y z .., point)."""
-        norm = np.sqrt(np.einsum("ijk,ijk->ik", e[:, :3], e[:, :3]) + 1e-18)
-        return np.sqrt(np.minimum(1.0, self._huber / norm))
+    def _jac(self, pose: _Pose, c: int, i: int) -> list:
+        """Jacobian columns (4 3-tuples) [m/rad] of chain c's point i at pose (cached): w_k x (p - o_k) for the
+        joints k up to the point's link, 0 beyond."""
+        key = (c, i)
+        cols = pose.J.get(key)
+        if cols is None:
+            p0, p1, p2 = pose.pts[c][i] if i < self._jk else pose.points()[c][i]
+            cols = []
+            for o, w in pose.joints()[c][: POINT_LINK[i] + 1]:
+                d0, d1, d2 = p0 - o[0], p1 - o[1], p2 - o[2]
+                cols.append((w[1] * d2 - w[2] * d1, w[2] * d0 - w[0] * d2, w[0] * d1 - w[1] * d0))
+            cols += [(0.0, 0.0, 0.0)] * (4 - len(cols))
+            pose.J[key] = cols
+        return cols
 
-    def _jacobians(self, pose: _Pose) -> np.ndarray:
-        """Jacobians (chain, xyz, point, joint) [m/rad] of the first _jk points at pose."""
-        if pose.J is None:
-            pose.J = self.kin.jacobians(pose.Y, pose.P, self._jk)
-        return pose.J
-
-    def _chain_rows(self, ev: _Eval) -> tuple[np.ndarray, np.ndarray]:
-        """The chain-vector rows: weighted Jacobians (chain, 3 kv, joint) and residuals (chain, 3 kv) [m]."""
-        sw = self._swv4 if ev.hub is None else self._swv4 * ev.hub[..., None]
-        kv = self._kv
-        Jv = (self._jacobians(ev.pose)[:, :, :kv, :] * sw).reshape(4, 3 * kv, 4)
-        return Jv, ev.e[:, :3].reshape(4, 3 * kv)
-
-    def _coupling_rows(self, ev: _Eval) -> tuple[np.ndarray, np.ndarray] | None:
-        """The rows that couple chains: residuals r [m] and Jacobian rows (m, 16) [m/rad] of the tip-tip vectors,
-        the pinch and the collision penalty; None if there are none."""
-        J = self._jacobians(ev.pose)
-        rs, Js = [], []
-        if ev.ep is not None:
-            Pw = self._pair_weights(ev)
-            Js.append(np.einsum("kc,cxj->kxcj", Pw, J[:, :, P_TIP, :]).reshape(-1, 16))
-            rs.append(ev.ep[:, :3].ravel())
+    def _distance_rows(self, ev: _Eval) -> list:
+        """Gauss-Newton rows of the distance residuals (pinch, collision penalty): [(ca, row_a (4,), cb, row_b (4,),
+        residual)], row = weight u . dp/dq of the two points, u the unit centre difference."""
+        out = []
+        pose = ev.pose
         if ev.pinch is not None:
-            diff, dist, res = ev.pinch
-            on, psw, _ = ev.tg.pinch
-            thumb, sphere = np.full(on.size, THUMB), np.full(on.size, P_SPHERE)
-            Js.append(self._distance_rows(J, thumb, sphere, on, sphere, diff * (psw / dist)[:, None]))
-            rs.append(res)
-        near = ev.pose.near
-        if near is not None and self._use_penalty:
-            ca, pa, cb, pb, diff, dist, clear = near
-            pose = ev.pose
-            if pose.J_all is None:
-                pose.J_all = self.kin.jacobians(pose.Y, pose.P)
-            Js.append(self._distance_rows(pose.J_all, ca, pa, cb, pb, diff * (self._col_sw / dist)[:, None]))
-            rs.append(self._col_sw * (clear - _PENALTY_BUFFER_M))
-        if not rs:
-            return None
-        return np.concatenate(rs), np.concatenate(Js)
+            for f, diff, dist, res, psw in ev.pinch:
+                u = (diff[0] * psw / dist, diff[1] * psw / dist, diff[2] * psw / dist)
+                ra = [_dot(u, col) for col in self._jac(pose, THUMB, P_SPHERE)]
+                rb = [-_dot(u, col) for col in self._jac(pose, f, P_SPHERE)]
+                out.append((THUMB, ra, f, rb, res))
+        if pose.near is not None and self._use_penalty:
+            sw = self._col_sw
+            for ca, pa, cb, pb, diff, dist, clear in pose.near:
+                u = (diff[0] * sw / dist, diff[1] * sw / dist, diff[2] * sw / dist)
+                ra = [_dot(u, col) for col in self._jac(pose, ca, pa)]
+                rb = [-_dot(u, col) for col in self._jac(pose, cb, pb)]
+                out.append((ca, ra, cb, rb, sw * (clear - _PENALTY_BUFFER_M)))
+        return out
 
-    def _pair_weights(self, ev: _Eval) -> np.ndarray:
-        Pw = ev.tg.Pw
-        return Pw if ev.hub_pair is None else Pw * ev.hub_pair[:, None]
-
-    @staticmethod
-    def _distance_rows(J, ca, pa, cb, pb, u) -> np.ndarray:
-        """Rows (m, 16) u . (dp_a/dq - dp_b/dq) of point pairs (chain ca, point pa) - (cb, pb), u (m, 3)."""
-        m = u.shape[0]
-        rows = np.zeros((m, 4, 4))
-        ar = np.arange(m)
-        rows[ar, ca] = np.einsum("mx,mxj->mj", u, J[ca, :, pa, :])
-        rows[ar, cb] = -np.einsum("mx,mxj->mj", u, J[cb, :, pb, :])
-        return rows.reshape(m, 16)
+    def _linearise(self, ev: _Eval, ws: float, dense_gn: bool = False) -> tuple[list | np.ndarray, list, list | None]:
+        """Hessian and gradient (16,) of E at ev (Newton: the vector residuals' exact curvature, Gauss-Newton for
+        the distance rows), without the damping. When no row couples the chains: the Hessian as four 4 x 4 blocks
+        (nested lists) and their Gauss-Newton parts; else (16, 16) and None. dense_gn: the Gauss-Newton Hessian
+        (16, 16) and the gradient (16,) as arrays."""
+        pose = ev.pose
+        newton = self.config.newton and not dense_gn
+        forces = None
+        if ev.pairs is not None:
+            forces = [[0.0, 0.0, 0.0] for _ in range(4)]
+            for (a, b, wa, wb), e in zip(ev.pairs, ev.ep, strict=True):
+                fa, fb = forces[a], forces[b]
+                for x in range(3):
+                    fa[x] += wa * e[x]
+                    fb[x] += wb * e[x]
+        Hb, Hb_gn, g = [], [], []
+        tip_cols = []
+        for c in range(4):
+            axes = [w for _, w in pose.joints()[c]] if newton else None
+            gc = Hgn = Hn = None
+            for i, (e, a) in enumerate(zip(ev.e[c], ev.a[c], strict=True)):
+                cols = self._jac(pose, c, i)
+                f = None
+                if newton:
+                    f = (a * e[0], a * e[1], a * e[2])
+                F = None
+                if i == P_TIP:
+                    tip_cols.append(cols)
+                    if forces is not None:
+                        F = forces[c]
+                        if f is not None:
+                            f = (f[0] + F[0], f[1] + F[1], f[2] + F[2])
+                gp, hp, np_ = _point_terms(cols, a, e, f, axes)
+                if F is not None:  # the pairs' gradient J^T F
+                    gp = [v + _dot(col, F) for v, col in zip(gp, cols, strict=True)]
+                if gc is None:
+                    gc, Hgn, Hn = gp, hp, np_
+                else:
+                    gc = [x + y for x, y in zip(gc, gp, strict=True)]
+                    _add_scaled(Hgn, hp, 1.0)
+                    if Hn is not None:
+                        _add_scaled(Hn, np_, 1.0)
+            if ev.d is not None:
+                d = ev.d[4 * c : 4 * c + 4]
+                gc = [v + ws * x for v, x in zip(gc, d, strict=True)]
+            g += gc
+            Hb_gn.append(Hgn)
+            Hb.append(Hn if Hn is not None else [row[:] for row in Hgn])
+        rows = self._distance_rows(ev)
+        if ev.pairs is None and not rows and not dense_gn:
+            return Hb, g, Hb_gn
+        # Coupled: the dense Hessian, chain blocks on the diagonal plus the coupling rows' J^T J.
+        H = np.zeros((4, 4, 4, 4))
+        H[self.kin._ar, :, self.kin._ar, :] = Hb_gn if dense_gn else Hb
+        H = H.reshape(16, 16)
+        if ev.pairs is not None:
+            # Tip pair rows: sum_k (w_a J_a + w_b J_b)^T (w_a J_a + w_b J_b) = (J^T (W^T W) J) with W the pair weights.
+            W = np.zeros((len(ev.pairs), 4))
+            for k, (a, b, wa, wb) in enumerate(ev.pairs):
+                W[k, a], W[k, b] = wa, wb
+            Jt = np.array(tip_cols)  # (chain, joint, xyz)
+            G = np.einsum("cix,djx->cidj", Jt, Jt).reshape(16, 16)
+            WtW = W.T @ W
+            H += G * np.repeat(np.repeat(WtW, 4, axis=0), 4, axis=1)
+        if rows:
+            Jr = np.zeros((len(rows), 4, 4))
+            res = []
+            for k, (ca, ra, cb, rb, r) in enumerate(rows):
+                Jr[k, ca] = ra
+                Jr[k, cb] = rb
+                res.append(r)
+            Jr = Jr.reshape(-1, 16)
+            H += Jr.T @ Jr
+            g = (np.array(g) + Jr.T @ np.array(res)).tolist()
+        if dense_gn:
+            return H, np.array(g), None
+        return H, g, None
 
     def _newton_step(self, H: np.ndarray, g: np.ndarray, q: np.ndarray | None) -> np.ndarray:
         """Solve H x = -g, H symmetric (damped until positive definite). Joints of q at a bound whose
@@ -922,9 +1117,7 @@ class VectorRetargeter:
         Hb_gn where H_c + shift I is not positive definite."""
         if pose.sides is None:
             # +1 at the upper bound, -1 at the lower, 0 inside.
-            pose.sides = [
-                (v >= b) - (v <= a) for v, a, b in zip(pose.q.tolist(), self._lo_list, self._hi_list, strict=True)
-            ]
+            pose.sides = [(v >= b) - (v <= a) for v, a, b in zip(pose.ql, self._lo_list, self._hi_list, strict=True)]
         x = []
         for c in range(4):
             gc = g[4 * c : 4 * c + 4]
@@ -975,67 +1168,31 @@ class VectorRetargeter:
             largest = max(map(abs, step))
             if largest < cfg.step_tolerance_rad:
                 break  # converged: the evaluated posture is kept (the next frame continues from it)
+            if cfg.decrease_tolerance > 0 and _predicted_decrease(H, g, step) < cfg.decrease_tolerance:
+                break  # the step would hardly lower E (e.g. it only moves along the tip's null space)
             scale = min(1.0, cfg.max_step_rad / largest)
             q = [
-                min(max(a + scale * s, lo_i), hi_i)
-                for a, s, lo_i, hi_i in zip(best.pose.q.tolist(), step, lo, hi, strict=True)
+                min(max(a + scale * s, lo_i), hi_i) for a, s, lo_i, hi_i in zip(best.pose.ql, step, lo, hi, strict=True)
             ]
-            pose = self._pose(np.array(q))
+            pose = self._pose(q)
         self._lam = lam
         self.iterations = it + 1
         return best.pose
-
-    def _linearise(self, ev: _Eval, ws: float) -> tuple[list | np.ndarray, list, list | None]:
-        """Hessian and gradient (16,) of E at ev (Newton: the vector residuals' exact curvature, Gauss-Newton for
-        the distance rows), without the damping. When no row couples the chains: the Hessian as four 4 x 4 blocks
-        (nested lists) and their Gauss-Newton parts; else (16, 16) and None."""
-        pose = ev.pose
-        Jv, e = self._chain_rows(ev)
-        JvT = Jv.transpose(0, 2, 1)
-        g = (JvT @ e[:, :, None]).reshape(16)
-        if ev.d is not None:
-            g += ws * ev.d
-        Hb = JvT @ Jv
-        Hb_gn = Hb.tolist()
-        if self.config.newton:
-            J = self._jacobians(pose)
-            # Forces on the tip and intermediate points: the chain vectors' weighted residuals, plus the pairs'.
-            sw = self._swv if ev.hub is None else self._swv * ev.hub
-            Hb += self.kin.curvature(pose.Y, ev.e * sw, J[:, :, : self._kv])
-            if ev.ep is not None:
-                forces = self._pair_weights(ev).T @ ev.ep
-                Hb += self.kin.curvature(pose.Y, forces[:, :, None], J[:, :, :1])
-        coupling = self._coupling_rows(ev)
-        if coupling is None:
-            return Hb.tolist(), g.tolist(), Hb_gn
-        r, Jc = coupling
-        H = np.zeros((4, 4, 4, 4))
-        H[self.kin._ar, :, self.kin._ar, :] = Hb
-        H = H.reshape(16, 16) + Jc.T @ Jc
-        return H, (g + Jc.T @ r).tolist(), None
 
     def _solve_synergy(self, c, q_prev, tg, ws, iterations):
         """Damped Gauss-Newton over the synergy coefficients c; (q, c)."""
         cfg = self.config
         V, mean, lo, hi = self._V, self._mean, self.lower, self.upper
-        blocks = np.zeros((4, 3 * self._kv, 4, 4))
-        ar = self.kin._ar
         for it in range(iterations):
             self.iterations = it + 1
             raw = mean + V @ c
             q = np.minimum(np.maximum(raw, lo), hi)
             Vf = V * ((raw > lo) & (raw < hi))[:, None]
             ev = self._evaluate(self._pose(q), tg, None, ws)
-            Jv, e = self._chain_rows(ev)
-            blocks[ar, :, ar, :] = Jv
-            J, r = blocks.reshape(-1, 16), e.ravel()
-            coupling = self._coupling_rows(ev)
-            if coupling is not None:
-                r, J = np.concatenate([r, coupling[0]]), np.concatenate([J, coupling[1]])
-            Jc = J @ Vf
-            H = Jc.T @ Jc + ws * (Vf.T @ Vf) + cfg.damping * (Vf.T @ Vf)
+            H_gn, g_q, _ = self._linearise(ev, ws, dense_gn=True)
+            H = Vf.T @ H_gn @ Vf + ws * (Vf.T @ Vf) + cfg.damping * (Vf.T @ Vf)
             H.flat[:: H.shape[0] + 1] += 1e-9
-            g = Jc.T @ r
+            g = Vf.T @ g_q
             if q_prev is not None:
                 g += ws * (Vf.T @ (q - q_prev))
             step = self._newton_step(H, g, None)

@@ -150,6 +150,21 @@ def test_jacobians_match_finite_differences(chains):
         assert np.abs(J[:, :, j] - numeric).max() < 1e-7
 
 
+def test_solver_jacobian_columns_match_the_numpy_jacobians(chains):
+    # The solver's Python-float columns w_k x (p - o_k) of every point, against AllegroKinematics.
+    rt = _retargeter(chains, method="dexpilot", pair_weight=0.2, pinch_weight=2.0)
+    rng = np.random.default_rng(13)
+    for _ in range(10):
+        q = rng.uniform(chains.lower, chains.upper)
+        _, J = rt.kin.points_and_jacobians(q)
+        J = J.reshape(4, -1, 3, 16)
+        pose = rt._pose(q)
+        for c in range(4):
+            for i in range(rt.kin.num_points):
+                cols = np.array(rt._jac(pose, c, i)).T
+                assert np.abs(cols - J[c, i, :, 4 * c : 4 * c + 4]).max() < 1e-12
+
+
 def _dense_hessian(H) -> np.ndarray:
     if isinstance(H, list):  # four 4 x 4 chain blocks
         out = np.zeros((16, 16))

@@ -21,5 +21,6 @@ step_tolerance_rad: 0.003
 max_step_rad: 0.5
 newton: true              # full Newton on the vector terms (else Gauss-Newton)
 gradient_tolerance: 1.0e-4  # m^2/rad: stop once half the gradient of E is below this
+decrease_tolerance: 1.0e-7  # m^2: stop once the next step would lower E by less than this
 synergies: 0
 basis_file: ""
