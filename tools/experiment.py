@@ -296,9 +296,15 @@ def run(args: argparse.Namespace) -> int:
     print(
         f"{len(rows)} trials in {wall:.0f} s ({len(rows) / wall * 60:.1f} trials/min, {args.jobs} jobs); results in {out}"
     )
+    failed = [r for r in rows if r["error"]]
+    if failed:
+        kinds = sorted({r["error"] for r in failed})
+        print(f"synteleop experiment: {len(failed)} of {len(rows)} trials raised and are left out of the rates: "
+              + "; ".join(kinds[:3]), file=sys.stderr)  # fmt: skip
     if args.json:
-        print(json.dumps({"lift_rate": summary["lift_rate"], "grasp_rate": summary["grasp_rate"], "wall_time_s": wall}))
-    return 0
+        print(json.dumps({"lift_rate": summary["lift_rate"], "grasp_rate": summary["grasp_rate"], "wall_time_s": wall,
+                          "errors": len(failed)}))  # fmt: skip
+    return 1 if failed else 0
 
 
 def _run_all(specs, jobs: int, *, quiet: bool) -> list[dict]:
@@ -335,7 +341,9 @@ def summarise(rows: list[dict], objects: list[str], conditions: list[str]) -> di
     for o in objects:
         lift[o], grasp[o] = {}, {}
         for c in conditions:
-            sel = [r for r in rows if r["object"] == o and r["condition"] == c]
+            cell = [r for r in rows if r["object"] == o and r["condition"] == c]
+            # A trial that raised is not a failed grasp: it is reported and left out of the rates.
+            sel = [r for r in cell if not r.get("error")]
             if not sel:
                 continue
             n, nl = len(sel), sum(r["lifted"] for r in sel)
@@ -344,7 +352,7 @@ def summarise(rows: list[dict], objects: list[str], conditions: list[str]) -> di
             lift[o][c], grasp[o][c] = nl / n, (ng / n if all(r["grasped"] is not None for r in sel) else None)
             table.append({"object": o, "condition": c, "n": n, "grasped": ng, "lifted": nl,
                           "grasp_ci": wilson(ng, n), "lift_ci": wilson(nl, n),
-                          "errors": sum(bool(r["error"]) for r in sel)})  # fmt: skip
+                          "errors": len(cell) - n})  # fmt: skip
     return {"lift_rate": lift, "grasp_rate": grasp, "table": table, "conditions": conditions}
 
 
