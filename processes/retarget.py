@@ -172,6 +172,11 @@ def build_core(config: RetargetConfig) -> RetargetCore:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--k", type=int, help="synergies (0 = all DOF); overrides the config")
     parser.add_argument("--projection", choices=PROJECTION_MODES, help="overrides the config")
+    parser.add_argument(
+        "--retargeter",
+        choices=["direct", "vector", "dexpilot"],
+        help="overrides the config (TELEOP_MODE changes it live)",
+    )
     add_common_arguments(parser)
 
 
@@ -182,13 +187,14 @@ def run(args: argparse.Namespace) -> int:
         config.k = args.k
     if args.projection is not None:
         config.projection = args.projection
+    if args.retargeter is not None:
+        config.retargeter = args.retargeter
     core = build_core(config)
     rt = ProcessRuntime("retarget", args.lcm_url, duration=args.duration)
     rt.state = "waiting"
     process = RetargetProcess(rt, core)
-    log.info(
-        "retarget: k=%d (%s), basis %s, listening on %s", config.k, config.projection, core.basis.basis_id, LANDMARKS
-    )
+    log.info("retarget: %s, k=%d (%s), basis %s, listening on %s", config.retargeter, config.k, config.projection,
+             core.basis.basis_id, LANDMARKS)  # fmt: skip
     try:
         process.spin()
     finally:
