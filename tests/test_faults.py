@@ -47,6 +47,10 @@ class Listener:
         self._thread.join(5)
 
 
+def _tail(path, n=40) -> str:
+    return "\n".join(path.read_text(errors="replace").splitlines()[-n:]) if path.exists() else ""
+
+
 def _stop(proc, timeout=10):
     if proc.poll() is None:
         proc.terminate()
@@ -179,8 +183,11 @@ def test_each_killed_process_is_respawned_and_the_pipeline_resumes(lcm_url, drak
     config = tmp_path / "procman.yaml"
     config.write_text(PIPELINE_YAML.format(lcm_url=lcm_url, summary=tmp_path / "sim_summary.json"))
     bus = BusRecorder(lcm_url)
-    up = subprocess.Popen([sys.executable, "-m", "synteleop.cli", "up", "--config", str(config), "pipeline"],
-                          stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)  # fmt: skip
+    # The manager's (and its children's) output goes to a file: an undrained pipe would fill and block them.
+    up_log = tmp_path / "up.log"
+    with up_log.open("w") as out:
+        up = subprocess.Popen([sys.executable, "-m", "synteleop.cli", "up", "--config", str(config), "pipeline"],
+                              stdout=out, stderr=subprocess.STDOUT, text=True)  # fmt: skip
     names = ("tracker", "retarget", "arm", "sim")
     report = {}
     try:
@@ -199,7 +206,7 @@ def test_each_killed_process_is_respawned_and_the_pipeline_resumes(lcm_url, drak
             assert new is not None, f"{name} was not respawned"
             while bus.pids.get(name) != new and time.time() - killed < 90:
                 time.sleep(0.1)
-            assert bus.pids.get(name) == new, f"{name}: the new process never sent a heartbeat"
+            assert bus.pids.get(name) == new, f"{name}: the new process never sent a heartbeat\n" + _tail(up_log)
             back = time.time()
             time.sleep(3.0)
             entry = {"respawn_s": round(respawn_s, 3), "back_on_bus_s": round(back - killed, 2)}
@@ -211,7 +218,8 @@ def test_each_killed_process_is_respawned_and_the_pipeline_resumes(lcm_url, drak
             if name in ("tracker", "retarget"):
                 # No ALLEGRO_COMMAND during the outage (after the last one in flight): the watchdog holds.
                 first_new = min([t for t, _ in list(bus.commands) if t > killed + 0.3], default=back)
-                outage = [q for t, q in list(bus.status) if killed + 0.7 < t < min(back, first_new)]
+                # From 1 s after the kill: the last command has been reached and the watchdog (0.5 s) holds.
+                outage = [q for t, q in list(bus.status) if killed + 1.0 < t < min(back, first_new)]
                 if len(outage) > 2:
                     drift = float(np.max(np.abs(np.array(outage) - outage[0])))
                     entry["held_posture_drift_rad"] = round(drift, 4)
