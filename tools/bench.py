@@ -10,8 +10,9 @@ Rows (each measured in this run):
 - `tracker_ms`: MediaPipe ms/frame, lite and full models, on the real video.
 - `sim_rtf`: real-time factor of the full scene during a grasp (queue clock), with and without Meshcat,
   and while the tracker, retargeting and arm processes run.
-- `latency_ms`: HAND_LANDMARKS publish -> ALLEGRO_COMMAND receipt in the sim process, over a `synteleop demo`
-  run; camera-frame capture -> joint target applied in the plant, with the real video played as a camera.
+- `latency_ms`: HAND_LANDMARKS publish -> ALLEGRO_COMMAND receipt in the sim process and frame capture ->
+  joint target applied in the plant, over 30 s at 30 Hz, with the synthetic operator and with the real
+  video played as a camera.
 - `filter_lag_frames`: the One Euro filter's step response and ramp lag at 30 fps.
 - `experiment_trials_per_min`: experiment throughput with 1 and 2 jobs.
 """
@@ -132,6 +133,7 @@ def background_processes(names: list[str], lcm_url: str, duration_s: float, out_
     common = ["--lcm-url", lcm_url, "--duration", f"{duration_s:g}", "--log-level", "WARNING"]
     argv = {
         "tracker": [*base, "tracker", "--camera", str(video), *common],
+        "tracker_synthetic": [*base, "tracker", "--synthetic", "tour", *common],
         "retarget": [*base, "retarget", *common],
         "arm": [*base, "arm", "--scripted", "--headless", *common],
         "sim": [*base, "sim", "--meshcat", "off", "--summary", str(out_dir / "sim_summary.json"), *common],
@@ -237,42 +239,38 @@ def experiment_row(trials: int) -> dict:
     return row
 
 
-def latency_row(camera_seconds: float) -> dict:
-    """Latencies between processes [ms].
+def latency_row(seconds: float) -> dict:
+    """Latencies between processes [ms], each over `seconds` of a run of sim + retarget + tracker at 30 Hz.
 
-    `demo`: HAND_LANDMARKS publish -> ALLEGRO_COMMAND receipt in the sim process, over a `synteleop demo`
-    run (synthetic operator at 30 Hz). `camera`: the tracker plays the real video as a camera (MediaPipe
-    on every frame, 30 fps) into the retargeting service and the simulation for `camera_seconds`:
-    camera-frame capture -> joint target applied in the plant (the Allegro receiver's output, the PD
-    set-point), landmarks publish -> applied, and publish -> receipt.
+    `synthetic`: the tracker's synthetic operator (the `tour` script; capture = when a frame is rendered).
+    `camera`: the tracker plays the real video as a camera (MediaPipe on every frame, paced at 30 fps;
+    capture = when the frame is read). Each gives HAND_LANDMARKS publish -> ALLEGRO_COMMAND receipt in the
+    sim process, frame capture -> joint target applied in the plant (the Allegro receiver's output, the PD
+    set-point), landmarks publish -> applied, and the paced simulation's real-time factor.
     """
     import tempfile
 
-    from synteleop.tools.demo import run_pipeline
-
-    with tempfile.TemporaryDirectory() as tmp:
-        result = run_pipeline(Path(tmp), meshcat="off")
-    row = {"demo": {**result["latency_ms"], "lifted": result["lifted"],
-                    "sim_realtime_factor": result["sim_realtime_factor"]}}  # fmt: skip
-    if shared.real_video() is None:
-        row["camera"] = {"skipped": "real video not in the shared folder"}
-        return row
-    with tempfile.TemporaryDirectory() as tmp:
-        with background_processes(["sim", "retarget", "tracker"], _private_lcm_url(), camera_seconds, Path(tmp)) as p:
-            for proc in p.values():
-                proc.wait(timeout=camera_seconds + 60.0)
-        summary_file = Path(tmp) / "sim_summary.json"
-        if not summary_file.exists():
-            row["camera"] = {"error": "the simulation wrote no summary: " + (Path(tmp) / "sim.log").read_text()[-500:]}
-            return row
-        sim = json.loads(summary_file.read_text())
-    applied = sim["applied_latency_ms"]
-    row["camera"] = {
-        "capture_to_applied": applied["from_capture"],
-        "publish_to_applied": applied["from_publish"],
-        "publish_to_receipt": sim["latency_ms"],
-        "sim_realtime_factor": sim["realtime_factor"],
-    }
+    row = {}
+    for label, tracker in (("synthetic", "tracker_synthetic"), ("camera", "tracker")):
+        if tracker == "tracker" and shared.real_video() is None:
+            row[label] = {"skipped": "real video not in the shared folder"}
+            continue
+        with tempfile.TemporaryDirectory() as tmp:
+            with background_processes(["sim", "retarget", tracker], _private_lcm_url(), seconds, Path(tmp)) as procs:
+                for proc in procs.values():
+                    proc.wait(timeout=seconds + 60.0)
+            summary_file = Path(tmp) / "sim_summary.json"
+            if not summary_file.exists():
+                row[label] = {"error": "no sim summary: " + (Path(tmp) / "sim.log").read_text()[-500:]}
+                continue
+            sim = json.loads(summary_file.read_text())
+        applied = sim["applied_latency_ms"]
+        row[label] = {
+            "publish_to_receipt": sim["latency_ms"],
+            "capture_to_applied": applied["from_capture"],
+            "publish_to_applied": applied["from_publish"],
+            "sim_realtime_factor": sim["realtime_factor"],
+        }
     return row
 
 
@@ -300,7 +298,7 @@ def run(args: argparse.Namespace) -> int:
         ("retarget_vs_dex", lambda: retarget_row(frames)),
         ("tracker_ms", lambda: tracker_row(150 if quick else 621)),
         ("sim_rtf", lambda: sim_row(6.0 if quick else 12.0)),
-        ("latency_ms", lambda: latency_row(12.0 if quick else 30.0)),
+        ("latency_ms", lambda: latency_row(10.0 if quick else 30.0)),
         ("filter_lag_frames", filter_lag_row),
         ("experiment_trials_per_min", lambda: experiment_row(1 if quick else 3)),
     ]
