@@ -220,22 +220,28 @@ def filter_lag_row() -> dict:
             "rest_lag_frames": f.rest_lag_samples(dt)}  # fmt: skip
 
 
-def experiment_row(trials: int) -> dict:
-    """Trials per minute of `synteleop experiment` with 1 and 2 jobs (top_grasp operator, cube)."""
+def experiment_row(trials: int, objects: tuple[str, ...]) -> dict:
+    """Trials per minute of `synteleop experiment` (all DOF, logs recorded) with 1 and 2 jobs.
+
+    The default operator (real West & Hogan movements) when its data is there, else the scripted top
+    grasp; `trials` per object, grouped by object as in a sweep (each worker builds one scene per object).
+    """
     import tempfile
 
     from synteleop.tools.experiment import TrialSpec, _run_all
 
-    row = {}
+    operator = "human" if shared.west_hogan_file("X_R2G_bySubject.mat") is not None else "top_grasp"
+    row = {"operator": operator, "objects": list(objects)}
     for jobs in (1, 2):
         with tempfile.TemporaryDirectory() as tmp:
-            specs = [
-                TrialSpec("cube_mu0.8", "all", i, 0, "top_grasp", "pd", 0.002, 0.01, tmp, False)
-                for i in range(trials * jobs)
-            ]
+            specs = [TrialSpec(o, "all", i, 0, operator, "pd", 0.002, 0.01, tmp, True)
+                     for o in objects for i in range(trials * jobs)]  # fmt: skip
             start = time.perf_counter()
-            _run_all(specs, jobs, quiet=True)
+            rows = _run_all(specs, jobs, quiet=True)
             row[f"jobs_{jobs}"] = len(specs) / (time.perf_counter() - start) * 60.0
+            errors = [r["error"] for r in rows if r["error"]]
+            if errors:
+                row[f"jobs_{jobs}_errors"] = errors[:3]
     return row
 
 
@@ -300,7 +306,14 @@ def run(args: argparse.Namespace) -> int:
         ("sim_rtf", lambda: sim_row(6.0 if quick else 12.0)),
         ("latency_ms", lambda: latency_row(10.0 if quick else 30.0)),
         ("filter_lag_frames", filter_lag_row),
-        ("experiment_trials_per_min", lambda: experiment_row(1 if quick else 3)),
+        (
+            "experiment_trials_per_min",
+            lambda: (
+                experiment_row(1, ("cube_mu0.8", "mustard"))
+                if quick
+                else experiment_row(2, ("sphere_mu0.2", "sphere_mu0.8", "cube_mu0.2", "cube_mu0.8", "mustard"))
+            ),
+        ),
     ]
     for name, fn in rows:
         if only is None or name in only:
