@@ -566,3 +566,30 @@ def test_shipped_logger_records_and_flushes_on_stop(tmp_path, lcm_url, make_sup)
     assert sup.returncode("logger") == 0, out.getvalue()
     events = list(lcm.EventLog(str(tmp_path / "logs" / "run.lcmlog.00"), "r"))
     assert [e.data for e in events if e.channel == "PROCMAN_TEST"] == [bytes([i]) for i in range(20)]
+
+
+def test_children_get_their_stop_signal_when_up_was_started_with_it_ignored(tmp_path):
+    """A shell's background job (`synteleop up &`, CI runners) starts with SIGINT ignored, which exec keeps:
+    the supervisor must not pass that on, or every stop would wait for SIGKILL (and lcm-logger would not flush)."""
+    code = f"""
+        import io, signal, sys, time
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        from synteleop.tools import procman
+        sleeper = procman.Launch(name="sleeper", argv=(sys.executable, "-c", "import time; time.sleep(60)"), env=(),
+                                 cwd={str(tmp_path)!r}, stop_time_allowed=5.0)
+        sup = procman.Supervisor({{"sleeper": sleeper}}, out=io.StringIO())
+        sup.start(["sleeper"])
+        deadline = time.monotonic() + 10
+        while not sup.running("sleeper") and time.monotonic() < deadline:
+            time.sleep(0.02)
+        time.sleep(0.5)  # the child's interpreter is up
+        t0 = time.monotonic()
+        sup.stop(["sleeper"])
+        print("took", time.monotonic() - t0, "code", sup.returncode("sleeper"), flush=True)
+        sup.close()
+    """
+    result = subprocess.run(py(code), capture_output=True, text=True, timeout=60)
+    assert result.returncode == 0, result.stderr[-2000:]
+    words = result.stdout.split()
+    took, returncode = float(words[words.index("took") + 1]), int(words[words.index("code") + 1])
+    assert took < 2.0 and returncode != -signal.SIGKILL, result.stdout

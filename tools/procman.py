@@ -621,6 +621,25 @@ class _Proc:
     quick: int = 0  # respawns in a row after runs shorter than backoff.stable
 
 
+def _ignore_handler(signum, frame) -> None:
+    """Stands in for SIG_IGN in this process; unlike SIG_IGN it is not inherited by children."""
+
+
+def _unignore_stop_signals(signals: Iterable[signal.Signals]) -> None:
+    """Let the children receive their stop signals even when this process was started with them ignored.
+
+    A shell starts background jobs (`synteleop up &`, nohup scripts, CI runners) with SIGINT and SIGQUIT
+    ignored, and an ignored signal stays ignored across exec: children would then sit out the
+    stop_signal (lcm-logger would not flush) until SIGKILL. A handler, unlike SIG_IGN, is reset to
+    the default by exec; this one ignores the signal here, so this process behaves as before.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        return
+    for sig in signals:
+        if signal.getsignal(sig) == signal.SIG_IGN:
+            signal.signal(sig, _ignore_handler)
+
+
 class Supervisor:
     """Starts, watches, respawns and stops the processes of resolved `Launch`es.
 
@@ -639,6 +658,7 @@ class Supervisor:
     ):
         self.backoff = backoff
         self.poll = poll
+        _unignore_stop_signals({launch.stop_signal for launch in launches.values()})
         self.out = sys.stdout if out is None else out
         self.log_dir = Path(log_dir) if log_dir else None
         if self.log_dir:
