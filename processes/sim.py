@@ -258,7 +258,9 @@ def _publish_counters(rt: ProcessRuntime, server, latency: CommandLatency) -> No
         rt.counters[f"{channel}_received"] = n
     for channel, n in list(latency.received_bad.items()):
         rt.counters[f"{channel}_received_bad"] = n
-    stats = latency.summary()
+    # The heartbeat's latency figures are over the newest 1000 samples (bounded work per 50 ms chunk);
+    # the --summary at exit is over all of them.
+    stats = _stats(latency.samples[-1000:])
     if stats["count"]:
         rt.counters["latency_median_us"] = int(stats["median"] * 1e3)
         rt.counters["latency_p99_us"] = int(stats["p99"] * 1e3)
