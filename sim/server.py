@@ -146,15 +146,11 @@ class SimulationServer:
         """
         if self.command_source != "queue":
             raise RuntimeError("reset needs command_source='queue'")
-        from drake import lcmt_allegro_command, lcmt_iiwa_command
         from pydrake.math import RigidTransform
 
         self.context.SetTimeStateAndParametersFrom(self._default_context)
-        for channel, msg_type in ((self.config.lcm.iiwa_command_channel, lcmt_iiwa_command),
-                                  (self.config.lcm.allegro_command_channel, lcmt_allegro_command)):  # fmt: skip
-            empty = msg_type()
-            empty.utime = 0
-            self.apply_message(channel, empty)
+        for channel, fixed in self._channels.items():
+            self.apply_message(channel, _empty_message(type(fixed.GetMutableData().get_value())))
         self.late_messages = 0
         for name, offset in (object_offsets or {}).items():
             body = self.handles.object_bodies[name]
@@ -205,6 +201,13 @@ class SimulationServer:
         finally:
             self.simulator.set_target_realtime_rate(0.0)
         return time.perf_counter() - start
+
+
+def _empty_message(msg_type):
+    """A command message with utime 0: the receivers treat it as "no command yet"."""
+    msg = msg_type()
+    msg.utime = 0
+    return msg
 
 
 def build_simulation(
@@ -357,9 +360,7 @@ def build_simulation(
             (lc.iiwa_command_channel, diagram.GetInputPort("iiwa_command"), lcmt_iiwa_command),
             (lc.allegro_command_channel, diagram.GetInputPort("allegro_command"), lcmt_allegro_command),
         ):
-            empty = msg_type()
-            empty.utime = 0
-            server._channels[channel] = port.FixValue(simulator.get_mutable_context(), empty)
+            server._channels[channel] = port.FixValue(simulator.get_mutable_context(), _empty_message(msg_type))
         server._default_context = diagram.CreateDefaultContext()
     simulator.Initialize()
     server.build_time_s = time.perf_counter() - start

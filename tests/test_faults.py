@@ -234,12 +234,7 @@ def test_each_killed_process_is_respawned_and_the_pipeline_resumes(lcm_url, drak
                 assert received["ALLEGRO_COMMAND_received"] > 30 and received["IIWA_COMMAND_received"] > 30
             report[name] = entry
     finally:
-        up.terminate()
-        try:
-            up.wait(30)
-        except subprocess.TimeoutExpired:
-            up.kill()
-            up.wait(5)
+        _stop(up, timeout=30)
         bus.close()
     print(f"kill/respawn: {report}")
     assert all(entry["respawn_s"] < 2.0 for entry in report.values()), report

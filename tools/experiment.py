@@ -104,7 +104,6 @@ def run_one(spec: TrialSpec) -> dict:
     from synteleop.human_grasps import default_jitter, movement_script
     from synteleop.retarget_core import RetargetConfig
     from synteleop.sim.check import object_preset
-    from synteleop.sim.config import load_sim_config
     from synteleop.synthetic_operator import SyntheticOperator, make_script
 
     shape, mu = OBJECTS[spec.object_key]
@@ -114,7 +113,7 @@ def run_one(spec: TrialSpec) -> dict:
     obj = dataclasses.replace(
         preset.object, xyz=[preset.object.xyz[0] + offset[0], preset.object.xyz[1] + offset[1], preset.object.xyz[2]]
     )
-    config = _base_sim_config(load_sim_config)
+    config = _base_sim_config()
     config.plant = dataclasses.replace(config.plant, time_step=spec.time_step)
     config.controller = dataclasses.replace(config.controller, type=spec.controller)
     config.objects = [obj]
@@ -189,12 +188,14 @@ _SIMULATIONS: dict = {}
 _SIM_CONFIG: list = []
 
 
-def _base_sim_config(load):
+def _base_sim_config():
     """A fresh copy of the default scene config, parsed once per worker."""
     import copy
 
+    from synteleop.sim.config import load_sim_config
+
     if not _SIM_CONFIG:
-        _SIM_CONFIG.append(load())
+        _SIM_CONFIG.append(load_sim_config())
     return copy.deepcopy(_SIM_CONFIG[0])
 
 
