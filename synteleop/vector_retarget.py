@@ -55,19 +55,15 @@ the next step's predicted decrease of E (the quadratic model) below
 `decrease_tolerance` (a step that only moves a chain along the null space of
 its tip, which the smoothness term alone resolves, changes E by ~1e-7 m^2).
 The chains are independent unless a row couples them (tip-tip vectors, pinch,
-collision penalty): then the Hessian is block diagonal and each chain's 4 x 4
-system is solved in closed form (Cholesky on Python floats); a chain whose
-Newton block is not positive definite (near a saddle) takes its Gauss-Newton
-block instead. Coupled frames solve the 16 x 16 system. The kinematics and
-the collision check of the posture a frame ends on are reused by the next
-frame's first evaluation. The kinematics of a posture is numpy (all points of
-all chains at once, `AllegroKinematics`); residuals, Jacobian columns
-(w_k x (p - o_k) from the joint origins and axes) and the chain blocks of the
-Hessian and gradient are Python floats, the coupled 16 x 16 Hessian numpy.
-Collision broad phase: one matmul gives
-|c_i - c_j|^2 - (r_i + r_j + margin + buffer)^2 for every sphere pair (see
-`VectorRetargeter._pose`); only pairs below 0 are evaluated exactly. The
-penalty acts from 0.5 mm (the buffer) above the margin. The margin is then a
+collision penalty); without such rows the Hessian is block diagonal and each chain's 4 x 4
+system is solved by Cholesky; a chain whose Newton block is not positive
+definite (near a saddle) takes its Gauss-Newton block instead. Coupled frames
+solve the 16 x 16 system. The per-frame solve (kinematics, residuals,
+Jacobian columns w_k x (p - o_k), Hessian, steps, the loop) is compiled by
+numba (`vector_kernel`); `AllegroKinematics` is the numpy reference of the
+same kinematics, used by the margin corrections below and the tests. Every
+sphere pair is checked at every evaluation; the penalty acts from 0.5 mm
+(the buffer) above the margin. The margin is then a
 hard floor: if any pair is closer than r_i + r_j + margin, minimum-norm
 linearised corrections push it out, and if they fail the result is the
 posture furthest along the straight path from the previous (clear) solution
@@ -88,6 +84,7 @@ from importlib import resources
 import numpy as np
 from scipy.linalg.lapack import dposv as _dposv
 
+from . import vector_kernel as kernel
 from .hand_angles import MIN_PALM_WIDTH_RATIO, InvalidLandmarksError
 from .landmarks import NUM_LANDMARKS, WRIST
 
@@ -109,11 +106,8 @@ SLOTS = {3: 3, 2: 4, 1: 4, 0: 1}
 POINT_LINK = (3, 3, 3) + sum(((link,) * n for link, n in SLOTS.items()), ())
 NUM_POINTS = len(POINT_LINK)
 DEFAULT_BASIS_FILE = "allegro_synergies.json"
-# Levenberg-Marquardt damping factors after a kept / rejected step, and the largest damping [m^2/rad^2].
-_LAM_DOWN, _LAM_UP, _LAM_MAX = 0.3, 10.0, 1.0
+# Levenberg-Marquardt damping [m^2/rad^2] after a reset.
 _LAM_RESET = 1e-3
-# The collision penalty acts from this clearance [m] above the margin.
-_PENALTY_BUFFER_M = 5e-4
 # Hand frame from camera axes to R: columns of R_CH reordered (z, x, y).
 _PERM = (2, 0, 1)
 
@@ -334,8 +328,6 @@ def read_allegro_chains(models_dir: str | None = None) -> AllegroChains:
 
 
 _SIN_COS_PHASE = np.array([0.0, 0.5 * np.pi])
-# Joint pairs i <= j of a chain: the entries of the curvature computed directly (the rest mirrored).
-_UPPER = np.triu(np.ones((4, 4), dtype=bool))
 
 
 class AllegroKinematics:
@@ -437,93 +429,6 @@ class AllegroKinematics:
         flat_j = E.reshape(4, 3, n, 16).transpose(0, 2, 1, 3).reshape(4 * n, 48)
         return P[:, :3, :].transpose(0, 2, 1).reshape(4 * n, 3), flat_j
 
-    @staticmethod
-    def curvature(Y: np.ndarray, forces: np.ndarray, J: np.ndarray) -> np.ndarray:
-        """Per chain sum_p f_p . d2 p / dq_i dq_j (4, 4, 4) [m^2/rad^2 per m of force].
-
-        forces (chain, rows x y z x y, k) act on the chain's first k points, J (chain, xyz, k, joint) are those
-        points' Jacobians. For revolute joints i <= j, d2 p / dq_i dq_j = w_i x dp/dq_j, so the entry is
-        (f x w_i) . J_j, mirrored below the diagonal.
-        """
-        W = Y[:, :, :5, 4].transpose(1, 2, 0)[:, :, None, :]
-        f = forces[..., None]
-        X = f[:, 1:4] * W[:, 2:5]  # f x w_i, (chain, xyz, point, i)
-        X -= f[:, 2:5] * W[:, 1:4]
-        k = forces.shape[2]
-        M = X.reshape(4, 3 * k, 4).transpose(0, 2, 1) @ J.reshape(4, 3 * k, 4)
-        return np.where(_UPPER, M, M.transpose(0, 2, 1))
-
-
-_SQRT = math.sqrt
-
-
-def _chol4(h: list, s: float, g: list) -> list | None:
-    """x (4,) with (h + s I) x = -g by a closed-form Cholesky, h a symmetric 4 x 4 nested list; None if h + s I
-    is not positive definite."""
-    (a00, a01, a02, a03), (_, a11, a12, a13), (_, _, a22, a23), (_, _, _, a33) = h
-    g0, g1, g2, g3 = g
-    a00 += s
-    if a00 <= 0.0:
-        return None
-    l00 = math.sqrt(a00)
-    l10, l20, l30 = a01 / l00, a02 / l00, a03 / l00
-    d = a11 + s - l10 * l10
-    if d <= 0.0:
-        return None
-    l11 = math.sqrt(d)
-    l21, l31 = (a12 - l20 * l10) / l11, (a13 - l30 * l10) / l11
-    d = a22 + s - l20 * l20 - l21 * l21
-    if d <= 0.0:
-        return None
-    l22 = math.sqrt(d)
-    l32 = (a23 - l30 * l20 - l31 * l21) / l22
-    d = a33 + s - l30 * l30 - l31 * l31 - l32 * l32
-    if d <= 0.0:
-        return None
-    l33 = math.sqrt(d)
-    y0 = -g0 / l00
-    y1 = (-g1 - l10 * y0) / l11
-    y2 = (-g2 - l20 * y0 - l21 * y1) / l22
-    y3 = (-g3 - l30 * y0 - l31 * y1 - l32 * y2) / l33
-    x3 = y3 / l33
-    x2 = (y2 - l32 * x3) / l22
-    x1 = (y1 - l21 * x2 - l31 * x3) / l11
-    x0 = (y0 - l10 * x1 - l20 * x2 - l30 * x3) / l00
-    return [x0, x1, x2, x3]
-
-
-def _spd_solve4(h: list, h_gn: list, s: float, g: list, frozen: list | None = None) -> list:
-    """x (4,) with (h + s I) x = -g, x = 0 for the frozen joints. If h + s I is not positive definite (a Newton
-    Hessian near a saddle) the Gauss-Newton block h_gn is used instead, with more added to its diagonal
-    (1e-3, 1e-2, ...) should it still not be."""
-    freeze = frozen is not None and any(frozen)
-    if freeze:
-        if all(frozen):
-            return [0.0, 0.0, 0.0, 0.0]
-        h = _freeze(h, frozen)
-        g = [0.0 if f else v for v, f in zip(g, frozen, strict=True)]
-    x = _chol4(h, s, g)
-    if x is not None:
-        return x
-    if freeze:
-        h_gn = _freeze(h_gn, frozen)
-    x = _chol4(h_gn, s, g)
-    shift = 1e-3
-    while x is None:
-        s += shift
-        shift *= 10.0
-        x = _chol4(h, s, g)
-    return x
-
-
-def _freeze(h: list, frozen: list) -> list:
-    """h (4 x 4 nested list) with the rows and columns of the frozen joints replaced by the identity's."""
-    h = [[0.0 if fi or fj else v for v, fj in zip(row, frozen, strict=True)] for row, fi in zip(h, frozen, strict=True)]
-    for i in range(4):
-        if frozen[i]:
-            h[i][i] = 1.0
-    return h
-
 
 # Human side ---------------------------------------------------------------------------------------
 
@@ -585,127 +490,6 @@ def load_allegro_basis(path: str | None = None):
     )
 
 
-class _Targets:
-    """One frame's weighted targets [m] (Python floats): chain vectors Tv[c][p] (3,) of the chain's first kv
-    points; DexPilot pairs (a, b, w_a, w_b) with targets Tp (3,) each; pinch rows (finger, weight, target)."""
-
-    __slots__ = ("Tv", "pairs", "Tp", "pinch")
-
-    def __init__(self, Tv, pairs=None, Tp=None, pinch=None):
-        self.Tv, self.pairs, self.Tp, self.pinch = Tv, pairs, Tp, pinch
-
-
-class _Pose:
-    """The target-independent part of an evaluation at q (reused by the next frame's warm start): the numpy
-    kinematics (Y, P of `AllegroKinematics.forward`), as Python floats the positions of the points the cost
-    uses (pts[c][i], i < _jk), once needed all points (Pl[c][i]), the joint origins and axes (OW[c][k]) and
-    Jacobian columns (J[(c, i)]); the collision pairs within the penalty buffer (`near`: [(ca, pa, cb, pb,
-    diff, dist, clearance)], None if none), their penalty cost [m^2], and whether any pair is inside the
-    margin."""
-
-    __slots__ = ("ql", "Y", "P", "pts", "Pl", "OW", "J", "near", "penalty", "violated", "sides")
-
-    def __init__(self, ql, Y, P, pts):
-        self.ql, self.Y, self.P, self.pts = ql, Y, P, pts
-        self.J = {}
-        self.Pl = self.OW = self.near = self.sides = None
-        self.penalty = 0.0
-        self.violated = False
-
-    @property
-    def q(self) -> np.ndarray:
-        return np.array(self.ql)
-
-    def points(self) -> list:
-        """All points [c][i] (3,) as Python floats."""
-        if self.Pl is None:
-            self.Pl = self.P[:, :3, :].transpose(0, 2, 1).tolist()
-        return self.Pl
-
-    def joints(self) -> list:
-        """Joint origins and axes [c][k] = [origin (3,), axis (3,)] in R as Python floats."""
-        if self.OW is None:
-            self.OW = self.Y[:, :, :3, 3:5].transpose(1, 0, 3, 2).tolist()
-        return self.OW
-
-
-class _Eval:
-    """The cost E [m^2] at a pose for one frame's targets, with the weighted residuals it is made of:
-    chain vectors e[c][p] (3,) with their row weights a[c][p], pair rows (pairs with the Huber factor in
-    the weights, residuals ep), pinch rows (finger, centre difference, distance, residual, weight), d."""
-
-    __slots__ = ("pose", "tg", "e", "a", "pairs", "ep", "pinch", "d", "cost")
-
-
-def _dot(a, b) -> float:
-    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-
-
-def _add_scaled(H, M, s) -> None:
-    """H += s M for 4 x 4 nested lists."""
-    for h, m in zip(H, M, strict=True):
-        for j in range(4):
-            h[j] += s * m[j]
-
-
-def _point_terms(cols, a: float, e, f, axes) -> tuple[list, list, list | None]:
-    """One point's share of a chain's gradient and Hessian: a J^T e (4,), a^2 J^T J and, for a force f (None:
-    Gauss-Newton only), the curvature sum_ij (f x w_i) . J_j of `_curvature` (4 x 4 nested lists)."""
-    (x0, y0, z0), (x1, y1, z1), (x2, y2, z2), (x3, y3, z3) = cols
-    e0, e1, e2 = e
-    g = [
-        a * (x0 * e0 + y0 * e1 + z0 * e2),
-        a * (x1 * e0 + y1 * e1 + z1 * e2),
-        a * (x2 * e0 + y2 * e1 + z2 * e2),
-        a * (x3 * e0 + y3 * e1 + z3 * e2),
-    ]
-    s = a * a
-    h00 = s * (x0 * x0 + y0 * y0 + z0 * z0)
-    h01 = s * (x0 * x1 + y0 * y1 + z0 * z1)
-    h02 = s * (x0 * x2 + y0 * y2 + z0 * z2)
-    h03 = s * (x0 * x3 + y0 * y3 + z0 * z3)
-    h11 = s * (x1 * x1 + y1 * y1 + z1 * z1)
-    h12 = s * (x1 * x2 + y1 * y2 + z1 * z2)
-    h13 = s * (x1 * x3 + y1 * y3 + z1 * z3)
-    h22 = s * (x2 * x2 + y2 * y2 + z2 * z2)
-    h23 = s * (x2 * x3 + y2 * y3 + z2 * z3)
-    h33 = s * (x3 * x3 + y3 * y3 + z3 * z3)
-    gn = [[h00, h01, h02, h03], [h01, h11, h12, h13], [h02, h12, h22, h23], [h03, h13, h23, h33]]
-    if f is None:
-        return g, gn, None
-    f0, f1, f2 = f
-    X = []
-    for w in axes:
-        X.append((f1 * w[2] - f2 * w[1], f2 * w[0] - f0 * w[2], f0 * w[1] - f1 * w[0]))
-    (a0, b0, c0), (a1, b1, c1), (a2, b2, c2), (a3, b3, c3) = X
-    m01 = a0 * x1 + b0 * y1 + c0 * z1
-    m02 = a0 * x2 + b0 * y2 + c0 * z2
-    m03 = a0 * x3 + b0 * y3 + c0 * z3
-    m12 = a1 * x2 + b1 * y2 + c1 * z2
-    m13 = a1 * x3 + b1 * y3 + c1 * z3
-    m23 = a2 * x3 + b2 * y3 + c2 * z3
-    n = [
-        [h00 + a0 * x0 + b0 * y0 + c0 * z0, h01 + m01, h02 + m02, h03 + m03],
-        [h01 + m01, h11 + a1 * x1 + b1 * y1 + c1 * z1, h12 + m12, h13 + m13],
-        [h02 + m02, h12 + m12, h22 + a2 * x2 + b2 * y2 + c2 * z2, h23 + m23],
-        [h03 + m03, h13 + m13, h23 + m23, h33 + a3 * x3 + b3 * y3 + c3 * z3],
-    ]
-    return g, gn, n
-
-
-def _predicted_decrease(H, g: list, x: list) -> float:
-    """-(g . x + x^T H x / 2): the decrease of E that the quadratic model (H four 4 x 4 blocks or (16, 16))
-    predicts for the step x."""
-    if isinstance(H, np.ndarray):
-        xa = np.array(x)
-        return -float(np.dot(g, xa) + 0.5 * xa @ H @ xa)
-    quad = 0.0
-    for c, h in enumerate(H):
-        xc = x[4 * c : 4 * c + 4]
-        quad += sum(xi * sum(hij * xj for hij, xj in zip(row, xc, strict=True)) for row, xi in zip(h, xc, strict=True))
-    return -(sum(a * b for a, b in zip(g, x, strict=True)) + 0.5 * quad)
-
-
 class VectorRetargeter:
     """Stateful (previous solution) retargeter: world landmarks -> Allegro targets (16,) [rad], joint_0..15."""
 
@@ -724,68 +508,60 @@ class VectorRetargeter:
         self.upper = np.asarray(limits_upper, dtype=float).copy()
         if self.lower.shape != (16,) or self.upper.shape != (16,) or np.any(self.lower > self.upper):
             raise ValueError("limits must be two (16,) arrays with lower <= upper")
-        self._lo_list, self._hi_list = self.lower.tolist(), self.upper.tolist()
         self.chains = chains if chains is not None else read_allegro_chains(models_dir)
         self.kin = AllegroKinematics(self.chains)
         n = self.kin.num_points
         cfg = config
-        # Chain vectors (wrist -> tip, and wrist -> intermediate point if weighted): weights and the human
-        # landmarks. The cost uses the positions of the first _jk points of each chain.
-        self._kv = kv = 2 if cfg.intermediate_weight > 0 else 1
-        self._jk = P_SPHERE + 1 if cfg.pinch_weight > 0 else kv
-        self._swv_list = [math.sqrt(cfg.tip_weight), math.sqrt(cfg.intermediate_weight)][:kv]
-        self._tv_idx_list = [[HUMAN_TIPS[c], HUMAN_MIDS[c]][:kv] for c in range(4)]
-        self._tv_scale_list = [cfg.scaling * w for w in self._swv_list]
-        # DexPilot tip-tip rows: tip a minus tip b, weighted.
-        self._use_pairs = cfg.method == "dexpilot" and cfg.pair_weight > 0
-        self._sw_pair = math.sqrt(cfg.pair_weight)
-        self._tp_scale = cfg.scaling * self._sw_pair
-        self._pinch_slope = 1.0 / (cfg.pinch_off_m - cfg.pinch_on_m)
+        # Chain vectors: wrist -> tip, and wrist -> intermediate point if weighted.
+        kv = 2 if cfg.intermediate_weight > 0 else 1
+        swv = np.sqrt([cfg.tip_weight, cfg.intermediate_weight][:kv])
         self._human_tip_idx = np.array(HUMAN_TIPS)
-        # Pinch (thumb tip sphere - finger tip spheres) and collision pairs of spheres.
+        # Collision pairs of spheres (chain a, point a, chain b, point b) and their least centre distance.
         r = self.chains.radii
         margin = cfg.collision_margin_m
-        self._pinch_target_list = [float(r[THUMB, P_SPHERE] + r[f, P_SPHERE] + margin + 1e-3) for f in range(3)]
         spheres = [np.flatnonzero(r[c] > 0) for c in range(4)]
         pairs = [(a, i, b, j) for a, b in COLLISION_CHAIN_PAIRS for i in spheres[a] for j in spheres[b]]
-        ca, pa, cb, pb = (np.array(v) for v in zip(*pairs, strict=True))
+        col = np.array(pairs, dtype=np.int64)
+        ca, pa, cb, pb = col.T
         self._cia, self._cib = ca * n + pa, cb * n + pb
         self._col_min = r[ca, pa] + r[cb, pb] + margin
-        self._col_sw = math.sqrt(cfg.collision_weight)
-        # Broad phase: with R_i = r_i + (margin + buffer) / 2, a_i = (p_i, |p_i|^2 - R_i^2, 1, R_i) and
-        # b = M a = (-2 p, 1, |p|^2 - R^2, -2 R), a_i . b_j = |p_i - p_j|^2 - (R_i + R_j)^2 < 0 exactly for the
-        # sphere pairs closer than the penalty threshold: one matmul over all spheres (chain blocks in order),
-        # rows the spheres of chains 0-2, columns those of chains 1-3, -inf where the pair is not checked.
-        # Those pairs are then evaluated exactly (lookups by flattened matrix index).
-        sphere_c = np.concatenate([np.full(s.size, c) for c, s in enumerate(spheres)])
-        sphere_p = np.concatenate(spheres)
-        start = np.cumsum([0] + [s.size for s in spheres])
-        self._sphere_flat = sphere_c * 6 * n + np.arange(3)[:, None] * n + sphere_p  # into P.ravel(), (3, spheres)
-        R = r[sphere_c, sphere_p] + 0.5 * (margin + _PENALTY_BUFFER_M)
-        self._R2 = R**2
-        self._A = np.zeros((6, sphere_c.size))
-        self._A[4], self._A[5] = 1.0, R
-        self._M = np.zeros((6, 6))
-        self._M[[0, 1, 2, 3, 4, 5], [0, 1, 2, 4, 3, 5]] = -2.0, -2.0, -2.0, 1.0, 1.0, -2.0
-        self._rows, self._cols = slice(0, start[3]), slice(start[1], start[4])
-        n_rows, n_cols = start[3], start[4] - start[1]
-        index = {(c, p): i for i, (c, p) in enumerate(zip(sphere_c.tolist(), sphere_p.tolist(), strict=True))}
-        self._near_thr = np.full((n_rows, n_cols), -np.inf)
-        self._hit_info: list = [None] * (n_rows * n_cols)
-        for a, i, b, j, cmin in zip(
-            ca.tolist(), pa.tolist(), cb.tolist(), pb.tolist(), self._col_min.tolist(), strict=True
-        ):
-            if a > b:
-                a, i, b, j = b, j, a, i
-            si, sj = index[a, i], index[b, j]
-            self._near_thr[si, sj - start[1]] = 0.0
-            self._hit_info[si * n_cols + sj - start[1]] = (a, i, b, j, cmin)
-        self._use_penalty = cfg.collision_weight > 0
-        self._huber = cfg.huber_delta_m
         self._mid = 0.5 * (self.lower + self.upper)
         self._half = 0.5 * (self.upper - self.lower) - 1e-12  # at a bound: |q - mid| >= half
-        self._use_pinch = cfg.pinch_weight > 0
         self._use_collision = cfg.collision_weight > 0 or margin > 0
+        ch = self.chains
+        self._model = (
+            ch.A, ch.t, ch.axis, ch.points, np.array(ch.point_link, dtype=np.int64),
+            col, self._col_min, self.lower, self.upper, swv,
+        )  # fmt: skip
+        params = {
+            "huber_delta_m": cfg.huber_delta_m,
+            "collision_weight": cfg.collision_weight,
+            "check_collisions": float(self._use_collision),
+            "newton": float(cfg.newton),
+            "smooth_weight": cfg.smooth_weight,
+            "damping": cfg.damping,
+            "step_tolerance_rad": cfg.step_tolerance_rad,
+            "decrease_tolerance": cfg.decrease_tolerance,
+            "gradient_tolerance": cfg.gradient_tolerance,
+            "max_step_rad": cfg.max_step_rad,
+        }
+        self._params = np.array([params[name] for name in kernel.PARAMS])
+        # Per-frame targets: landmarks and scales of the chain vectors, DexPilot tip pairs, pinch.
+        use_pairs = cfg.method == "dexpilot" and cfg.pair_weight > 0
+        sw_pair = math.sqrt(cfg.pair_weight)
+        self._target_args = (
+            np.array([[HUMAN_TIPS[c], HUMAN_MIDS[c]][:kv] for c in range(4)], dtype=np.int64),
+            cfg.scaling * swv,
+            self._human_tip_idx.astype(np.int64),
+            np.array(TIP_PAIRS if use_pairs else np.zeros((0, 2)), dtype=np.int64).reshape(-1, 2),
+            cfg.scaling * sw_pair,
+            sw_pair,
+            cfg.pinch_weight,
+            cfg.pinch_off_m,
+            1.0 / (cfg.pinch_off_m - cfg.pinch_on_m),
+            np.array([r[THUMB, P_SPHERE] + r[f, P_SPHERE] + margin + 1e-3 for f in range(3)]),
+        )
+        self._no_prev = np.zeros(16)
         # Synergy space.
         self.basis = None
         if cfg.synergies > 0:
@@ -805,46 +581,15 @@ class VectorRetargeter:
         self.iterations = 0
         self._prev_clear = False
         self._lam = _LAM_RESET
-        self._warm: _Pose | None = None
 
     def initial_posture(self) -> np.ndarray:
         return 0.5 * (self.lower + self.upper)
 
     # Targets --------------------------------------------------------------------------------------
-    def targets(self, hp: np.ndarray) -> _Targets:
-        """Per-frame weighted targets from human points hp (21, 3) in R [m] (unscaled, wrist at 0)."""
-        h = hp.tolist()
-        scales = self._tv_scale_list
-        Tv = [
-            [(h[k][0] * s, h[k][1] * s, h[k][2] * s) for k, s in zip(idx, scales, strict=False)]
-            for idx in self._tv_idx_list
-        ]
-        tg = _Targets(Tv)
-        pair_w = None
-        if self._use_pinch:
-            t = h[HUMAN_TIPS[THUMB]]
-            rho = []
-            for f in range(3):
-                p = h[HUMAN_TIPS[f]]
-                dist = _SQRT((t[0] - p[0]) ** 2 + (t[1] - p[1]) ** 2 + (t[2] - p[2]) ** 2)
-                rho.append(min(max((self.config.pinch_off_m - dist) * self._pinch_slope, 0.0), 1.0))
-            rows = [
-                (f, _SQRT(self.config.pinch_weight * r), self._pinch_target_list[f]) for f, r in enumerate(rho) if r > 0
-            ]
-            if rows:
-                tg.pinch = rows
-                # The thumb-finger tip vectors (pairs 0-2) give way to the pinch as it comes on.
-                pair_w = [_SQRT(1.0 - r) for r in rho]
-        if self._use_pairs:
-            s, sw = self._tp_scale, self._sw_pair
-            pairs, Tp = [], []
-            for k, (a, b) in enumerate(TIP_PAIRS):
-                pa, pb = h[HUMAN_TIPS[a]], h[HUMAN_TIPS[b]]
-                w = 1.0 if pair_w is None or k >= 3 else pair_w[k]
-                pairs.append((a, b, w * sw, -w * sw))
-                Tp.append(((pa[0] - pb[0]) * s * w, (pa[1] - pb[1]) * s * w, (pa[2] - pb[2]) * s * w))
-            tg.pairs, tg.Tp = pairs, Tp
-        return tg
+    def targets(self, hp: np.ndarray) -> tuple:
+        """The kernel's frame tuple (`vector_kernel`) from human points hp (21, 3) in R [m] (unscaled, wrist
+        at 0)."""
+        return kernel.frame_targets(np.ascontiguousarray(hp, dtype=float), *self._target_args)
 
     # The solve ------------------------------------------------------------------------------------
     def __call__(self, world_landmarks: np.ndarray, handedness: str = "right") -> np.ndarray:
@@ -854,26 +599,22 @@ class VectorRetargeter:
     def solve(self, hp: np.ndarray) -> np.ndarray:
         """Retarget human points hp (21, 3) in R [m] (unscaled, wrist at 0); updates the warm start."""
         cfg = self.config
-        tg = self.targets(hp)
+        frame = self.targets(hp)
         first = self.q_prev is None
         q_prev = self.q_prev
         iterations = cfg.first_iterations if first else cfg.max_iterations
-        # After a reset there is no previous solution to stay near: smooth_weight only damps the steps.
-        ws = cfg.smooth_weight
         if self.basis is None:
-            if first:
-                pose = self._pose(self.initial_posture())
-            else:
-                pose = self._warm if self._warm is not None else self._pose(q_prev)
-            pose = self._solve_joint(pose, None if first else q_prev.tolist(), tg, ws, iterations)
-            q, violated = np.array(pose.ql), pose.violated
-            self._warm = pose
+            # After a reset there is no previous solution to stay near: smooth_weight only damps the steps.
+            q0 = self.initial_posture() if first else np.ascontiguousarray(q_prev, dtype=float)
+            q, self._lam, self.iterations, violated = kernel.solve(
+                q0, self._no_prev if first else q0, not first, iterations, self._lam,
+                self._model, frame, self._params,
+            )  # fmt: skip
         else:
             c0 = self.coefficients if self.coefficients is not None else np.zeros(self._V.shape[1])
-            q, self.coefficients = self._solve_synergy(c0, q_prev, tg, ws, iterations)
-            violated = self._use_collision and self._pose(q).violated
+            q, self.coefficients = self._solve_synergy(c0, q_prev, frame, iterations)
+            violated = self._use_collision and self.evaluate(q, frame)[5]
         if violated:
-            self._warm = None  # the corrections below move the posture
             q, ok = self._enforce_margin(q)
             if not ok and self._prev_clear and q_prev is not None:
                 q = self._backtrack(q_prev, q)
@@ -884,318 +625,35 @@ class VectorRetargeter:
         self.q_prev = q
         return q.copy()
 
-    def _pose(self, q) -> _Pose:
-        """Kinematics at q (16,) and the collision pairs within the penalty buffer (broad phase: one matmul)."""
-        if isinstance(q, np.ndarray):
-            ql = q.tolist()
-        else:
-            ql, q = list(q), np.array(q)
-        Y, P = self.kin.forward(q)
-        pose = _Pose(ql, Y, P, P[:, :3, : self._jk].transpose(0, 2, 1).tolist())
-        if not self._use_collision:
-            return pose
-        A = self._A
-        np.take(P.ravel(), self._sphere_flat, out=A[:3])
-        np.einsum("ij,ij->j", A[:3], A[:3], out=A[3])
-        A[3] -= self._R2
-        S = A[:, self._rows].T @ (self._M @ A)[:, self._cols]
-        hit = np.flatnonzero(S < self._near_thr)
-        if hit.size:
-            pts = pose.points()
-            near = []
-            penalty, least = 0.0, math.inf
-            info = self._hit_info
-            for h in hit.tolist():
-                ca, pa, cb, pb, cmin = info[h]
-                a, b = pts[ca][pa], pts[cb][pb]
-                diff = (a[0] - b[0], a[1] - b[1], a[2] - b[2])
-                dist = _SQRT(diff[0] * diff[0] + diff[1] * diff[1] + diff[2] * diff[2])
-                clear = dist - cmin
-                near.append((ca, pa, cb, pb, diff, dist, clear))
-                penalty += (clear - _PENALTY_BUFFER_M) ** 2
-                least = min(least, clear)
-            pose.near = near
-            pose.violated = least < 0.0
-            if self._use_penalty:
-                pose.penalty = self.config.collision_weight * penalty
-        return pose
+    def evaluate(self, q: np.ndarray, frame: tuple, q_prev: np.ndarray | None = None, newton: bool | None = None):
+        """(E [m^2], Hessian H (16, 16) [m^2/rad^2] without damping, its chain blocks' Gauss-Newton part,
+        half the gradient (16,) [m^2/rad], whether rows couple the chains, whether q is inside the margin)
+        at q for a frame's targets, as the solver sees them (Newton per the config unless given)."""
+        newton = self.config.newton if newton is None else newton
+        has_prev = q_prev is not None
+        return kernel.evaluate_and_linearise(
+            np.ascontiguousarray(q, dtype=float),
+            self._no_prev if q_prev is None else np.ascontiguousarray(q_prev, dtype=float),
+            has_prev, bool(newton), self._model, frame, self._params,
+        )  # fmt: skip
 
-    def _evaluate(self, pose: _Pose, tg: _Targets, q_prev, ws: float) -> _Eval:
-        """Weighted residuals and the cost E [m^2] of the frame's targets at pose (q_prev a list or None)."""
-        ev = _Eval()
-        ev.pose, ev.tg = pose, tg
-        huber = self._huber
-        sw = self._swv_list
-        cost = pose.penalty
-        E, W = [], []
-        for pts, Tv in zip(pose.pts, tg.Tv, strict=True):
-            ec, wc = [], []
-            for p, t, w in zip(pts, Tv, sw, strict=False):
-                e0, e1, e2 = w * p[0] - t[0], w * p[1] - t[1], w * p[2] - t[2]
-                n2 = e0 * e0 + e1 * e1 + e2 * e2
-                if huber > 0:
-                    hub = _SQRT(min(1.0, huber / _SQRT(n2 + 1e-18)))
-                    e0, e1, e2, n2, w = hub * e0, hub * e1, hub * e2, hub * hub * n2, hub * w
-                cost += n2
-                ec.append((e0, e1, e2))
-                wc.append(w)
-            E.append(ec)
-            W.append(wc)
-        ev.e, ev.a = E, W
-        ev.pairs = ev.ep = ev.pinch = ev.d = None
-        if tg.pairs is not None:
-            tips = [pts[P_TIP] for pts in pose.pts]
-            pairs, ep = [], []
-            for (a, b, wa, wb), t in zip(tg.pairs, tg.Tp, strict=True):
-                pa, pb = tips[a], tips[b]
-                e0 = wa * pa[0] + wb * pb[0] - t[0]
-                e1 = wa * pa[1] + wb * pb[1] - t[1]
-                e2 = wa * pa[2] + wb * pb[2] - t[2]
-                n2 = e0 * e0 + e1 * e1 + e2 * e2
-                if huber > 0:
-                    hub = _SQRT(min(1.0, huber / _SQRT(n2 + 1e-18)))
-                    e0, e1, e2, n2, wa, wb = hub * e0, hub * e1, hub * e2, hub * hub * n2, hub * wa, hub * wb
-                cost += n2
-                pairs.append((a, b, wa, wb))
-                ep.append((e0, e1, e2))
-            ev.pairs, ev.ep = pairs, ep
-        if tg.pinch is not None:
-            rows = []
-            ct = pose.pts[THUMB][P_SPHERE]
-            for f, psw, target in tg.pinch:
-                cf = pose.pts[f][P_SPHERE]
-                diff = (ct[0] - cf[0], ct[1] - cf[1], ct[2] - cf[2])
-                dist = _SQRT(diff[0] * diff[0] + diff[1] * diff[1] + diff[2] * diff[2])
-                res = psw * (dist - target)
-                cost += res * res
-                rows.append((f, diff, dist, res, psw))
-            ev.pinch = rows
-        if q_prev is not None:
-            if isinstance(q_prev, np.ndarray):
-                q_prev = q_prev.tolist()
-            ev.d = d = [a - b for a, b in zip(pose.ql, q_prev, strict=True)]
-            cost += ws * sum(x * x for x in d)
-        ev.cost = cost
-        return ev
-
-    def _jac(self, pose: _Pose, c: int, i: int) -> list:
-        """Jacobian columns (4 3-tuples) [m/rad] of chain c's point i at pose (cached): w_k x (p - o_k) for the
-        joints k up to the point's link, 0 beyond."""
-        key = (c, i)
-        cols = pose.J.get(key)
-        if cols is None:
-            p0, p1, p2 = pose.pts[c][i] if i < self._jk else pose.points()[c][i]
-            cols = []
-            for o, w in pose.joints()[c][: POINT_LINK[i] + 1]:
-                d0, d1, d2 = p0 - o[0], p1 - o[1], p2 - o[2]
-                cols.append((w[1] * d2 - w[2] * d1, w[2] * d0 - w[0] * d2, w[0] * d1 - w[1] * d0))
-            cols += [(0.0, 0.0, 0.0)] * (4 - len(cols))
-            pose.J[key] = cols
-        return cols
-
-    def _distance_rows(self, ev: _Eval) -> list:
-        """Gauss-Newton rows of the distance residuals (pinch, collision penalty): [(ca, row_a (4,), cb, row_b (4,),
-        residual)], row = weight u . dp/dq of the two points, u the unit centre difference."""
-        out = []
-        pose = ev.pose
-        if ev.pinch is not None:
-            for f, diff, dist, res, psw in ev.pinch:
-                u = (diff[0] * psw / dist, diff[1] * psw / dist, diff[2] * psw / dist)
-                ra = [_dot(u, col) for col in self._jac(pose, THUMB, P_SPHERE)]
-                rb = [-_dot(u, col) for col in self._jac(pose, f, P_SPHERE)]
-                out.append((THUMB, ra, f, rb, res))
-        if pose.near is not None and self._use_penalty:
-            sw = self._col_sw
-            for ca, pa, cb, pb, diff, dist, clear in pose.near:
-                u = (diff[0] * sw / dist, diff[1] * sw / dist, diff[2] * sw / dist)
-                ra = [_dot(u, col) for col in self._jac(pose, ca, pa)]
-                rb = [-_dot(u, col) for col in self._jac(pose, cb, pb)]
-                out.append((ca, ra, cb, rb, sw * (clear - _PENALTY_BUFFER_M)))
-        return out
-
-    def _linearise(self, ev: _Eval, ws: float, dense_gn: bool = False) -> tuple[list | np.ndarray, list, list | None]:
-        """Hessian and gradient (16,) of E at ev (Newton: the vector residuals' exact curvature, Gauss-Newton for
-        the distance rows), without the damping. When no row couples the chains: the Hessian as four 4 x 4 blocks
-        (nested lists) and their Gauss-Newton parts; else (16, 16) and None. dense_gn: the Gauss-Newton Hessian
-        (16, 16) and the gradient (16,) as arrays."""
-        pose = ev.pose
-        newton = self.config.newton and not dense_gn
-        forces = None
-        if ev.pairs is not None:
-            forces = [[0.0, 0.0, 0.0] for _ in range(4)]
-            for (a, b, wa, wb), e in zip(ev.pairs, ev.ep, strict=True):
-                fa, fb = forces[a], forces[b]
-                for x in range(3):
-                    fa[x] += wa * e[x]
-                    fb[x] += wb * e[x]
-        Hb, Hb_gn, g = [], [], []
-        tip_cols = []
-        for c in range(4):
-            axes = [w for _, w in pose.joints()[c]] if newton else None
-            gc = Hgn = Hn = None
-            for i, (e, a) in enumerate(zip(ev.e[c], ev.a[c], strict=True)):
-                cols = self._jac(pose, c, i)
-                f = None
-                if newton:
-                    f = (a * e[0], a * e[1], a * e[2])
-                F = None
-                if i == P_TIP:
-                    tip_cols.append(cols)
-                    if forces is not None:
-                        F = forces[c]
-                        if f is not None:
-                            f = (f[0] + F[0], f[1] + F[1], f[2] + F[2])
-                gp, hp, np_ = _point_terms(cols, a, e, f, axes)
-                if F is not None:  # the pairs' gradient J^T F
-                    gp = [v + _dot(col, F) for v, col in zip(gp, cols, strict=True)]
-                if gc is None:
-                    gc, Hgn, Hn = gp, hp, np_
-                else:
-                    gc = [x + y for x, y in zip(gc, gp, strict=True)]
-                    _add_scaled(Hgn, hp, 1.0)
-                    if Hn is not None:
-                        _add_scaled(Hn, np_, 1.0)
-            if ev.d is not None:
-                d = ev.d[4 * c : 4 * c + 4]
-                gc = [v + ws * x for v, x in zip(gc, d, strict=True)]
-            g += gc
-            Hb_gn.append(Hgn)
-            Hb.append(Hn if Hn is not None else [row[:] for row in Hgn])
-        rows = self._distance_rows(ev)
-        if ev.pairs is None and not rows and not dense_gn:
-            return Hb, g, Hb_gn
-        # Coupled: the dense Hessian, chain blocks on the diagonal plus the coupling rows' J^T J.
-        H = np.zeros((4, 4, 4, 4))
-        H[self.kin._ar, :, self.kin._ar, :] = Hb_gn if dense_gn else Hb
-        H = H.reshape(16, 16)
-        if ev.pairs is not None:
-            # Tip pair rows: sum_k (w_a J_a + w_b J_b)^T (w_a J_a + w_b J_b) = (J^T (W^T W) J) with W the pair weights.
-            W = np.zeros((len(ev.pairs), 4))
-            for k, (a, b, wa, wb) in enumerate(ev.pairs):
-                W[k, a], W[k, b] = wa, wb
-            Jt = np.array(tip_cols)  # (chain, joint, xyz)
-            G = np.einsum("cix,djx->cidj", Jt, Jt).reshape(16, 16)
-            WtW = W.T @ W
-            H += G * np.repeat(np.repeat(WtW, 4, axis=0), 4, axis=1)
-        if rows:
-            Jr = np.zeros((len(rows), 4, 4))
-            res = []
-            for k, (ca, ra, cb, rb, r) in enumerate(rows):
-                Jr[k, ca] = ra
-                Jr[k, cb] = rb
-                res.append(r)
-            Jr = Jr.reshape(-1, 16)
-            H += Jr.T @ Jr
-            g = (np.array(g) + Jr.T @ np.array(res)).tolist()
-        if dense_gn:
-            return H, np.array(g), None
-        return H, g, None
-
-    def _newton_step(self, H: np.ndarray, g: np.ndarray, q: np.ndarray | None) -> np.ndarray:
-        """Solve H x = -g, H symmetric (damped until positive definite). Joints of q at a bound whose
-        gradient, or whose step, points outwards are frozen (projected Newton)."""
-        if q is None:
-            return _solve_spd(H, g)
-        side = np.subtract(q >= self.upper, q <= self.lower, dtype=float)  # +1 at the upper bound, -1 lower
-        blocked = side * g < 0.0
-        for _ in range(3):
-            if blocked.any():
-                free = np.flatnonzero(~blocked)
-                x = np.zeros(16)
-                x[free] = _solve_spd(H[np.ix_(free, free)], g[free])
-            else:
-                x = _solve_spd(H, g)
-            outwards = side * x > 0.0
-            if not outwards.any():
-                break
-            blocked |= outwards
-        return x
-
-    def _block_step(self, pose: _Pose, Hb: list, Hb_gn: list, g: list, shift: float) -> list:
-        """The projected Newton step of `_newton_step` (16,) [rad] for a block-diagonal Hessian: one closed-form
-        4 x 4 solve (H_c + shift I) x_c = -g_c per chain (Hb, g nested lists), the chain's Gauss-Newton block
-        Hb_gn where H_c + shift I is not positive definite."""
-        if pose.sides is None:
-            # +1 at the upper bound, -1 at the lower, 0 inside.
-            pose.sides = [(v >= b) - (v <= a) for v, a, b in zip(pose.ql, self._lo_list, self._hi_list, strict=True)]
-        x = []
-        for c in range(4):
-            gc = g[4 * c : 4 * c + 4]
-            side = pose.sides[4 * c : 4 * c + 4]
-            if not any(side):
-                x += _spd_solve4(Hb[c], Hb_gn[c], shift, gc)
-                continue
-            blocked = [s * v < 0.0 for s, v in zip(side, gc, strict=True)]
-            for _ in range(3):
-                xc = _spd_solve4(Hb[c], Hb_gn[c], shift, gc, blocked)
-                outwards = [s * v > 0.0 for s, v in zip(side, xc, strict=True)]
-                if not any(outwards):
-                    break
-                blocked = [b or o for b, o in zip(blocked, outwards, strict=True)]
-            x += xc
-        return x
-
-    def _solve_joint(self, pose: _Pose, q_prev, tg: _Targets, ws: float, iterations: int) -> _Pose:
-        """Levenberg-Marquardt from pose: a step is kept only if it lowers the cost, else the damping grows.
-
-        The Hessian is block diagonal (one 4 x 4 block per chain, solved in closed form) unless rows couple the
-        chains (tip-tip vectors, pinch, collision penalty): then one 16 x 16 solve.
-        """
-        cfg = self.config
-        lo, hi = self._lo_list, self._hi_list
-        lam = self._lam
-        best = None
-        for it in range(iterations + 1):
-            ev = self._evaluate(pose, tg, q_prev, ws)
-            if best is None or ev.cost <= best.cost:
-                best, linear = ev, None
-                lam = max(lam * _LAM_DOWN, cfg.damping)
-            else:
-                lam = min(lam * _LAM_UP, _LAM_MAX)
-            if it == iterations:
-                break
-            if linear is None:
-                linear = self._linearise(best, ws)
-                if q_prev is not None and max(map(abs, linear[1])) < cfg.gradient_tolerance:
-                    break  # warm and stationary enough: no step needed (after a reset it converges fully)
-            H, g, H_gn = linear
-            if H_gn is not None:
-                step = self._block_step(best.pose, H, H_gn, g, ws + lam)
-            else:
-                Hd = H.copy()
-                Hd.flat[::17] += ws + lam
-                step = self._newton_step(Hd, np.array(g), best.pose.q).tolist()
-            largest = max(map(abs, step))
-            if largest < cfg.step_tolerance_rad:
-                break  # converged: the evaluated posture is kept (the next frame continues from it)
-            if cfg.decrease_tolerance > 0 and _predicted_decrease(H, g, step) < cfg.decrease_tolerance:
-                break  # the step would hardly lower E (e.g. it only moves along the tip's null space)
-            scale = min(1.0, cfg.max_step_rad / largest)
-            q = [
-                min(max(a + scale * s, lo_i), hi_i) for a, s, lo_i, hi_i in zip(best.pose.ql, step, lo, hi, strict=True)
-            ]
-            pose = self._pose(q)
-        self._lam = lam
-        self.iterations = it + 1
-        return best.pose
-
-    def _solve_synergy(self, c, q_prev, tg, ws, iterations):
+    def _solve_synergy(self, c, q_prev, frame, iterations):
         """Damped Gauss-Newton over the synergy coefficients c; (q, c)."""
         cfg = self.config
+        ws = cfg.smooth_weight
         V, mean, lo, hi = self._V, self._mean, self.lower, self.upper
         for it in range(iterations):
             self.iterations = it + 1
             raw = mean + V @ c
             q = np.minimum(np.maximum(raw, lo), hi)
             Vf = V * ((raw > lo) & (raw < hi))[:, None]
-            ev = self._evaluate(self._pose(q), tg, None, ws)
-            H_gn, g_q, _ = self._linearise(ev, ws, dense_gn=True)
+            _, H_gn, _, g_q, _, _ = self.evaluate(q, frame, newton=False)
             H = Vf.T @ H_gn @ Vf + ws * (Vf.T @ Vf) + cfg.damping * (Vf.T @ Vf)
             H.flat[:: H.shape[0] + 1] += 1e-9
             g = Vf.T @ g_q
             if q_prev is not None:
                 g += ws * (Vf.T @ (q - q_prev))
-            step = self._newton_step(H, g, None)
+            step = _solve_spd(H, g)
             dq = Vf @ step
             largest = np.abs(dq).max()
             if largest > cfg.max_step_rad:

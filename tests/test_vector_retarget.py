@@ -6,6 +6,7 @@ import os
 import numpy as np
 import pytest
 
+from synteleop import vector_kernel as kernel
 from synteleop.hand_angles import InvalidLandmarksError
 from synteleop.landmarks import mirror_x
 from synteleop.vector_retarget import (
@@ -92,14 +93,17 @@ def clear_random_posture(chains, rng, margin: float = 0.006, inset: float = 0.15
             return q
 
 
-def real_frames(n: int | None = None) -> np.ndarray:
-    from synteleop.tools.retarget_bench import load_frames
+def real_frames(n: int) -> np.ndarray:
+    """World landmarks of the detected frames among the real video's first n: from the npz that
+    $SYNTELEOP_VIDEO_LANDMARKS names (synteleop angles VIDEO --save-landmarks PATH), else tracked now."""
+    from synteleop.tracking import TrackResult, track_video
 
-    path = os.environ.get("SYNTELEOP_VIDEO_LANDMARKS", "/tmp/video_landmarks.npz")
-    if not os.path.exists(path):
-        pytest.skip(f"needs the real video's landmarks at {path} (synteleop angles VIDEO --save-landmarks PATH)")
-    frames = load_frames(path)
-    return frames if n is None else frames[:n]
+    path = os.environ.get("SYNTELEOP_VIDEO_LANDMARKS")
+    if path and os.path.exists(path):
+        track = TrackResult.load(path)
+        return track.world[:n][track.detected[:n]]
+    track = track_video(require_shared("media/human_hand_video.mp4"), max_frames=n)
+    return track.world[track.detected]
 
 
 # Kinematics ------------------------------------------------------------------------------------------
@@ -150,28 +154,25 @@ def test_jacobians_match_finite_differences(chains):
         assert np.abs(J[:, :, j] - numeric).max() < 1e-7
 
 
-def test_solver_jacobian_columns_match_the_numpy_jacobians(chains):
-    # The solver's Python-float columns w_k x (p - o_k) of every point, against AllegroKinematics.
-    rt = _retargeter(chains, method="dexpilot", pair_weight=0.2, pinch_weight=2.0)
+def test_kernel_kinematics_match_the_numpy_kinematics(chains):
+    # The compiled solver's points and Jacobian columns w_k x (p - o_k) of every point, against AllegroKinematics.
+    rt = _retargeter(chains)
+    kin = rt.kin
+    model = rt._model
+    n = kin.num_points
+    P, O, W = np.empty((4, n, 3)), np.empty((4, 4, 3)), np.empty((4, 4, 3))
+    cols = np.empty((4, 3))
     rng = np.random.default_rng(13)
     for _ in range(10):
         q = rng.uniform(chains.lower, chains.upper)
-        _, J = rt.kin.points_and_jacobians(q)
-        J = J.reshape(4, -1, 3, 16)
-        pose = rt._pose(q)
+        pts, J = kin.points_and_jacobians(q)
+        J = J.reshape(4, n, 3, 16)
+        kernel.forward(q, *model[:5], P, O, W)
+        assert np.abs(P - pts.reshape(4, n, 3)).max() < 1e-12
         for c in range(4):
-            for i in range(rt.kin.num_points):
-                cols = np.array(rt._jac(pose, c, i)).T
-                assert np.abs(cols - J[c, i, :, 4 * c : 4 * c + 4]).max() < 1e-12
-
-
-def _dense_hessian(H) -> np.ndarray:
-    if isinstance(H, list):  # four 4 x 4 chain blocks
-        out = np.zeros((16, 16))
-        for c in range(4):
-            out[4 * c : 4 * c + 4, 4 * c : 4 * c + 4] = H[c]
-        return out
-    return H
+            for i in range(n):
+                kernel.point_jacobian(P, O, W, c, i, chains.point_link[i], cols)
+                assert np.abs(cols.T - J[c, i, :, 4 * c : 4 * c + 4]).max() < 1e-12
 
 
 @pytest.mark.parametrize(
@@ -185,14 +186,15 @@ def test_newton_hessian_and_gradient_match_finite_differences(chains, fields):
     rng = np.random.default_rng(11)
     for _ in range(3):
         hp = human_points(posture_landmarks(chains, rng.uniform(chains.lower, chains.upper), scaling=1.3))
-        tg = rt.targets(hp)
+        frame = rt.targets(hp)
         q = rng.uniform(chains.lower + 0.1, chains.upper - 0.1)
+        q_prev = q + rng.normal(scale=0.05, size=16)
 
-        def half_cost(x, tg=tg):
-            return 0.5 * rt._evaluate(rt._pose(x), tg, None, 0.0).cost
+        def half_cost(x, frame=frame, q_prev=q_prev):
+            return 0.5 * rt.evaluate(x, frame, q_prev)[0]
 
-        H, g, _ = rt._linearise(rt._evaluate(rt._pose(q), tg, None, 0.0), 0.0)
-        H = _dense_hessian(H)
+        _, H, _, g, coupled, _ = rt.evaluate(q, frame, q_prev)
+        assert coupled == ("pair_weight" in fields)
         h = 1e-5
         eye = np.eye(16) * h
         g_num = np.array([(half_cost(q + e) - half_cost(q - e)) / (2 * h) for e in eye])
@@ -206,28 +208,97 @@ def test_newton_hessian_and_gradient_match_finite_differences(chains, fields):
                 for a in eye
             ]
         )
-        assert np.abs(np.array(g) - g_num).max() < 1e-5 * np.abs(g_num).max()
+        assert np.abs(g - g_num).max() < 1e-5 * np.abs(g_num).max()
+        # The smoothness term's Hessian (smooth_weight I) is in the damping, not in H.
+        H_num -= rt.config.smooth_weight * np.eye(16)
         assert np.abs(H - H_num).max() < 1e-4 * np.abs(H_num).max()
 
 
-def test_block_step_is_the_projected_16x16_newton_step(chains):
-    # Where every chain block is positive definite the closed-form 4 x 4 solves give the 16 x 16 step,
-    # with the same joints frozen at the bounds.
+def test_gradient_with_pinch_and_collision_rows_matches_finite_differences(chains):
+    # The distance rows (pinch, collision penalty) enter the Hessian as Gauss-Newton terms; the gradient is exact.
+    rt = _retargeter(chains, pinch_weight=2.0)
+    rng = np.random.default_rng(14)
+    checked = 0
+    while checked < 3:
+        q = rng.uniform(chains.lower, chains.upper)
+        clear = rt.collision_clearance(q) - rt.config.collision_margin_m
+        if not (clear.min() > 0 and (clear < kernel.PENALTY_BUFFER_M).any()):
+            continue  # want pairs inside the penalty buffer, none inside the margin
+        hp = human_points(posture_landmarks(chains, q))
+        hp[HUMAN_TIPS[0]] = hp[HUMAN_TIPS[THUMB]] + 0.01  # a closing human pinch
+        frame = rt.targets(hp)
+        assert frame[4].size > 0
+        _, _, _, g, coupled, violated = rt.evaluate(q, frame)
+        assert coupled and not violated
+        h = 1e-7
+        g_num = np.array(
+            [(rt.evaluate(q + e, frame)[0] - rt.evaluate(q - e, frame)[0]) / (4 * h) for e in np.eye(16) * h]
+        )
+        assert np.abs(g - g_num).max() < 1e-4 * np.abs(g_num).max()
+        checked += 1
+
+
+def _projected_newton_reference(H, g, shift, q, lower, upper):
+    """numpy reference: (H + shift I) x = -g over the free joints; a joint at a bound is frozen if its gradient
+    points outwards, then (up to three rounds) if its step does."""
+    side = (q >= upper).astype(float) - (q <= lower)
+    frozen = side * g < 0
+    for _ in range(3):
+        x = np.zeros(16)
+        free = np.flatnonzero(~frozen)
+        if free.size:
+            x[free] = np.linalg.solve((H + shift * np.eye(16))[np.ix_(free, free)], -g[free])
+        out = (side * x > 0) & ~frozen
+        if not out.any():
+            break
+        frozen |= out
+    return x
+
+
+def test_block_and_dense_steps_are_the_projected_newton_step(chains):
+    # Where every chain block is positive definite the closed-form 4 x 4 solves give the 16 x 16 step, with the
+    # same joints frozen at the bounds; the dense solve (coupled frames) gives it too.
     rt = _retargeter(chains, collision_weight=0.0, collision_margin_m=0.0)
     rng = np.random.default_rng(12)
     checked = 0
+    x_block, x_dense = np.empty(16), np.empty(16)
     while checked < 10:
         hp = human_points(posture_landmarks(chains, rng.uniform(chains.lower, chains.upper)))
         q = np.clip(rng.uniform(chains.lower - 0.3, chains.upper + 0.3), chains.lower, chains.upper)
-        pose = rt._pose(q)
-        H, g, H_gn = rt._linearise(rt._evaluate(pose, rt.targets(hp), None, 0.0), 0.0)
+        _, H, H_gn, g, coupled, _ = rt.evaluate(q, rt.targets(hp))
+        assert not coupled
         shift = 1e-3
-        dense = _dense_hessian(H) + shift * np.eye(16)
-        if np.linalg.eigvalsh(dense).min() <= 0:
+        if np.linalg.eigvalsh(H + shift * np.eye(16)).min() <= 0:
             continue
         checked += 1
-        block = np.array(rt._block_step(pose, H, H_gn, g, shift))
-        assert np.abs(block - rt._newton_step(dense, np.array(g), q)).max() < 1e-9
+        reference = _projected_newton_reference(H, g, shift, q, chains.lower, chains.upper)
+        kernel.block_step(q, H, H_gn, g, shift, chains.lower, chains.upper, x_block)
+        kernel.dense_step(q, H.copy(), g, shift, chains.lower, chains.upper, x_dense)
+        assert np.abs(x_block - reference).max() < 1e-9
+        assert np.abs(x_dense - reference).max() < 1e-9
+
+
+def test_block_step_falls_back_to_gauss_newton_on_an_indefinite_block(chains):
+    # Far from the targets the Newton block can be indefinite; the step is then the Gauss-Newton block's.
+    rt = _retargeter(chains, collision_weight=0.0, collision_margin_m=0.0)
+    rng = np.random.default_rng(15)
+    lower, upper = chains.lower - 1.0, chains.upper + 1.0  # no joint at a bound
+    x = np.empty(16)
+    for _ in range(200):
+        hp = human_points(posture_landmarks(chains, rng.uniform(chains.lower, chains.upper)))
+        q = rng.uniform(chains.lower, chains.upper)
+        _, H, H_gn, g, _, _ = rt.evaluate(q, rt.targets(hp))
+        shift = 1e-4
+        bad = [c for c in range(4) if np.linalg.eigvalsh(H[4 * c : 4 * c + 4, 4 * c : 4 * c + 4]).min() + shift <= 0]
+        if bad:
+            break
+    else:
+        pytest.fail("no indefinite Newton block found")
+    kernel.block_step(q, H, H_gn, g, shift, lower, upper, x)
+    for c in range(4):
+        s = slice(4 * c, 4 * c + 4)
+        block = H_gn[s, s] if c in bad else H[s, s]
+        assert np.abs(x[s] - np.linalg.solve(block + shift * np.eye(4), -g[s])).max() < 1e-9
 
 
 # Recovery of known postures ---------------------------------------------------------------------------
@@ -484,3 +555,17 @@ def test_config_dataclass_validates():
         VectorRetargetConfig(pinch_on_m=0.06, pinch_off_m=0.05)
     config = dataclasses.replace(VectorRetargetConfig(), method="dexpilot")
     assert config.method == "dexpilot"
+
+
+def test_warm_up_compiles_the_signatures_the_retargeter_uses(chains):
+    # `make install` runs kernel.warm_up so that no process waits for numba; a call with other argument types
+    # would compile a new specialisation (seconds) at run time.
+    kernel.warm_up()
+    entry_points = (kernel.solve, kernel.frame_targets, kernel.evaluate_and_linearise)
+    before = [len(f.signatures) for f in entry_points]
+    rng = np.random.default_rng(16)
+    for name, fields in (("vector", {}), ("dexpilot", {}), ("vector", {"synergies": 2})):
+        rt = make_retargeter(name, chains.lower, chains.upper, **fields)
+        for _ in range(3):
+            rt(posture_landmarks(chains, rng.uniform(chains.lower, chains.upper), rng=rng))
+    assert [len(f.signatures) for f in entry_points] == before
