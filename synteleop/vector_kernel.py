@@ -595,6 +595,125 @@ def frame_targets(hp, tv_idx, tv_scale, tips, tip_pairs, pair_scale, pair_sw, pi
     return Tv, pairs, pw, Tp, pinch_f, pinch_w, pinch_t
 
 
+@njit(cache=_CACHE)
+def is_clear(q, model, tol, P, O, W):
+    """Whether every collision pair is at least cmin - tol [m] apart at q (P, O, W: work arrays)."""
+    A, t, axis, local, link, col, cmin = model[0], model[1], model[2], model[3], model[4], model[5], model[6]
+    forward(q, A, t, axis, local, link, P, O, W)
+    for k in range(col.shape[0]):
+        ca, pa, cb, pb = col[k, 0], col[k, 1], col[k, 2], col[k, 3]
+        dx = P[ca, pa, 0] - P[cb, pb, 0]
+        dy = P[ca, pa, 1] - P[cb, pb, 1]
+        dz = P[ca, pa, 2] - P[cb, pb, 2]
+        if dx * dx + dy * dy + dz * dz < (cmin[k] - tol) ** 2:
+            return False
+    return True
+
+
+@njit(cache=_CACHE)
+def enforce_margin(q, model, max_step, iterations, tol):
+    """Minimum-norm linearised corrections of q (16,) [rad] towards every collision pair cmin apart: (q, clear).
+
+    Each round takes the pairs closer than cmin + 1 mm, rows u . (dP_a - dP_b)/dq (u the unit centre
+    difference) with a joint at a bound that the correction would push outwards held, and the least-norm step
+    that opens every violated pair by its violation plus 2 tol, at most max_step [rad] in any joint.
+    """
+    A, t, axis, local, link, col, cmin, lower, upper = model[:9]
+    n_col = col.shape[0]
+    P, O, W = np.empty((4, local.shape[1], 3)), np.empty((4, 4, 3)), np.empty((4, 4, 3))
+    q = q.copy()
+    if is_clear(q, model, tol, P, O, W):
+        return q, True
+    viol = np.empty(n_col)
+    diff = np.empty((n_col, 3))
+    rows = np.empty((n_col, 16))
+    e = np.empty(n_col)
+    J = np.empty((4, 3))
+    grad = np.empty(16)
+    held = np.empty(16, dtype=np.bool_)
+    step = np.empty(16)
+    for _ in range(iterations):
+        forward(q, A, t, axis, local, link, P, O, W)
+        worst = -math.inf
+        for k in range(n_col):
+            ca, pa, cb, pb = col[k, 0], col[k, 1], col[k, 2], col[k, 3]
+            for x in range(3):
+                diff[k, x] = P[ca, pa, x] - P[cb, pb, x]
+            viol[k] = cmin[k] - math.sqrt(diff[k, 0] ** 2 + diff[k, 1] ** 2 + diff[k, 2] ** 2)
+            worst = max(worst, viol[k])
+        if worst <= tol:
+            return q, True
+        n = 0
+        grad[:] = 0.0
+        for k in range(n_col):
+            if viol[k] <= -1e-3:
+                continue
+            ca, pa, cb, pb = col[k, 0], col[k, 1], col[k, 2], col[k, 3]
+            s = 1.0 / max(cmin[k] - viol[k], 1e-12)
+            u0, u1, u2 = diff[k, 0] * s, diff[k, 1] * s, diff[k, 2] * s
+            rows[n, :] = 0.0
+            point_jacobian(P, O, W, ca, pa, link[pa], J)
+            for j in range(4):
+                rows[n, 4 * ca + j] += u0 * J[j, 0] + u1 * J[j, 1] + u2 * J[j, 2]
+            point_jacobian(P, O, W, cb, pb, link[pb], J)
+            for j in range(4):
+                rows[n, 4 * cb + j] -= u0 * J[j, 0] + u1 * J[j, 1] + u2 * J[j, 2]
+            if viol[k] > 0.0:
+                for j in range(16):
+                    grad[j] += rows[n, j] * viol[k]
+            e[n] = viol[k] + 2.0 * tol
+            n += 1
+        for j in range(16):
+            mid, half = 0.5 * (lower[j] + upper[j]), 0.5 * (upper[j] - lower[j]) - 1e-12
+            d = q[j] - mid
+            held[j] = abs(d) >= half and d * grad[j] < 0.0
+        # The rows of the violated (e > 0) pairs, held joints zeroed: step = Ja^T (Ja Ja^T + 1e-10 I)^-1 e.
+        m = 0
+        for k in range(n):
+            if e[k] > 0.0:
+                for j in range(16):
+                    rows[m, j] = 0.0 if held[j] else rows[k, j]
+                e[m] = e[k]
+                m += 1
+        G = np.empty((m, m))
+        for a in range(m):
+            for b in range(a + 1):
+                v = 0.0
+                for j in range(16):
+                    v += rows[a, j] * rows[b, j]
+                G[a, b] = G[b, a] = v
+        y = np.empty(m)
+        shift = 1e-10
+        while not _cholesky_solve(G, m, shift, e, y):
+            shift *= 10.0
+        largest = 0.0
+        for j in range(16):
+            v = 0.0
+            for k in range(m):
+                v += rows[k, j] * y[k]
+            step[j] = v
+            largest = max(largest, abs(v))
+        scale = max_step / largest if largest > max_step else 1.0
+        for j in range(16):
+            q[j] = min(max(q[j] + scale * step[j], lower[j]), upper[j])
+    return q, is_clear(q, model, tol, P, O, W)
+
+
+@njit(cache=_CACHE)
+def backtrack(q_clear, q, model, steps, tol):
+    """The posture furthest along the straight path q_clear -> q (bisection, `steps` halvings) that keeps every
+    collision pair cmin - tol apart; q_clear is taken to be clear."""
+    P, O, W = np.empty((4, model[3].shape[1], 3)), np.empty((4, 4, 3)), np.empty((4, 4, 3))
+    t_ok, t_bad = 0.0, 1.0
+    for _ in range(steps):
+        t = 0.5 * (t_ok + t_bad)
+        if is_clear(q_clear + t * (q - q_clear), model, tol, P, O, W):
+            t_ok = t
+        else:
+            t_bad = t
+    return q_clear + t_ok * (q - q_clear)
+
+
 def warm_up(n_points: int = 15, n_col: int = 40) -> None:
     """Compile (or load from numba's on-disk cache) every entry point for the argument types the retargeter
     passes, on a random model: `make install` runs this so that no process or test waits for the compiler."""
@@ -622,6 +741,8 @@ def warm_up(n_points: int = 15, n_col: int = 40) -> None:
         P, O, W, J = np.empty((4, n_points, 3)), np.empty((4, 4, 3)), np.empty((4, 4, 3)), np.empty((4, 3))
         forward(q, *model[:5], P, O, W)
         point_jacobian(P, O, W, 0, 0, 3, J)
+        q_far, _ = enforce_margin(q, model, 0.5, 6, 1e-6)
+        backtrack(q, q_far, model, 8, 1e-6)
 
 
 if __name__ == "__main__":

@@ -108,6 +108,8 @@ NUM_POINTS = len(POINT_LINK)
 DEFAULT_BASIS_FILE = "allegro_synergies.json"
 # Levenberg-Marquardt damping [m^2/rad^2] after a reset.
 _LAM_RESET = 1e-3
+# Margin enforcement: correction rounds, and the tolerance [m] within which a pair counts as clear.
+_MARGIN_ROUNDS, _MARGIN_TOL_M = 6, 1e-6
 # Hand frame from camera axes to R: columns of R_CH reordered (z, x, y).
 _PERM = (2, 0, 1)
 
@@ -525,8 +527,6 @@ class VectorRetargeter:
         ca, pa, cb, pb = col.T
         self._cia, self._cib = ca * n + pa, cb * n + pb
         self._col_min = r[ca, pa] + r[cb, pb] + margin
-        self._mid = 0.5 * (self.lower + self.upper)
-        self._half = 0.5 * (self.upper - self.lower) - 1e-12  # at a bound: |q - mid| >= half
         self._use_collision = cfg.collision_weight > 0 or margin > 0
         ch = self.chains
         self._model = (
@@ -615,9 +615,10 @@ class VectorRetargeter:
             q, self.coefficients = self._solve_synergy(c0, q_prev, frame, iterations)
             violated = self._use_collision and self.evaluate(q, frame)[5]
         if violated:
-            q, ok = self._enforce_margin(q)
+            # The margin is a hard floor: linearised corrections, else back along the path from q_prev.
+            q, ok = kernel.enforce_margin(q, self._model, cfg.max_step_rad, _MARGIN_ROUNDS, _MARGIN_TOL_M)
             if not ok and self._prev_clear and q_prev is not None:
-                q = self._backtrack(q_prev, q)
+                q = kernel.backtrack(np.ascontiguousarray(q_prev, dtype=float), q, self._model, 8, _MARGIN_TOL_M)
                 ok = True
             self._prev_clear = ok
         else:
@@ -669,53 +670,6 @@ class VectorRetargeter:
         flat = self.kin.points(q).reshape(-1, 3)
         diff = flat[self._cia] - flat[self._cib]
         return np.sqrt((diff * diff).sum(axis=1)) - (self._col_min - self.config.collision_margin_m)
-
-    def _enforce_margin(self, q: np.ndarray, iterations: int = 6, tol: float = 1e-6) -> tuple[np.ndarray, bool]:
-        """Minimum-norm linearised corrections towards every pair r_i + r_j + margin apart; (q, success)."""
-        lo, hi = self.lower, self.upper
-        ia, ib = self._cia, self._cib
-        if self._clear(q, tol):
-            return q, True
-        for _ in range(iterations):
-            pts, JF = self.kin.points_and_jacobians(q)
-            diff = pts[ia] - pts[ib]
-            dist = np.sqrt(np.einsum("ij,ij->i", diff, diff))
-            viol = self._col_min - dist
-            if viol.max() <= tol:
-                return q, True
-            near = np.flatnonzero(viol > -1e-3)
-            u = diff[near] / np.maximum(dist[near, None], 1e-12)
-            Jd = np.einsum("ik,ikj->ij", u, (JF[ia[near]] - JF[ib[near]]).reshape(-1, 3, 16))
-            # Joints at a bound that the correction would push outwards do not move.
-            grad = Jd.T @ np.maximum(viol[near], 0.0)
-            d = q - self._mid
-            Jd = Jd * ~((np.abs(d) >= self._half) & (d * grad < 0.0))
-            e = viol[near] + 2 * tol
-            active = e > 0
-            Ja = Jd[active]
-            step = Ja.T @ np.linalg.lstsq(Ja @ Ja.T + 1e-10 * np.eye(Ja.shape[0]), e[active], rcond=None)[0]
-            largest = np.abs(step).max()
-            if largest > self.config.max_step_rad:
-                step *= self.config.max_step_rad / largest
-            q = np.minimum(np.maximum(q + step, lo), hi)
-        return q, self._clear(q, tol)
-
-    def _clear(self, q: np.ndarray, tol: float = 1e-6) -> bool:
-        """Every collision pair at least r_i + r_j + margin - tol apart at q."""
-        flat = self.kin.points(q).reshape(-1, 3)
-        diff = flat[self._cia] - flat[self._cib]
-        return bool((np.einsum("ij,ij->i", diff, diff) >= (self._col_min - tol) ** 2).all())
-
-    def _backtrack(self, q_clear: np.ndarray, q: np.ndarray, steps: int = 8) -> np.ndarray:
-        """The posture furthest along q_clear -> q (bisection) that keeps every pair apart by the margin."""
-        t_ok, t_bad = 0.0, 1.0
-        for _ in range(steps):
-            t = 0.5 * (t_ok + t_bad)
-            if self._clear(q_clear + t * (q - q_clear)):
-                t_ok = t
-            else:
-                t_bad = t
-        return q_clear + t_ok * (q - q_clear)
 
     # Diagnostics ----------------------------------------------------------------------------------
     def tip_vector_error(self, q: np.ndarray, hp: np.ndarray) -> float:

@@ -416,6 +416,34 @@ def test_collision_margin_is_respected_when_the_targets_collide(chains):
             assert rt.collision_clearance(q).min() >= margin - 1e-5
 
 
+def test_margin_corrections_clear_penetrating_postures(chains):
+    # From postures where fingers overlap, the linearised corrections reach the margin within the limits; the
+    # bisection fallback returns a clear point of the segment next to one that is not (its last halving).
+    margin = 0.002
+    rt = _retargeter(chains, collision_margin_m=margin)
+    rng = np.random.default_rng(17)
+    tol = 1e-6
+    corrected = 0
+    q_clear = clear_random_posture(chains, rng)
+    while corrected < 10:
+        q = rng.uniform(chains.lower, chains.upper)
+        depth = -(rt.collision_clearance(q) - margin).min()
+        if not 0.0005 < depth < 0.006:
+            continue
+        q_new, ok = kernel.enforce_margin(q, rt._model, rt.config.max_step_rad, 6, tol)
+        if not ok:
+            continue
+        corrected += 1
+        assert (rt.collision_clearance(q_new) >= margin - tol).all()
+        assert np.all(q_new >= chains.lower) and np.all(q_new <= chains.upper)
+        q_back = kernel.backtrack(q_clear, q, rt._model, 12, tol)
+        t = np.linalg.norm(q_back - q_clear) / np.linalg.norm(q - q_clear)
+        assert (rt.collision_clearance(q_back) >= margin - tol).all()
+        assert np.abs(q_back - (q_clear + t * (q - q_clear))).max() < 1e-12  # on the segment
+        beyond = q_clear + min(t + 2.0**-12, 1.0) * (q - q_clear)
+        assert (rt.collision_clearance(beyond) < margin - tol).any()
+
+
 def test_collision_spheres_cover_the_drake_collision_boxes(chains):
     # Clear spheres mean clear finger geometry: Drake's signed distances between fingers are >= 0.
     from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
@@ -561,7 +589,7 @@ def test_warm_up_compiles_the_signatures_the_retargeter_uses(chains):
     # `make install` runs kernel.warm_up so that no process waits for numba; a call with other argument types
     # would compile a new specialisation (seconds) at run time.
     kernel.warm_up()
-    entry_points = (kernel.solve, kernel.frame_targets, kernel.evaluate_and_linearise)
+    entry_points = (kernel.solve, kernel.frame_targets, kernel.evaluate_and_linearise, kernel.enforce_margin)
     before = [len(f.signatures) for f in entry_points]
     rng = np.random.default_rng(16)
     for name, fields in (("vector", {}), ("dexpilot", {}), ("vector", {"synergies": 2})):
