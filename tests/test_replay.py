@@ -42,7 +42,12 @@ def test_retarget_replay_reproduces_the_recorded_streams(drake_models_dir, name)
     recorded, _ = logio.read_log(path)
     result = replay.replay_file(path, "retarget")
     assert not result.problems()
-    assert_same_streams(recorded, result.events, replay.RETARGET_OUT)
+    # The golden logs may have been recorded on another CPU: numpy's BLAS kernels and libm pick code paths by
+    # CPU, so the last bits of a float64 can differ (up to 3.2e-15 measured between two x86-64 hosts). Any
+    # change of behaviour is far larger than 1e-12; on one machine replays are bit-identical (the test below).
+    assert_same_streams(
+        recorded, result.events, replay.RETARGET_OUT, tolerances=dict.fromkeys(replay.RETARGET_OUT, 1e-12)
+    )
 
 
 @pytest.mark.parametrize("name", RETARGET_LOGS)
