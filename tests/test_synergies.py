@@ -112,14 +112,37 @@ def test_default_basis_is_our_twenty_joints_with_provenance():
     assert 0.4 < basis.vaf[0] < 0.7
 
 
-def test_default_basis_regenerates_bit_for_bit(tmp_path):
+def _assert_same_document(a, b, tolerance: float, path: str = "") -> None:
+    """Equal JSON documents, floats within tolerance."""
+    if isinstance(a, dict):
+        assert isinstance(b, dict) and a.keys() == b.keys(), path
+        for key in a:
+            _assert_same_document(a[key], b[key], tolerance, f"{path}/{key}")
+    elif isinstance(a, list):
+        assert isinstance(b, list) and len(a) == len(b), path
+        for i, (x, y) in enumerate(zip(a, b, strict=True)):
+            _assert_same_document(x, y, tolerance, f"{path}[{i}]")
+    elif isinstance(a, float):
+        assert isinstance(b, float | int) and abs(a - b) <= tolerance, (path, a, b)
+    else:
+        assert a == b, (path, a, b)
+
+
+def test_default_basis_regenerates_from_the_shared_data(tmp_path):
+    # The committed basis is what its recorded command computes. LAPACK's SVD picks code paths by CPU, so on
+    # another host the last bits differ (8e-14 measured in V between two x86-64 hosts); every other byte, and
+    # a second run on one machine, are identical.
+    import json
+
     from synteleop import cli
     from synteleop.tools.synergies_tool import DEFAULT_BASIS_PATH, default_basis_command
 
     source = require_shared(f"{WH}/X_R2G_bySubject.mat")
-    out = tmp_path / "basis.json"
-    assert cli.main(["synergies", *default_basis_command(source), "--out", str(out)]) == 0
-    assert out.read_bytes() == DEFAULT_BASIS_PATH.read_bytes()
+    outs = [tmp_path / "a.json", tmp_path / "b.json"]
+    for out in outs:
+        assert cli.main(["synergies", *default_basis_command(source), "--out", str(out)]) == 0
+    assert outs[0].read_bytes() == outs[1].read_bytes()
+    _assert_same_document(json.loads(outs[0].read_text()), json.loads(DEFAULT_BASIS_PATH.read_text()), 1e-10)
 
 
 def test_west_hogan_conversion_selects_and_signs():
