@@ -533,6 +533,90 @@ def solve(q0, q_prev, has_prev, iterations, lam, model, frame, params):
 
 
 @njit(cache=_CACHE)
+def solve_synergy(c0, q_prev, has_prev, iterations, V, mean, model, frame, params):
+    """Damped Gauss-Newton over synergy coefficients c (k,): q = clip(mean + V c, lower, upper) [rad], V (16, k).
+
+    A clipped joint does not move with c. Each step solves (Vf^T H Vf + (smooth + damping) Vf^T Vf) x = -Vf^T
+    g (Vf: V with the clipped joints' rows zeroed, H and g the Gauss-Newton model of E without smoothness,
+    plus smooth_weight Vf^T (q - q_prev) in the gradient), at most max_step in any joint. Returns (q, c,
+    iterations, whether q is closer than the margin somewhere).
+    """
+    lower, upper = model[7], model[8]
+    k = V.shape[1]
+    n_col = model[5].shape[0]
+    st = new_state(model[3].shape[1], frame[0].shape[1], frame[1].shape[0], frame[4].shape[0], n_col)
+    H = np.empty((16, 16))
+    Hgn = np.empty((16, 16))
+    g = np.empty(16)
+    Vf = np.empty((16, k))
+    HV = np.empty((16, k))
+    Hk = np.empty((k, k))
+    gk = np.empty(k)
+    x = np.empty(k)
+    q = np.empty(16)
+    c = c0.copy()
+    ws, damping = params[_WS], params[_DAMP]
+    its = 0
+    for it in range(iterations):
+        its = it + 1
+        for i in range(16):
+            raw = mean[i]
+            for j in range(k):
+                raw += V[i, j] * c[j]
+            q[i] = min(max(raw, lower[i]), upper[i])
+            free = lower[i] < raw < upper[i]
+            for j in range(k):
+                Vf[i, j] = V[i, j] if free else 0.0
+        evaluate(q, q_prev, False, model, frame, params, st)
+        linearise(st, False, model, frame, params, False, H, Hgn, g)
+        for i in range(16):
+            for j in range(k):
+                v = 0.0
+                for m in range(16):
+                    v += H[i, m] * Vf[m, j]
+                HV[i, j] = v
+        for a in range(k):
+            v = 0.0
+            for i in range(16):
+                v += Vf[i, a] * g[i]
+                if has_prev:
+                    v += ws * Vf[i, a] * (q[i] - q_prev[i])
+            gk[a] = -v
+            for b in range(k):
+                v = 0.0
+                w = 0.0
+                for i in range(16):
+                    v += Vf[i, a] * HV[i, b]
+                    w += Vf[i, a] * Vf[i, b]
+                Hk[a, b] = v + (ws + damping) * w + (1e-9 if a == b else 0.0)
+        s, extra = 0.0, 1e-3
+        while not _cholesky_solve(Hk, k, s, gk, x):
+            s += extra
+            extra *= 10.0
+        largest = 0.0
+        for i in range(16):
+            v = 0.0
+            for j in range(k):
+                v += Vf[i, j] * x[j]
+            largest = max(largest, abs(v))
+        scale = params[_MAX_STEP] / largest if largest > params[_MAX_STEP] else 1.0
+        for j in range(k):
+            c[j] += scale * x[j]
+        if largest < params[_STEP_TOL]:
+            break
+    for i in range(16):
+        raw = mean[i]
+        for j in range(k):
+            raw += V[i, j] * c[j]
+        q[i] = min(max(raw, lower[i]), upper[i])
+    violated = False
+    if params[_CHECK] > 0.0:
+        evaluate(q, q_prev, False, model, frame, params, st)
+        violated = st[15][1] > 0.0
+    return q, c, its, violated
+
+
+@njit(cache=_CACHE)
 def evaluate_and_linearise(q, q_prev, has_prev, newton, model, frame, params):
     """(E [m^2], H (16, 16), Hgn (16, 16), g (16,), coupled, violated) at q: `evaluate` then `linearise`."""
     n_col = model[5].shape[0]
@@ -741,6 +825,7 @@ def warm_up(n_points: int = 15, n_col: int = 40) -> None:
         P, O, W, J = np.empty((4, n_points, 3)), np.empty((4, 4, 3)), np.empty((4, 4, 3)), np.empty((4, 3))
         forward(q, *model[:5], P, O, W)
         point_jacobian(P, O, W, 0, 0, 3, J)
+        solve_synergy(np.zeros(2), q, True, 3, 0.1 * rng.normal(size=(16, 2)), q, model, frame, params)
         q_far, _ = enforce_margin(q, model, 0.5, 6, 1e-6)
         backtrack(q, q_far, model, 8, 1e-6)
 

@@ -74,7 +74,7 @@ Synergy space (`synergies = k > 0`): q = clip(mean + V_k c, lower, upper), V_k
 the first k synergies of an Allegro basis (`data/allegro_synergies.json`,
 fitted from this retargeter's joint-space solutions on the real video by
 `tools/allegro_synergies_tool.py`), and the same cost is minimised over the k
-coefficients c (Gauss-Newton, damped).
+coefficients c (damped Gauss-Newton, `vector_kernel.solve_synergy`).
 """
 
 import math
@@ -82,7 +82,6 @@ from dataclasses import dataclass
 from importlib import resources
 
 import numpy as np
-from scipy.linalg.lapack import dposv as _dposv
 
 from . import vector_kernel as kernel
 from .hand_angles import MIN_PALM_WIDTH_RATIO, InvalidLandmarksError
@@ -188,17 +187,6 @@ def load_config(filename: str | None = None, name: str = "vector") -> VectorReta
     config = yaml_load_typed(schema=VectorRetargetConfig, filename=str(filename), defaults=VectorRetargetConfig())
     config.validate()
     return config
-
-
-def _solve_spd(H: np.ndarray, g: np.ndarray) -> np.ndarray:
-    """x with H x = -g for symmetric H, adding to the diagonal until H is positive definite."""
-    _, x, info = _dposv(H, -g)
-    shift = 1e-3
-    while info != 0:
-        H = H + shift * np.eye(H.shape[0])
-        shift *= 10.0
-        _, x, info = _dposv(H, -g)
-    return x
 
 
 # Kinematics ---------------------------------------------------------------------------------------
@@ -569,8 +557,8 @@ class VectorRetargeter:
             if basis.num_joints != 16 or basis.V.shape[1] < cfg.synergies:
                 raise ValueError(f"basis {basis.basis_id} has {basis.V.shape} V; need 16 joints and >= k columns")
             self.basis = basis
-            self._mean = basis.mean.copy()
-            self._V = np.ascontiguousarray(basis.V[:, : cfg.synergies])
+            self._mean = np.ascontiguousarray(basis.mean, dtype=float)
+            self._V = np.ascontiguousarray(basis.V[:, : cfg.synergies], dtype=float)
         self.reset()
 
     # State ----------------------------------------------------------------------------------------
@@ -612,8 +600,10 @@ class VectorRetargeter:
             )  # fmt: skip
         else:
             c0 = self.coefficients if self.coefficients is not None else np.zeros(self._V.shape[1])
-            q, self.coefficients = self._solve_synergy(c0, q_prev, frame, iterations)
-            violated = self._use_collision and self.evaluate(q, frame)[5]
+            q_ref = self._no_prev if first else np.ascontiguousarray(q_prev, dtype=float)
+            q, self.coefficients, self.iterations, violated = kernel.solve_synergy(
+                c0, q_ref, not first, iterations, self._V, self._mean, self._model, frame, self._params
+            )
         if violated:
             # The margin is a hard floor: linearised corrections, else back along the path from q_prev.
             q, ok = kernel.enforce_margin(q, self._model, cfg.max_step_rad, _MARGIN_ROUNDS, _MARGIN_TOL_M)
@@ -637,33 +627,6 @@ class VectorRetargeter:
             self._no_prev if q_prev is None else np.ascontiguousarray(q_prev, dtype=float),
             has_prev, bool(newton), self._model, frame, self._params,
         )  # fmt: skip
-
-    def _solve_synergy(self, c, q_prev, frame, iterations):
-        """Damped Gauss-Newton over the synergy coefficients c; (q, c)."""
-        cfg = self.config
-        ws = cfg.smooth_weight
-        V, mean, lo, hi = self._V, self._mean, self.lower, self.upper
-        for it in range(iterations):
-            self.iterations = it + 1
-            raw = mean + V @ c
-            q = np.minimum(np.maximum(raw, lo), hi)
-            Vf = V * ((raw > lo) & (raw < hi))[:, None]
-            _, H_gn, _, g_q, _, _ = self.evaluate(q, frame, newton=False)
-            H = Vf.T @ H_gn @ Vf + ws * (Vf.T @ Vf) + cfg.damping * (Vf.T @ Vf)
-            H.flat[:: H.shape[0] + 1] += 1e-9
-            g = Vf.T @ g_q
-            if q_prev is not None:
-                g += ws * (Vf.T @ (q - q_prev))
-            step = _solve_spd(H, g)
-            dq = Vf @ step
-            largest = np.abs(dq).max()
-            if largest > cfg.max_step_rad:
-                step *= cfg.max_step_rad / largest
-            c = c + step
-            if largest < cfg.step_tolerance_rad:
-                break
-        q = np.minimum(np.maximum(mean + V @ c, lo), hi)
-        return q, c
 
     def collision_clearance(self, q: np.ndarray) -> np.ndarray:
         """Clearance [m] of every collision pair (centre distance minus both radii) at q."""

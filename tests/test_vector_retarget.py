@@ -589,7 +589,7 @@ def test_warm_up_compiles_the_signatures_the_retargeter_uses(chains):
     # `make install` runs kernel.warm_up so that no process waits for numba; a call with other argument types
     # would compile a new specialisation (seconds) at run time.
     kernel.warm_up()
-    entry_points = (kernel.solve, kernel.frame_targets, kernel.evaluate_and_linearise, kernel.enforce_margin)
+    entry_points = (kernel.solve, kernel.solve_synergy, kernel.frame_targets, kernel.enforce_margin)
     before = [len(f.signatures) for f in entry_points]
     rng = np.random.default_rng(16)
     for name, fields in (("vector", {}), ("dexpilot", {}), ("vector", {"synergies": 2})):
