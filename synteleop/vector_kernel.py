@@ -700,7 +700,8 @@ def enforce_margin(q, model, max_step, iterations, tol):
 
     Each round takes the pairs closer than cmin + 1 mm, rows u . (dP_a - dP_b)/dq (u the unit centre
     difference) with a joint at a bound that the correction would push outwards held, and the least-norm step
-    that opens every violated pair by its violation plus 2 tol, at most max_step [rad] in any joint.
+    that opens every violated pair by its violation plus 2 tol (regularised by 1e-10 m^2), at most max_step
+    [rad] in any joint.
     """
     A, t, axis, local, link, col, cmin, lower, upper = model[:9]
     n_col = col.shape[0]
@@ -751,32 +752,28 @@ def enforce_margin(q, model, max_step, iterations, tol):
             mid, half = 0.5 * (lower[j] + upper[j]), 0.5 * (upper[j] - lower[j]) - 1e-12
             d = q[j] - mid
             held[j] = abs(d) >= half and d * grad[j] < 0.0
-        # The rows of the violated (e > 0) pairs, held joints zeroed: step = Ja^T (Ja Ja^T + 1e-10 I)^-1 e.
-        m = 0
+        # The rows Ja of the violated (e > 0) pairs, held joints zeroed; the least-norm step
+        # Ja^T (Ja Ja^T + eps I)^-1 e is (Ja^T Ja + eps I)^-1 Ja^T e: a 16 x 16 solve however many rows.
+        N = np.zeros((16, 16))
+        b = np.zeros(16)
         for k in range(n):
-            if e[k] > 0.0:
+            if e[k] <= 0.0:
+                continue
+            for j in range(16):
+                rows[k, j] = 0.0 if held[j] else rows[k, j]
+            for i in range(16):
+                r = rows[k, i]
+                if r == 0.0:
+                    continue
+                b[i] += r * e[k]
                 for j in range(16):
-                    rows[m, j] = 0.0 if held[j] else rows[k, j]
-                e[m] = e[k]
-                m += 1
-        G = np.empty((m, m))
-        for a in range(m):
-            for b in range(a + 1):
-                v = 0.0
-                for j in range(16):
-                    v += rows[a, j] * rows[b, j]
-                G[a, b] = G[b, a] = v
-        y = np.empty(m)
+                    N[i, j] += r * rows[k, j]
         shift = 1e-10
-        while not _cholesky_solve(G, m, shift, e, y):
+        while not _cholesky_solve(N, 16, shift, b, step):
             shift *= 10.0
         largest = 0.0
         for j in range(16):
-            v = 0.0
-            for k in range(m):
-                v += rows[k, j] * y[k]
-            step[j] = v
-            largest = max(largest, abs(v))
+            largest = max(largest, abs(step[j]))
         scale = max_step / largest if largest > max_step else 1.0
         for j in range(16):
             q[j] = min(max(q[j] + scale * step[j], lower[j]), upper[j])

@@ -22,6 +22,7 @@ fingers in Drake's model (SceneGraph query) over all solutions.
 """
 
 import argparse
+import dataclasses
 import json
 import time
 from pathlib import Path
@@ -78,8 +79,8 @@ def tip_vector_errors(chains, qs: np.ndarray, hps: np.ndarray, scaling: float = 
     return out
 
 
-def run_ours(name: str, frames: np.ndarray, chains, repeats: int = 3) -> tuple[dict, np.ndarray]:
-    config = load_config(None, name)
+def run_ours(name: str, frames: np.ndarray, chains, repeats: int = 3, synergies: int = 0) -> tuple[dict, np.ndarray]:
+    config = dataclasses.replace(load_config(None, name), synergies=synergies)
     rt = VectorRetargeter(config, chains.lower, chains.upper, chains=chains)
     times, qs = [], None
     for rep in range(repeats + 1):  # the first pass warms up and gives the solutions
@@ -210,6 +211,11 @@ def retarget_vs_dex(frames_world: np.ndarray, repeats: int = 3, penetration: boo
         if penetration:
             stats["penetration"] = finger_penetration(qs)
         result[f"ours_{name}"] = stats
+    # Ours in the Allegro synergy space (k coefficients instead of 16 joints; no peer does this).
+    for k in (1, 2, 3, 4):
+        stats, qs = run_ours("vector", frames_world, chains, repeats, synergies=k)
+        stats["tip_vector_error_m"] = float(tip_vector_errors(chains, qs, hps).mean())
+        result[f"ours_vector_k{k}"] = stats
     skipped = _dex_available()
     if skipped:
         result["dex"] = skipped
@@ -235,7 +241,10 @@ def format_table(result: dict) -> str:
         f"{result['frames']} frames, scaling {result['scaling']}",
         f"{'retargeter':18s} {'median ms':>10s} {'p99 ms':>8s} {'tip err mm':>11s} {'min finger dist mm':>19s}",
     ]
-    for key in ("ours_vector", "dex_vector", "ours_dexpilot", "dex_dexpilot"):
+    keys = ("ours_vector", "dex_vector", "ours_dexpilot", "dex_dexpilot") + tuple(
+        f"ours_vector_k{k}" for k in range(1, 5)
+    )
+    for key in keys:
         row = result.get(key)
         if not isinstance(row, dict):
             continue
