@@ -372,6 +372,26 @@ def _cholesky_solve(M, n, shift, b, x):
 
 
 @njit(cache=_CACHE)
+def _solve_shifted(M, n, shift, b, x):
+    """x with (M + s I) x = b, s = shift, then shift + 1e-3, shift + 1e-3 + 1e-2, ... until positive definite."""
+    s, extra = shift, 1e-3
+    while not _cholesky_solve(M, n, s, b, x):
+        s += extra
+        extra *= 10.0
+
+
+@njit(cache=_CACHE)
+def _freeze_outwards(side, base, n, x, frozen):
+    """Freezes the free joints i < n whose step x[i] points out of their bound (side[base + i]); whether any."""
+    outwards = False
+    for i in range(n):
+        if not frozen[i] and side[base + i] * x[i] > 0.0:
+            frozen[i] = True
+            outwards = True
+    return outwards
+
+
+@njit(cache=_CACHE)
 def _frozen_system(H, g, base, n, frozen, M, b):
     """M, b: the n x n block of H at (base, base) and -g, with the frozen joints' rows and columns those of
     the identity (and b = 0 there): their step is 0."""
@@ -417,16 +437,8 @@ def block_step(q, H, Hgn, g, shift, lower, upper, x):
                 _frozen_system(H, g, base, 4, frozen, M, b)
                 if not _cholesky_solve(M, 4, shift, b, xc):
                     _frozen_system(Hgn, g, base, 4, frozen, M, b)
-                    s, extra = shift, 1e-3
-                    while not _cholesky_solve(M, 4, s, b, xc):
-                        s += extra
-                        extra *= 10.0
-            outwards = False
-            for i in range(4):
-                if not frozen[i] and side[base + i] * xc[i] > 0.0:
-                    frozen[i] = True
-                    outwards = True
-            if not outwards:
+                    _solve_shifted(M, 4, shift, b, xc)
+            if not _freeze_outwards(side, base, 4, xc, frozen):
                 break
         for i in range(4):
             x[base + i] = xc[i]
@@ -445,16 +457,8 @@ def dense_step(q, H, g, shift, lower, upper, x):
         frozen[i] = side[i] * g[i] < 0.0
     for _ in range(3):
         _frozen_system(H, g, 0, 16, frozen, M, b)
-        s, extra = shift, 1e-3
-        while not _cholesky_solve(M, 16, s, b, x):
-            s += extra
-            extra *= 10.0
-        outwards = False
-        for i in range(16):
-            if not frozen[i] and side[i] * x[i] > 0.0:
-                frozen[i] = True
-                outwards = True
-        if not outwards:
+        _solve_shifted(M, 16, shift, b, x)
+        if not _freeze_outwards(side, 0, 16, x, frozen):
             break
 
 
@@ -589,10 +593,7 @@ def solve_synergy(c0, q_prev, has_prev, iterations, V, mean, model, frame, param
                     v += Vf[i, a] * HV[i, b]
                     w += Vf[i, a] * Vf[i, b]
                 Hk[a, b] = v + (ws + damping) * w + (1e-9 if a == b else 0.0)
-        s, extra = 0.0, 1e-3
-        while not _cholesky_solve(Hk, k, s, gk, x):
-            s += extra
-            extra *= 10.0
+        _solve_shifted(Hk, k, 0.0, gk, x)
         largest = 0.0
         for i in range(16):
             v = 0.0
