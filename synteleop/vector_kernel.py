@@ -142,7 +142,17 @@ def new_state(n_points, kv, n_pairs, n_pinch, n_col):
 
 @njit(cache=_CACHE)
 def _huber(n2, delta):
+    """Reweighting factor sqrt(min(1, delta / r)) of a residual of squared length n2 = r^2 [m^2]."""
     return math.sqrt(min(1.0, delta / math.sqrt(n2 + 1e-18)))
+
+
+@njit(cache=_CACHE)
+def _huber_cost(n2, delta):
+    """Huber cost [m^2] of a residual of squared length n2 = r^2: r^2 up to delta, 2 delta r - delta^2 beyond
+    (its half gradient is the reweighted residual's, hub^2 J^T e)."""
+    if n2 <= delta * delta:
+        return n2
+    return 2.0 * delta * math.sqrt(n2) - delta * delta
 
 
 @njit(cache=_CACHE)
@@ -188,7 +198,7 @@ def evaluate(q, q_prev, has_prev, model, frame, params, st):
             n2 = e0 * e0 + e1 * e1 + e2 * e2
             if huber > 0.0:
                 hub = _huber(n2, huber)
-                e0, e1, e2, n2, w = hub * e0, hub * e1, hub * e2, hub * hub * n2, hub * w
+                e0, e1, e2, n2, w = hub * e0, hub * e1, hub * e2, _huber_cost(n2, huber), hub * w
             cost += n2
             e[c, j, 0], e[c, j, 1], e[c, j, 2] = e0, e1, e2
             a[c, j] = w
@@ -201,7 +211,7 @@ def evaluate(q, q_prev, has_prev, model, frame, params, st):
         n2 = e0 * e0 + e1 * e1 + e2 * e2
         if huber > 0.0:
             hub = _huber(n2, huber)
-            e0, e1, e2, n2, wa, wb = hub * e0, hub * e1, hub * e2, hub * hub * n2, hub * wa, hub * wb
+            e0, e1, e2, n2, wa, wb = hub * e0, hub * e1, hub * e2, _huber_cost(n2, huber), hub * wa, hub * wb
         cost += n2
         ep[k, 0], ep[k, 1], ep[k, 2] = e0, e1, e2
         pwh[k, 0], pwh[k, 1] = wa, wb
@@ -492,7 +502,6 @@ def solve(q0, q_prev, has_prev, iterations, lam, model, frame, params):
     ws, damping = params[_WS], params[_DAMP]
     H = np.empty((16, 16))
     Hgn = np.empty((16, 16))
-    Hd = np.empty((16, 16))
     g = np.empty(16)
     x = np.empty(16)
     q_best = q0.copy()
@@ -521,12 +530,11 @@ def solve(q0, q_prev, has_prev, iterations, lam, model, frame, params):
             if has_prev and np.abs(g).max() < params[_GRAD_TOL]:
                 break  # warm and stationary enough: no step needed (after a reset it converges fully)
         if coupled:
-            Hd[:, :] = H
-            dense_step(q_best, Hd, g, ws + lam, lower, upper, x)
+            dense_step(q_best, H, g, ws + lam, lower, upper, x)
         else:
             block_step(q_best, H, Hgn, g, ws + lam, lower, upper, x)
         largest = np.abs(x).max()
-        if largest < params[_STEP_TOL]:
+        if largest <= params[_STEP_TOL]:
             break  # converged: the evaluated posture is kept
         if params[_DEC_TOL] > 0.0 and predicted_decrease(H, g, x) < params[_DEC_TOL]:
             break  # the step would hardly lower E (e.g. it only moves along the tip's null space)
@@ -690,7 +698,7 @@ def is_clear(q, model, tol, P, O, W):
         dx = P[ca, pa, 0] - P[cb, pb, 0]
         dy = P[ca, pa, 1] - P[cb, pb, 1]
         dz = P[ca, pa, 2] - P[cb, pb, 2]
-        if dx * dx + dy * dy + dz * dz < (cmin[k] - tol) ** 2:
+        if not dx * dx + dy * dy + dz * dz >= (cmin[k] - tol) ** 2:  # NaN counts as not clear
             return False
     return True
 
@@ -699,10 +707,10 @@ def is_clear(q, model, tol, P, O, W):
 def enforce_margin(q, model, max_step, iterations, tol):
     """Minimum-norm linearised corrections of q (16,) [rad] towards every collision pair cmin apart: (q, clear).
 
-    Each round takes the pairs closer than cmin + 1 mm, rows u . (dP_a - dP_b)/dq (u the unit centre
-    difference) with a joint at a bound that the correction would push outwards held, and the least-norm step
-    that opens every violated pair by its violation plus 2 tol (regularised by 1e-10 m^2), at most max_step
-    [rad] in any joint.
+    Each round takes the pairs closer than cmin + 2 tol, their rows u . (dP_a - dP_b)/dq (u the unit centre
+    difference) with the joints at a bound that the correction would push outwards held, and the least-norm
+    step that opens each pair to cmin + 2 tol (regularised by 1e-10 m^2), at most max_step [rad] in any
+    joint. A posture with NaN counts as not clear.
     """
     A, t, axis, local, link, col, cmin, lower, upper = model[:9]
     n_col = col.shape[0]
@@ -732,7 +740,7 @@ def enforce_margin(q, model, max_step, iterations, tol):
         n = 0
         grad[:] = 0.0
         for k in range(n_col):
-            if viol[k] <= -1e-3:
+            if viol[k] + 2.0 * tol <= 0.0:
                 continue
             ca, pa, cb, pb = col[k, 0], col[k, 1], col[k, 2], col[k, 3]
             s = 1.0 / max(cmin[k] - viol[k], 1e-12)
@@ -752,14 +760,12 @@ def enforce_margin(q, model, max_step, iterations, tol):
         for j in range(16):
             mid, half = 0.5 * (lower[j] + upper[j]), 0.5 * (upper[j] - lower[j]) - 1e-12
             d = q[j] - mid
-            held[j] = abs(d) >= half and d * grad[j] < 0.0
-        # The rows Ja of the violated (e > 0) pairs, held joints zeroed; the least-norm step
-        # Ja^T (Ja Ja^T + eps I)^-1 e is (Ja^T Ja + eps I)^-1 Ja^T e: a 16 x 16 solve however many rows.
+            held[j] = abs(d) >= half and d * grad[j] > 0.0  # at a bound, pushed outwards
+        # The rows Ja, held joints zeroed; the least-norm step Ja^T (Ja Ja^T + eps I)^-1 e is
+        # (Ja^T Ja + eps I)^-1 Ja^T e: a 16 x 16 solve however many rows.
         N = np.zeros((16, 16))
         b = np.zeros(16)
         for k in range(n):
-            if e[k] <= 0.0:
-                continue
             for j in range(16):
                 rows[k, j] = 0.0 if held[j] else rows[k, j]
             for i in range(16):

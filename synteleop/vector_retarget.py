@@ -35,7 +35,8 @@ Cost, minimised over q in [lower, upper] (rad); every term is in m^2:
          + w_col   sum_ij max(0, r_i + r_j + margin - ||c_i - c_j||)^2  collision margin (penalty)
          + w_smooth ||q - q_prev||^2                                 temporal smoothness [m^2/rad^2]
 
-H(e) = e^2, or Huber with threshold `huber_delta_m` (solved by reweighting).
+H(e) = e^2, or Huber with threshold d = `huber_delta_m` (e^2 up to d, 2 d e - d^2
+beyond; solved by reweighting).
 rho = clip((pinch_off - d_human) / (pinch_off - pinch_on), 0, 1) ramps with the
 human's unscaled thumb-finger tip distance d_human (fully on below pinch_on_m),
 so a closing human pinch pulls the robot's tip spheres (centres c, radii r) to
@@ -64,11 +65,13 @@ numba (`vector_kernel`); `AllegroKinematics` is the numpy reference of the
 same kinematics, used by the margin corrections below and the tests. Every
 sphere pair is checked at every evaluation; the penalty acts from 0.5 mm
 (the buffer) above the margin. The margin is then a
-hard floor: if any pair is closer than r_i + r_j + margin, minimum-norm
+floor: if any pair is closer than r_i + r_j + margin, minimum-norm
 linearised corrections push it out, and if they fail the result is the
-posture furthest along the straight path from the previous (clear) solution
-that stays clear. Spheres cover the boxes, so clear spheres mean no
-finger-finger penetration of Drake's collision geometry.
+posture furthest along the straight path from the previous solution that
+stays clear. Only when the previous solution was not clear either (or there
+is none, after a reset) is the corrected posture returned still inside the
+margin; the next frame starts from it. Spheres cover the boxes, so clear
+spheres mean no finger-finger penetration of Drake's collision geometry.
 
 Synergy space (`synergies = k > 0`): q = clip(mean + V_k c, lower, upper), V_k
 the first k synergies of an Allegro basis (`data/allegro_synergies.json`,
@@ -585,8 +588,13 @@ class VectorRetargeter:
         return self.solve(human_points(world_landmarks, handedness))
 
     def solve(self, hp: np.ndarray) -> np.ndarray:
-        """Retarget human points hp (21, 3) in R [m] (unscaled, wrist at 0); updates the warm start."""
+        """Retarget human points hp (21, 3) in R [m] (unscaled, wrist at 0); updates the warm start.
+
+        Raises InvalidLandmarksError on a wrong shape or NaN/inf (the previous solution is kept)."""
         cfg = self.config
+        hp = np.ascontiguousarray(hp, dtype=float)
+        if hp.shape != (NUM_LANDMARKS, 3) or not math.isfinite(hp.sum()):
+            raise InvalidLandmarksError(f"human points must be finite, shape (21, 3); got {hp.shape}")
         frame = self.targets(hp)
         first = self.q_prev is None
         q_prev = self.q_prev
@@ -605,7 +613,7 @@ class VectorRetargeter:
                 c0, q_ref, not first, iterations, self._V, self._mean, self._model, frame, self._params
             )
         if violated:
-            # The margin is a hard floor: linearised corrections, else back along the path from q_prev.
+            # The margin as a floor: linearised corrections, else back along the path from a clear q_prev.
             q, ok = kernel.enforce_margin(q, self._model, cfg.max_step_rad, _MARGIN_ROUNDS, _MARGIN_TOL_M)
             if not ok and self._prev_clear and q_prev is not None:
                 q = kernel.backtrack(np.ascontiguousarray(q_prev, dtype=float), q, self._model, 8, _MARGIN_TOL_M)
@@ -617,9 +625,11 @@ class VectorRetargeter:
         return q.copy()
 
     def evaluate(self, q: np.ndarray, frame: tuple, q_prev: np.ndarray | None = None, newton: bool | None = None):
-        """(E [m^2], Hessian H (16, 16) [m^2/rad^2] without damping, its chain blocks' Gauss-Newton part,
+        """(E [m^2], Hessian H (16, 16) [m^2/rad^2], its chain blocks' Gauss-Newton part (no tip-pair rows),
         half the gradient (16,) [m^2/rad], whether rows couple the chains, whether q is inside the margin)
-        at q for a frame's targets, as the solver sees them (Newton per the config unless given)."""
+        at q for a frame's targets, as the solver sees them (Newton per the config unless given). H and the
+        half Hessian of E differ by the smoothness term's smooth_weight I, which the solver adds with the
+        damping."""
         newton = self.config.newton if newton is None else newton
         has_prev = q_prev is not None
         return kernel.evaluate_and_linearise(

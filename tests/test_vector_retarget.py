@@ -214,6 +214,43 @@ def test_newton_hessian_and_gradient_match_finite_differences(chains, fields):
         assert np.abs(H - H_num).max() < 1e-4 * np.abs(H_num).max()
 
 
+def test_huber_cost_and_its_reweighted_gradient_agree(chains):
+    # Huber rows are solved by reweighting; the cost E is the Huber function, whose half gradient is the
+    # reweighted residuals' J^T e (the Hessian is the reweighted Gauss-Newton one, not E's).
+    delta = 0.01
+    rt = _retargeter(chains, collision_weight=0.0, collision_margin_m=0.0, huber_delta_m=delta, newton=False)
+    plain = _retargeter(chains, collision_weight=0.0, collision_margin_m=0.0, newton=False)
+    rng = np.random.default_rng(18)
+    for _ in range(3):
+        hp = human_points(posture_landmarks(chains, rng.uniform(chains.lower, chains.upper), scaling=1.3))
+        frame = rt.targets(hp)
+        q = rng.uniform(chains.lower + 0.1, chains.upper - 0.1)
+        r = np.linalg.norm(rt.kin.points(q)[:, P_TIP] - frame[0][:, 0], axis=1)
+        assert (r > delta).any() and rt.evaluate(q, frame)[0] == pytest.approx(
+            np.where(r <= delta, r**2, 2 * delta * r - delta**2).sum(), rel=1e-12
+        )
+        assert plain.evaluate(q, frame)[0] == pytest.approx((r**2).sum(), rel=1e-12)
+        g = rt.evaluate(q, frame)[3]
+        h = 1e-6
+        g_num = np.array(
+            [(rt.evaluate(q + e, frame)[0] - rt.evaluate(q - e, frame)[0]) / (4 * h) for e in np.eye(16) * h]
+        )
+        assert np.abs(g - g_num).max() < 1e-5 * np.abs(g_num).max()
+
+
+def test_non_finite_human_points_raise_and_keep_the_previous_solution(chains):
+    rt = _retargeter(chains)
+    rng = np.random.default_rng(19)
+    q = rt(posture_landmarks(chains, rng.uniform(chains.lower, chains.upper)))
+    hp = human_points(posture_landmarks(chains, rng.uniform(chains.lower, chains.upper)))
+    hp[8, 1] = np.nan
+    with pytest.raises(InvalidLandmarksError):
+        rt.solve(hp)
+    with pytest.raises(InvalidLandmarksError):
+        rt.solve(np.zeros((20, 3)))
+    assert np.array_equal(rt.q_prev, q)
+
+
 def test_gradient_with_pinch_and_collision_rows_matches_finite_differences(chains):
     # The distance rows (pinch, collision penalty) enter the Hessian as Gauss-Newton terms; the gradient is exact.
     rt = _retargeter(chains, pinch_weight=2.0)
@@ -442,6 +479,47 @@ def test_margin_corrections_clear_penetrating_postures(chains):
         assert np.abs(q_back - (q_clear + t * (q - q_clear))).max() < 1e-12  # on the segment
         beyond = q_clear + min(t + 2.0**-12, 1.0) * (q - q_clear)
         assert (rt.collision_clearance(beyond) < margin - tol).any()
+
+
+def _margin_round_reference(rt, q, tol):
+    """numpy reference of one correction round: the pairs within 2 tol of the margin or closer, joints at a
+    bound that the correction pushes outwards held, least-norm step Ja^T (Ja Ja^T + 1e-10 I)^-1 e."""
+    pts, JF = rt.kin.points_and_jacobians(q)
+    ia, ib = rt._cia, rt._cib
+    diff = pts[ia] - pts[ib]
+    dist = np.linalg.norm(diff, axis=1)
+    viol = rt._col_min - dist
+    act = viol + 2 * tol > 0
+    u = diff[act] / dist[act, None]
+    Ja = np.einsum("ik,ikj->ij", u, (JF[ia[act]] - JF[ib[act]]).reshape(-1, 3, 16))
+    grad = Ja.T @ np.maximum(viol[act], 0.0)
+    d = q - 0.5 * (rt.lower + rt.upper)
+    held = (np.abs(d) >= 0.5 * (rt.upper - rt.lower) - 1e-12) & (d * grad > 0)
+    Ja[:, held] = 0.0
+    step = Ja.T @ np.linalg.solve(Ja @ Ja.T + 1e-10 * np.eye(Ja.shape[0]), viol[act] + 2 * tol)
+    largest = np.abs(step).max()
+    if largest > rt.config.max_step_rad:
+        step *= rt.config.max_step_rad / largest
+    return np.clip(q + step, rt.lower, rt.upper), held
+
+
+def test_margin_correction_round_matches_a_numpy_reference_at_the_bounds(chains):
+    rt = _retargeter(chains, collision_margin_m=0.002)
+    rng = np.random.default_rng(20)
+    checked = held_seen = 0
+    while checked < 10:
+        q = rng.uniform(chains.lower, chains.upper)
+        at = rng.random(16) < 0.4
+        q[at] = np.where(rng.random(at.sum()) < 0.5, chains.lower[at], chains.upper[at])
+        depth = -(rt.collision_clearance(q) - 0.002).min()
+        if not 0.0005 < depth < 0.006:
+            continue
+        reference, held = _margin_round_reference(rt, q, 1e-6)
+        ours, _ = kernel.enforce_margin(q, rt._model, rt.config.max_step_rad, 1, 1e-6)
+        assert np.abs(ours - reference).max() < 1e-6
+        checked += 1
+        held_seen += held.any()
+    assert held_seen > 0  # the held-joint rule was exercised
 
 
 def test_collision_spheres_cover_the_drake_collision_boxes(chains):
