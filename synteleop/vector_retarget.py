@@ -56,19 +56,19 @@ the next step's predicted decrease of E (the quadratic model) below
 `decrease_tolerance` (a step that only moves a chain along the null space of
 its tip, which the smoothness term alone resolves, changes E by ~1e-7 m^2).
 The chains are independent unless a row couples them (tip-tip vectors, pinch,
-collision penalty); without such rows the Hessian is block diagonal and each chain's 4 x 4
-system is solved by Cholesky; a chain whose Newton block is not positive
-definite (near a saddle) takes its Gauss-Newton block instead. Coupled frames
-solve the 16 x 16 system. The per-frame solve (kinematics, residuals,
-Jacobian columns w_k x (p - o_k), Hessian, steps, the loop) is compiled by
-numba (`vector_kernel`); `AllegroKinematics` is the numpy reference of the
-same kinematics, used by the margin corrections below and the tests. Every
-sphere pair is checked at every evaluation; the penalty acts from 0.5 mm
-(the buffer) above the margin. The margin is then a
-floor: if any pair is closer than r_i + r_j + margin, minimum-norm
-linearised corrections push it out, and if they fail the result is the
-posture furthest along the straight path from the previous solution that
-stays clear. Only when the previous solution was not clear either (or there
+collision penalty); without such rows the Hessian is block diagonal and each
+chain's 4 x 4 system is solved by Cholesky; a chain whose Newton block is not
+positive definite (near a saddle) takes its Gauss-Newton block instead.
+Coupled frames solve the 16 x 16 system. The per-frame solve (kinematics,
+residuals, Jacobian columns w_k x (p - o_k), Hessian, steps, the loop, the
+margin corrections below) is compiled by numba (`vector_kernel`);
+`AllegroKinematics` is the numpy reference of the same kinematics, used by
+`collision_clearance`, `tip_vector_error` and the tests. Every sphere pair is
+checked at every evaluation; the penalty acts from 0.5 mm (the buffer) above
+the margin. The margin is then a floor: if any pair is closer than
+r_i + r_j + margin, minimum-norm linearised corrections push it out, and if
+they fail the result is the posture furthest along the straight path from the
+previous solution that stays clear. Only when the previous solution was not clear either (or there
 is none, after a reset) is the corrected posture returned still inside the
 margin; the next frame starts from it. Spheres cover the boxes, so clear
 spheres mean no finger-finger penetration of Drake's collision geometry.
@@ -520,9 +520,10 @@ class VectorRetargeter:
         self._col_min = r[ca, pa] + r[cb, pb] + margin
         self._use_collision = cfg.collision_weight > 0 or margin > 0
         ch = self.chains
+        # The kernel's model tuple (C-contiguous float64 / int64: the types `vector_kernel.warm_up` compiles).
+        f64 = [np.ascontiguousarray(a, dtype=float) for a in (ch.A, ch.t, ch.axis, ch.points)]
         self._model = (
-            ch.A, ch.t, ch.axis, ch.points, np.array(ch.point_link, dtype=np.int64),
-            col, self._col_min, self.lower, self.upper, swv,
+            *f64, np.array(ch.point_link, dtype=np.int64), col, self._col_min, self.lower, self.upper, swv,
         )  # fmt: skip
         params = {
             "huber_delta_m": cfg.huber_delta_m,
