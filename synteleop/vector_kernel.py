@@ -141,6 +141,12 @@ def new_state(n_points, kv, n_pairs, n_pinch, n_col):
 
 
 @njit(cache=_CACHE)
+def state_for(model, frame):
+    """`new_state` sized for a model and a frame tuple."""
+    return new_state(model[3].shape[1], frame[0].shape[1], frame[1].shape[0], frame[4].shape[0], model[5].shape[0])
+
+
+@njit(cache=_CACHE)
 def _huber(n2, delta):
     """Reweighting factor sqrt(min(1, delta / r)) of a residual of squared length n2 = r^2 [m^2]."""
     return math.sqrt(min(1.0, delta / math.sqrt(n2 + 1e-18)))
@@ -417,11 +423,8 @@ def _frozen_system(H, g, base, n, frozen, M, b):
 @njit(cache=_CACHE)
 def _sides(q, lower, upper, side):
     """side (16,): +1 at the upper bound, -1 at the lower, 0 inside."""
-    any_side = False
     for i in range(16):
         side[i] = (1.0 if q[i] >= upper[i] else 0.0) - (1.0 if q[i] <= lower[i] else 0.0)
-        any_side = any_side or side[i] != 0.0
-    return any_side
 
 
 @njit(cache=_CACHE)
@@ -493,11 +496,8 @@ def solve(q0, q_prev, has_prev, iterations, lam, model, frame, params):
     Returns (q, damping for the next frame, evaluations, whether q is closer than the margin somewhere).
     """
     lower, upper = model[7], model[8]
-    n_points = model[3].shape[1]
-    kv = frame[0].shape[1]
-    n_pairs, n_pinch, n_col = frame[1].shape[0], frame[4].shape[0], model[5].shape[0]
-    st_best = new_state(n_points, kv, n_pairs, n_pinch, n_col)
-    st_cur = new_state(n_points, kv, n_pairs, n_pinch, n_col)
+    st_best = state_for(model, frame)
+    st_cur = state_for(model, frame)
     newton = params[_NEWTON] > 0.0
     ws, damping = params[_WS], params[_DAMP]
     H = np.empty((16, 16))
@@ -555,8 +555,7 @@ def solve_synergy(c0, q_prev, has_prev, iterations, V, mean, model, frame, param
     """
     lower, upper = model[7], model[8]
     k = V.shape[1]
-    n_col = model[5].shape[0]
-    st = new_state(model[3].shape[1], frame[0].shape[1], frame[1].shape[0], frame[4].shape[0], n_col)
+    st = state_for(model, frame)
     H = np.empty((16, 16))
     Hgn = np.empty((16, 16))
     g = np.empty(16)
@@ -628,8 +627,7 @@ def solve_synergy(c0, q_prev, has_prev, iterations, V, mean, model, frame, param
 @njit(cache=_CACHE)
 def evaluate_and_linearise(q, q_prev, has_prev, newton, model, frame, params):
     """(E [m^2], H (16, 16), Hgn (16, 16), g (16,), coupled, violated) at q: `evaluate` then `linearise`."""
-    n_col = model[5].shape[0]
-    st = new_state(model[3].shape[1], frame[0].shape[1], frame[1].shape[0], frame[4].shape[0], n_col)
+    st = state_for(model, frame)
     cost = evaluate(q, q_prev, has_prev, model, frame, params, st)
     H = np.empty((16, 16))
     Hgn = np.empty((16, 16))
@@ -691,7 +689,7 @@ def frame_targets(hp, tv_idx, tv_scale, tips, tip_pairs, pair_scale, pair_sw, pi
 @njit(cache=_CACHE)
 def is_clear(q, model, tol, P, O, W):
     """Whether every collision pair is at least cmin - tol [m] apart at q (P, O, W: work arrays)."""
-    A, t, axis, local, link, col, cmin = model[0], model[1], model[2], model[3], model[4], model[5], model[6]
+    A, t, axis, local, link, col, cmin = model[:7]
     forward(q, A, t, axis, local, link, P, O, W)
     for k in range(col.shape[0]):
         ca, pa, cb, pb = col[k, 0], col[k, 1], col[k, 2], col[k, 3]
@@ -716,8 +714,6 @@ def enforce_margin(q, model, max_step, iterations, tol):
     n_col = col.shape[0]
     P, O, W = np.empty((4, local.shape[1], 3)), np.empty((4, 4, 3)), np.empty((4, 4, 3))
     q = q.copy()
-    if is_clear(q, model, tol, P, O, W):
-        return q, True
     viol = np.empty(n_col)
     diff = np.empty((n_col, 3))
     rows = np.empty((n_col, 16))
@@ -728,14 +724,14 @@ def enforce_margin(q, model, max_step, iterations, tol):
     step = np.empty(16)
     for _ in range(iterations):
         forward(q, A, t, axis, local, link, P, O, W)
-        worst = -math.inf
+        clear = True
         for k in range(n_col):
             ca, pa, cb, pb = col[k, 0], col[k, 1], col[k, 2], col[k, 3]
             for x in range(3):
                 diff[k, x] = P[ca, pa, x] - P[cb, pb, x]
             viol[k] = cmin[k] - math.sqrt(diff[k, 0] ** 2 + diff[k, 1] ** 2 + diff[k, 2] ** 2)
-            worst = max(worst, viol[k])
-        if worst <= tol:
+            clear = clear and viol[k] <= tol  # NaN counts as not clear
+        if clear:
             return q, True
         n = 0
         grad[:] = 0.0
