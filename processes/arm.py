@@ -14,8 +14,6 @@ target (a sphere: green when solved, red when IK failed; the last solution is
 then held, and the "IK status" button's label says so).
 """
 
-from __future__ import annotations
-
 import argparse
 import dataclasses
 import logging
@@ -33,9 +31,10 @@ from synteleop.arm_plan import (
     ScriptedTrajectory,
     TrajectoryConfig,
 )
+from synteleop.config import load_config
 from synteleop_lcm import object_state_t
 
-from .runtime import ProcessRuntime, add_common_arguments, load_config, now_utime, setup_logging
+from .runtime import ProcessRuntime, add_common_arguments, now_utime, setup_logging
 
 COMMAND, IIWA_STATUS, ALLEGRO_STATUS, OBJECT_STATE = "IIWA_COMMAND", "IIWA_STATUS", "ALLEGRO_STATUS", "OBJECT_STATE"
 log = logging.getLogger("synteleop.arm")

@@ -14,8 +14,6 @@ and counted (`landmarks_dropped_stale`). Everything else is
 synteleop.retarget_core.RetargetCore.
 """
 
-from __future__ import annotations
-
 import argparse
 import logging
 
@@ -23,12 +21,13 @@ import numpy as np
 from drake import lcmt_allegro_command
 
 from synteleop.allegro_map import NUM_ALLEGRO_JOINTS, allegro_limits_from_model
+from synteleop.config import load_config
 from synteleop.joints import HUMAN_JOINT_NAMES, NUM_HUMAN_JOINTS
 from synteleop.retarget_core import LandmarksSample, RetargetConfig, RetargetCore, StepOutput
 from synteleop.synergies import PROJECTION_MODES, SynergyBasis, default_basis
 from synteleop_lcm import hand_angles_t, hand_landmarks_t, synergy_state_t, teleop_mode_t
 
-from .runtime import ProcessRuntime, add_common_arguments, load_config, now_utime, setup_logging
+from .runtime import ProcessRuntime, add_common_arguments, now_utime, setup_logging
 
 LANDMARKS, MODE = "HAND_LANDMARKS", "TELEOP_MODE"
 COMMAND, ANGLES, SYNERGY = "ALLEGRO_COMMAND", "HAND_ANGLES", "SYNERGY_STATE"

@@ -15,7 +15,6 @@ import os
 import signal
 import time
 from collections import Counter
-from pathlib import Path
 from typing import Any
 
 import lcm
@@ -37,15 +36,6 @@ def add_common_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", help="YAML config file (unknown keys are errors)")
     parser.add_argument("--duration", type=float, help="stop after this many seconds (bounded run)")
     parser.add_argument("--log-level", default="INFO", help="logging level")
-
-
-def load_config(schema: type, path: str | Path | None, child_name: str | None = None):
-    """A config dataclass from YAML (strict: unknown keys raise), or its defaults when path is None."""
-    if path is None:
-        return schema()
-    from pydrake.common.yaml import yaml_load_typed
-
-    return yaml_load_typed(schema=schema, filename=str(path), child_name=child_name, defaults=schema())
 
 
 def now_utime() -> int:

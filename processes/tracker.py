@@ -14,8 +14,6 @@ as spurious. Handedness is corrected for a mirrored (selfie) or ordinary
 camera with --mirrored.
 """
 
-from __future__ import annotations
-
 import argparse
 import dataclasses
 import logging
@@ -23,10 +21,11 @@ import time
 
 import numpy as np
 
+from synteleop.config import load_config
 from synteleop.landmarks import NUM_LANDMARKS
 from synteleop_lcm import hand_landmarks_t
 
-from .runtime import ProcessRuntime, add_common_arguments, load_config, now_utime, setup_logging
+from .runtime import ProcessRuntime, add_common_arguments, now_utime, setup_logging
 
 CHANNEL = "HAND_LANDMARKS"
 log = logging.getLogger("synteleop.tracker")

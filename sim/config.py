@@ -1,8 +1,8 @@
 """Configuration of the simulation: dataclasses loaded strictly from YAML.
 
 Every field carries its unit in its comment. `load_sim_config(path)` uses
-pydrake's `yaml_load_typed(..., defaults=SimConfig())`, so a key that is not a
-field is an error and missing keys keep the defaults written here. Frames:
+the project's one strict loader (`synteleop.config.load_config`, pydrake's
+`yaml_load_typed` over `SimConfig()`), so a key that is not a field is an error and missing keys keep the defaults written here. Frames:
 W is the world (z up, origin at the iiwa base), L7 is `iiwa_link_7`, H is the
 Allegro `hand_root` frame (fingers along +z, palm normal +x).
 """
@@ -166,8 +166,7 @@ class SimConfig:
 
 
 def load_sim_config(path: str | Path | None = None, child_name: str | None = None) -> SimConfig:
-    """Load a SimConfig from YAML strictly (unknown keys raise); None -> sim/scene.yaml."""
-    from pydrake.common.yaml import yaml_load_typed
+    """A SimConfig from YAML, loaded strictly (synteleop.config.load_config); None -> sim/scene.yaml."""
+    from synteleop.config import load_config
 
-    path = DEFAULT_CONFIG_PATH if path is None else Path(path)
-    return yaml_load_typed(schema=SimConfig, filename=str(path), child_name=child_name, defaults=SimConfig())
+    return load_config(SimConfig, DEFAULT_CONFIG_PATH if path is None else path, child_name=child_name)

@@ -8,15 +8,11 @@ constants live in config/allegro_map.yaml (see its header); limits come from
 the Drake model (`allegro_limits_from_model`).
 """
 
-from __future__ import annotations
-
 import math
-from dataclasses import dataclass
-from importlib import resources
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import yaml
 
 from .joints import HUMAN_JOINT_NAMES, JOINT_INDEX
 
@@ -32,13 +28,13 @@ ALLEGRO_JOINT_ROLES: dict[str, str] = {
 DEFAULT_MAP_FILE = "allegro_map.yaml"
 
 
-@dataclass(frozen=True)
+@dataclass
 class JointRule:
     """value = max(gain * human[source] + offset, floor); source None means a constant."""
 
-    source: str | None
-    gain: float
-    offset: float
+    source: str | None = None
+    gain: float = 1.0
+    offset: float = 0.0
     floor: float = -math.inf
 
 
@@ -97,43 +93,25 @@ class AllegroMap:
         return np.clip(human[..., self._src] * self._gain + self._offset, self._lo, self._hi)
 
     @classmethod
-    def from_yaml(cls, path: str | Path | None, limits: AllegroLimits) -> AllegroMap:
+    def from_yaml(cls, path: str | Path | None, limits: AllegroLimits) -> "AllegroMap":
         return cls(load_map_rules(path), limits)
 
 
+@dataclass
+class AllegroMapConfig:
+    """The schema of an Allegro map YAML: a rule for each Allegro joint, by name."""
+
+    joints: dict[str, JointRule] = field(default_factory=dict)
+
+
 def load_map_rules(path: str | Path | None = None) -> dict[str, JointRule]:
-    """Rules from a YAML file (None: the packaged default; a bare name not found as a file: the packaged
-    map of that name, e.g. allegro_map_dip_coupled.yaml). Unknown keys are errors."""
-    packaged = resources.files("synteleop.config")
-    if path is None or (not Path(path).exists() and Path(path).name == str(path) and packaged.joinpath(path).is_file()):
-        name = DEFAULT_MAP_FILE if path is None else str(path)
-        text = packaged.joinpath(name).read_text()
-        where = f"synteleop/config/{name}"
-    else:
-        text, where = Path(path).read_text(), str(path)
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise ValueError(f"{where}: not valid YAML: {exc}") from None
-    if not isinstance(data, dict) or set(data) != {"joints"} or not isinstance(data["joints"], dict):
-        raise ValueError(f"{where}: expected a single top-level key 'joints' holding a mapping")
-    rules = {}
-    for name, entry in data["joints"].items():
-        if not isinstance(entry, dict):
-            raise ValueError(f"{where}: {name}: expected a mapping with source, gain, offset, floor")
-        unknown = set(entry) - {"source", "gain", "offset", "floor"}
-        if unknown:
-            raise ValueError(f"{where}: {name}: unknown keys {sorted(unknown)}")
-        try:
-            rules[name] = JointRule(
-                source=entry.get("source"),
-                gain=float(entry.get("gain", 1.0)),
-                offset=float(entry.get("offset", 0.0)),
-                floor=float(entry["floor"]) if entry.get("floor") is not None else -math.inf,
-            )
-        except (TypeError, ValueError) as exc:
-            raise ValueError(f"{where}: {name}: {exc}") from None
-    return rules
+    """Rules from a YAML file, loaded strictly (synteleop.config.load_config): None is the packaged default;
+    a bare name that is not a file is the packaged map of that name, e.g. allegro_map_dip_coupled.yaml."""
+    from .config import load_config, packaged
+
+    if path is None or (not Path(path).exists() and Path(path).name == str(path)):
+        path = packaged(DEFAULT_MAP_FILE if path is None else str(path))
+    return load_config(AllegroMapConfig, path).joints
 
 
 def allegro_limits_from_model(models_dir: str | None = None, url: str | None = None) -> AllegroLimits:

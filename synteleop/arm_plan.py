@@ -11,8 +11,6 @@ grasps, then rises. Its joint targets are solved once, at knots along the
 path, and interpolated in joint space, so it is a pure function of time.
 """
 
-from __future__ import annotations
-
 from dataclasses import dataclass, field
 
 import numpy as np

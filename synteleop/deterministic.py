@@ -13,8 +13,6 @@ arm_plan.ScriptedTrajectory; the operator's script starts with the arm, so
 the hand closes at `close_at_s` while the arm holds at the grasp.
 """
 
-from __future__ import annotations
-
 import dataclasses
 import time
 from pathlib import Path

@@ -10,8 +10,6 @@ command. Mode changes (k, projection, map) take effect at the next sample.
 Deterministic: the same inputs give bit-identical outputs.
 """
 
-from __future__ import annotations
-
 import dataclasses
 import logging
 from dataclasses import dataclass
@@ -132,11 +130,11 @@ class RetargetCore:
             self._build_vector(name)
 
     def _build_vector(self, name: str) -> None:
-        from .vector_retarget import VectorRetargeter, load_config, read_allegro_chains
+        from .vector_retarget import VectorRetargeter, load_retarget_config, read_allegro_chains
 
         if self._chains is None:
             self._chains = read_allegro_chains(self.config.drake_models or None)
-        vc = load_config(self.config.vector_config_file or None, name)
+        vc = load_retarget_config(self.config.vector_config_file or None, name)
         vc = dataclasses.replace(vc, synergies=self.projector.k)
         self._vector = VectorRetargeter(vc, self.limits.lower, self.limits.upper, chains=self._chains)
 

@@ -181,15 +181,11 @@ class VectorRetargetConfig:
             raise ValueError("synergies must be >= 0")
 
 
-def load_config(filename: str | None = None, name: str = "vector") -> VectorRetargetConfig:
-    """Config from YAML (unknown keys are errors); None loads the packaged retarget_<name>.yaml."""
-    from pydrake.common.yaml import yaml_load_typed
+def load_retarget_config(filename: str | None = None, name: str = "vector") -> VectorRetargetConfig:
+    """Config from YAML, loaded strictly (synteleop.config.load_config); None is the packaged retarget_<name>.yaml."""
+    from .config import load_config, packaged
 
-    if filename is None:
-        filename = str(resources.files("synteleop.config").joinpath(f"retarget_{name}.yaml"))
-    config = yaml_load_typed(schema=VectorRetargetConfig, filename=str(filename), defaults=VectorRetargetConfig())
-    config.validate()
-    return config
+    return load_config(VectorRetargetConfig, filename or packaged(f"retarget_{name}.yaml"))
 
 
 # Kinematics ---------------------------------------------------------------------------------------
@@ -666,7 +662,7 @@ def make_retargeter(
 
     if name not in METHODS:
         raise ValueError(f"retargeter {name!r} is not one of {METHODS}")
-    config = load_config(config_file, name)
+    config = load_retarget_config(config_file, name)
     if overrides:
         config = dataclasses.replace(config, **overrides)
     if config.method != name:

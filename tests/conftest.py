@@ -1,35 +1,72 @@
-"""Shared test fixtures: ../shared data with clear skips, and per-test LCM URLs."""
+"""Shared test fixtures: what a test needs from outside the repository, and per-test LCM URLs.
 
-from __future__ import annotations
+A test that needs something the repository does not hold (the ../shared data,
+Debian's chromium or xvfb, a JDK) calls `require`, `require_shared` or
+`require_program`. Locally the test is skipped with one line naming what is
+missing; under CI=true it fails with that line instead, so a runner without
+the data can never look green. The summary at the end counts the tests that
+did not run for each missing thing.
+"""
 
 import os
+import shutil
 import zlib
+from collections import Counter
 from pathlib import Path
 
 import pytest
 
 from synteleop import shared
+from synteleop.drake_models import ENV_VAR as DRAKE_MODELS_ENV
+
+ON_CI = os.environ.get("CI", "").strip().lower() in ("1", "true", "yes")
+MISSING = "missing: "
+DRAKE_MODELS = "drake_models/package.xml"
+
+
+def require(available: bool, what: str, how: str) -> None:
+    """Skip (locally) or fail (CI=true) unless `available`; the one-line reason names `what` and `how` to get it."""
+    if available:
+        return
+    message = f"{MISSING}{what} ({how})"
+    if ON_CI:
+        pytest.fail(f"CI=true and {message}", pytrace=False)
+    pytest.skip(message)
 
 
 def require_shared(relative: str) -> Path:
-    """Path of a ../shared file, or skip the test saying what is missing and where."""
+    """Path of a ../shared file; skip or fail (CI) naming it and the folder looked in."""
     path = shared.shared_path(relative)
-    if path is None:
-        pytest.skip(
-            f"needs {relative} from the shared data folder {shared.shared_dir()} (set SYNTELEOP_SHARED to its location)"
-        )
+    require(path is not None, f"../shared/{relative}", f"looked in {shared.shared_dir()}; set SYNTELEOP_SHARED")
     return path
 
 
-@pytest.fixture
+def require_program(name: str, package: str) -> str:
+    """Path of an executable on PATH; skip or fail (CI) naming it and its Debian package."""
+    found = shutil.which(name)
+    require(found is not None, f"program {name}", f"Debian package {package}; .ci/run installs it")
+    return found
+
+
+def pytest_configure(config):
+    """Point Drake at ../shared/drake_models for this run when nothing else did (as `make` does).
+
+    Done once here so that tests, and the processes they start, see one
+    setting; no fixture changes the environment.
+    """
+    if not os.environ.get(DRAKE_MODELS_ENV):
+        path = shared.shared_path(DRAKE_MODELS)
+        if path is not None:
+            os.environ[DRAKE_MODELS_ENV] = str(path.parent)
+
+
+@pytest.fixture(scope="session")
 def drake_models_dir() -> Path:
     """The local drake_models folder (tests never download)."""
-    value = os.environ.get("SYNTELEOP_DRAKE_MODELS")
-    if not value:
-        path = require_shared("drake_models/package.xml").parent
-        os.environ["SYNTELEOP_DRAKE_MODELS"] = str(path)
-        return path
-    return Path(value)
+    value = os.environ.get(DRAKE_MODELS_ENV)
+    if value:
+        return Path(value)
+    return require_shared(DRAKE_MODELS).parent
 
 
 @pytest.fixture
@@ -53,3 +90,28 @@ def pytest_addoption(parser):
 def fuzz_count(request) -> int:
     """Messages per channel for the fuzz tests: 1,000, or 10,000 with --long."""
     return 10_000 if request.config.getoption("--long") else 1_000
+
+
+def _missing_reason(report) -> str | None:
+    """The `require` line of a skipped or failed report, or None."""
+    if report.skipped and isinstance(report.longrepr, tuple):
+        text = str(report.longrepr[2])
+    elif report.failed:
+        text = str(report.longrepr)
+    else:
+        return None
+    start = text.find(MISSING)
+    return text[start + len(MISSING) :].strip().splitlines()[0] if start >= 0 else None
+
+
+def pytest_terminal_summary(terminalreporter):
+    """How much of the suite did not run, and for want of what."""
+    reports = [r for key in ("skipped", "failed", "error") for r in terminalreporter.stats.get(key, [])]
+    reasons = Counter(reason for r in reports if (reason := _missing_reason(r)) is not None)
+    if not reasons:
+        return
+    ran = sum(len(terminalreporter.stats.get(k, [])) for k in ("passed", "failed", "skipped", "error"))
+    verb = "failed (CI=true)" if ON_CI else "did not run"
+    terminalreporter.write_sep("=", f"{sum(reasons.values())} of {ran} tests {verb} for want of:", yellow=True)
+    for reason, n in reasons.most_common():
+        terminalreporter.write_line(f"  {n:4d}  {reason}")

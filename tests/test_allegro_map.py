@@ -41,11 +41,7 @@ def sdf_limits():
 
 
 @pytest.fixture(scope="module")
-def model_limits():
-    import os
-
-    if not os.environ.get("SYNTELEOP_DRAKE_MODELS"):
-        os.environ["SYNTELEOP_DRAKE_MODELS"] = str(require_shared("drake_models/package.xml").parent)
+def model_limits(drake_models_dir):
     return allegro_limits_from_model()
 
 
@@ -100,7 +96,7 @@ def test_map_yaml_variants_and_errors(tmp_path):
     assert AllegroMap(rules, WIDE)(human(middle_abduction=0.2))[4] == pytest.approx(0.2)
     bad = tmp_path / "bad.yaml"
     bad.write_text("joints:\n  joint_0: {source: null, gian: 1.0}\n")
-    with pytest.raises(ValueError, match="unknown keys"):
+    with pytest.raises(ValueError, match=r"bad.yaml: .*\['gian'\] were unknown"):
         load_map_rules(bad)
     with pytest.raises(ValueError, match="unknown human joint"):
         AllegroMap({**rules, "joint_1": JointRule("index_knuckle", 1.0, 0.0)}, WIDE)

@@ -16,7 +16,9 @@ LOGS = [GOLDEN / "cube_grasp.lcmlog", GOLDEN / "postures.lcmlog"]
 
 @pytest.fixture
 def pyarrow():
-    return pytest.importorskip("pyarrow", reason="synteleop export needs pyarrow (" + export.PYPROJECT_LINE + ")")
+    import pyarrow
+
+    return pyarrow
 
 
 def test_round_trip_preserves_every_value(pyarrow, tmp_path):

@@ -4,6 +4,8 @@ import filecmp
 
 from synteleop.tools.lcmgen import LCMTYPES_DIR, PACKAGE, generate_python, our_lcm_files
 
+from .conftest import require_program
+
 
 def test_generated_bindings_are_in_sync(tmp_path):
     assert our_lcm_files(), "no .lcm files found"
@@ -48,15 +50,11 @@ def test_drake_mirrors_have_the_fingerprints_of_the_drake_wheel(tmp_path):
 
 
 def test_java_jar_for_lcm_spy_holds_every_type(tmp_path):
-    import shutil
     import zipfile
-
-    import pytest
 
     from synteleop.tools.lcmgen import build_jar
 
-    if shutil.which("javac") is None:
-        pytest.skip("javac not installed (Debian: default-jdk-headless)")
+    require_program("javac", "default-jdk-headless")
     jar = build_jar(tmp_path / "types.jar")
     names = set(zipfile.ZipFile(jar).namelist())
     expected = ["drake/lcmt_iiwa_command.class", "drake/lcmt_allegro_status.class"] + [

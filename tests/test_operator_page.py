@@ -31,6 +31,8 @@ from urllib.parse import urlparse
 import numpy as np
 import pytest
 
+from .conftest import require_program
+
 CHROMIUM_FLAGS = [
     "--headless",
     "--no-sandbox",
@@ -45,10 +47,7 @@ SLIDERS = ("x", "y", "z", "roll", "pitch", "yaw")
 
 
 def chromium_executable() -> str:
-    found = shutil.which("chromium") or shutil.which("chromium-browser")
-    if found is None:
-        pytest.skip("needs Debian's chromium (apt-get install -y chromium; .ci/run installs it when missing)")
-    return found
+    return shutil.which("chromium-browser") or require_program("chromium", "chromium")
 
 
 class WebSocket:

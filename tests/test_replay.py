@@ -14,9 +14,9 @@ RETARGET_LOGS = ["postures.lcmlog", "video_landmarks.lcmlog"]
 
 
 def golden(name: str) -> Path:
+    """A committed golden log (missing is a failure: they are part of the repository)."""
     path = GOLDEN / name
-    if not path.exists():
-        pytest.skip(f"{path} is missing (re-record: synteleop replay --record-golden tests/golden)")
+    assert path.exists(), f"{path} is missing (re-record: synteleop replay --record-golden tests/golden)"
     return path
 
 

@@ -1,7 +1,5 @@
 """The retargeting service's logic: filter lag, rate limit, tracking loss, pause, modes, determinism."""
 
-import os
-
 import numpy as np
 import pytest
 
@@ -11,15 +9,11 @@ from synteleop.retarget_core import LandmarksSample, RetargetConfig, RetargetCor
 from synteleop.synergies import default_basis
 from synteleop.synthetic_hand import POSTURES, forward_kinematics
 
-from .conftest import require_shared
-
 FPS = 30.0
 
 
 @pytest.fixture(scope="module")
-def limits():
-    if not os.environ.get("SYNTELEOP_DRAKE_MODELS"):
-        os.environ["SYNTELEOP_DRAKE_MODELS"] = str(require_shared("drake_models/package.xml").parent)
+def limits(drake_models_dir):
     return allegro_limits_from_model()
 
 

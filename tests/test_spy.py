@@ -1,7 +1,7 @@
 """`synteleop spy`: the types jar holds a class for every type on our channels, and lcm-spy decodes with it.
 
 The lcm-spy window itself needs a display: `test_lcm_spy_under_xvfb` runs it
-in Xvfb (Debian's xvfb, installed by .ci/run; skipped when absent), plays a
+in Xvfb (Debian's xvfb, installed by .ci/run; skipped when absent, failed under CI=true), plays a
 log with lcm-logplayer and checks what lcm-spy printed and what it drew (its
 framebuffer, saved as lcm_spy.png beside the test's temporary files).
 """
@@ -22,15 +22,14 @@ import pytest
 
 from synteleop.tools import spy
 
-pytestmark = pytest.mark.skipif(
-    shutil.which("javac") is None or shutil.which("jar") is None,
-    reason="needs a JDK (javac, jar) to build the types jar: Debian default-jdk-headless",
-)
+from .conftest import require_program
 
 
 @pytest.fixture(scope="module")
 def types_jar(tmp_path_factory) -> Path:
     """The jar built through the command line (`synteleop spy --check`) into a temporary folder."""
+    require_program("javac", "default-jdk-headless")
+    require_program("jar", "default-jdk-headless")
     jar = tmp_path_factory.mktemp("spy") / "types.jar"
     out = subprocess.run(
         [sys.executable, "-m", "synteleop.cli", "spy", "--check", "--jar", str(jar)],
@@ -206,9 +205,7 @@ def _distinct_fingerprints() -> int:
 def test_lcm_spy_under_xvfb(types_jar, tmp_path, lcm_url):
     import cv2
 
-    xvfb_run = shutil.which("xvfb-run")
-    if xvfb_run is None:
-        pytest.skip("needs xvfb-run (Debian xvfb; .ci/run installs it) to give lcm-spy a display")
+    xvfb_run = require_program("xvfb-run", "xvfb")
     fbdir = tmp_path / "fb"
     fbdir.mkdir()
     argv, env = spy.spy_command(lcm_url, types_jar)

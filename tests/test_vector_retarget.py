@@ -2,6 +2,7 @@
 
 import dataclasses
 import os
+import sys
 
 import numpy as np
 import pytest
@@ -20,7 +21,7 @@ from synteleop.vector_retarget import (
     VectorRetargetConfig,
     VectorRetargeter,
     human_points,
-    load_config,
+    load_retarget_config,
     make_retargeter,
     read_allegro_chains,
     robot_frame_rotation,
@@ -30,9 +31,7 @@ from .conftest import require_shared
 
 
 @pytest.fixture(scope="module")
-def chains():
-    if not os.environ.get("SYNTELEOP_DRAKE_MODELS"):
-        os.environ["SYNTELEOP_DRAKE_MODELS"] = str(require_shared("drake_models/package.xml").parent)
+def chains(drake_models_dir):
     return read_allegro_chains()
 
 
@@ -592,7 +591,7 @@ def test_bad_input_raises(chains):
 
 @pytest.mark.parametrize("name", ["vector", "dexpilot"])
 def test_packaged_configs_load_strictly(name, tmp_path, chains):
-    config = load_config(None, name)
+    config = load_retarget_config(None, name)
     assert config.method == name
     rt = make_retargeter(name, chains.lower, chains.upper)
     assert rt.config == config
@@ -602,10 +601,10 @@ def test_packaged_configs_load_strictly(name, tmp_path, chains):
     bad = tmp_path / "bad.yaml"
     bad.write_text(text + "no_such_key: 1\n")
     with pytest.raises(Exception, match="no_such_key"):
-        load_config(str(bad))
+        load_retarget_config(str(bad))
     bad.write_text(text.replace(f"method: {name}", "method: nearest"))
     with pytest.raises(ValueError, match="method"):
-        load_config(str(bad))
+        load_retarget_config(str(bad))
 
 
 def test_factory_rejects_unknown_names(chains):
@@ -635,15 +634,10 @@ def test_synergy_space_with_two_synergies(chains):
     assert recovered >= 3
 
 
-def test_bench_reports_a_skip_without_the_peer(chains):
-    pytest.importorskip("synteleop.tools.retarget_bench")
-    try:
-        import dex_retargeting  # noqa: F401
-
-        pytest.skip("dex-retargeting is installed here; the skip path is for the main venv")
-    except Exception:
-        pass
+def test_bench_reports_a_skip_without_the_peer(chains, monkeypatch):
     from synteleop.tools.retarget_bench import retarget_vs_dex
+
+    monkeypatch.setitem(sys.modules, "dex_retargeting", None)  # as in .venv, where the peer is not installed
 
     rng = np.random.default_rng(10)
     frames = np.array([posture_landmarks(chains, clear_random_posture(chains, rng), rng=rng) for _ in range(5)])

@@ -23,14 +23,14 @@ import numpy as np
 
 from synteleop.allegro_map import ALLEGRO_JOINT_NAMES
 from synteleop.synergies import fit_synergies
-from synteleop.vector_retarget import VectorRetargeter, load_config, read_allegro_chains
+from synteleop.vector_retarget import VectorRetargeter, load_retarget_config, read_allegro_chains
 
 DEFAULT_OUT = Path(__file__).resolve().parent.parent / "synteleop" / "data" / "allegro_synergies.json"
 
 
 def retarget_frames(frames_world: np.ndarray) -> np.ndarray:
     """Allegro postures (n, 16) [rad] of the packaged joint-space vector retargeter over consecutive frames."""
-    config = dataclasses.replace(load_config(None, "vector"), synergies=0)
+    config = dataclasses.replace(load_retarget_config(None, "vector"), synergies=0)
     chains = read_allegro_chains()
     retargeter = VectorRetargeter(config, chains.lower, chains.upper, chains=chains)
     return np.array([retargeter(f, "right") for f in frames_world])
@@ -45,7 +45,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     frames = load_frames(args.landmarks)
     postures = retarget_frames(frames)
-    config = dataclasses.asdict(load_config(None, "vector"))
+    config = dataclasses.asdict(load_retarget_config(None, "vector"))
     provenance = {
         "name": "allegro_vector_real_video",
         "source": "human_hand_video.mp4 (../shared/media), MediaPipe world landmarks of the detected frames",

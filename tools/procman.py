@@ -84,6 +84,10 @@ from typing import IO, Any
 import psutil
 import yaml
 
+# procman.yaml has a format of its own (loaded below, messages with file, line and key); its errors are the
+# project's ConfigError like every other config's.
+from synteleop.config import ConfigError
+
 log = logging.getLogger("synteleop.procman")
 
 BUILTIN_VARIABLES = ("PYTHON", "BIN_DIR", "CONFIG_DIR")
@@ -91,10 +95,6 @@ _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
 _VARIABLE_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 _PLACEHOLDER = re.compile(r"\$\{([A-Za-z_][A-Za-z0-9_]*)\}")
 _LOCAL_HOSTS = {"", "localhost", "127.0.0.1", "::1"}
-
-
-class ConfigError(ValueError):
-    """A procman.yaml that cannot be used; the message names the file, line and key."""
 
 
 # ---------------------------------------------------------------- config

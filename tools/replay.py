@@ -816,7 +816,7 @@ def run(args: argparse.Namespace) -> int:
         print(json.dumps(result))
         return 0 if result["player_exit_code"] == 0 else 1
 
-    from synteleop.processes.runtime import load_config
+    from synteleop.config import load_config
     from synteleop.sim.config import load_sim_config
 
     retarget_config = load_config(RetargetConfig, args.retarget_config) if args.retarget_config else None

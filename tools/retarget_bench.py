@@ -34,7 +34,7 @@ from synteleop.vector_retarget import (
     P_TIP,
     VectorRetargeter,
     human_points,
-    load_config,
+    load_retarget_config,
     read_allegro_chains,
 )
 
@@ -80,7 +80,7 @@ def tip_vector_errors(chains, qs: np.ndarray, hps: np.ndarray, scaling: float = 
 
 
 def run_ours(name: str, frames: np.ndarray, chains, repeats: int = 3, synergies: int = 0) -> tuple[dict, np.ndarray]:
-    config = dataclasses.replace(load_config(None, name), synergies=synergies)
+    config = dataclasses.replace(load_retarget_config(None, name), synergies=synergies)
     rt = VectorRetargeter(config, chains.lower, chains.upper, chains=chains)
     times, qs = [], None
     for rep in range(repeats + 1):  # the first pass warms up and gives the solutions
