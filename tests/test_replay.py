@@ -2,11 +2,17 @@
 
 from __future__ import annotations
 
+import json
+import os
 import struct
+import subprocess
+import sys
+from importlib import resources
 from pathlib import Path
 
 import pytest
 
+from synteleop.retarget_core import RetargetConfig
 from synteleop.tools import logio, replay
 
 GOLDEN = Path(__file__).resolve().parent / "golden"
@@ -42,12 +48,26 @@ def test_retarget_replay_reproduces_the_recorded_streams(drake_models_dir, name)
     recorded, _ = logio.read_log(path)
     result = replay.replay_file(path, "retarget")
     assert not result.problems()
-    # The golden logs may have been recorded on another CPU: numpy's BLAS kernels and libm pick code paths by
-    # CPU, so the last bits of a float64 can differ (up to 3.2e-15 measured between two x86-64 hosts). Any
-    # change of behaviour is far larger than 1e-12; on one machine replays are bit-identical (the test below).
-    assert_same_streams(
-        recorded, result.events, replay.RETARGET_OUT, tolerances=dict.fromkeys(replay.RETARGET_OUT, 1e-12)
+    # The golden logs were recorded on another CPU: within replay.CROSS_HOST_TOLERANCE (its comment says why).
+    assert_same_streams(recorded, result.events, replay.RETARGET_OUT, tolerances=replay.CROSS_HOST_TOLERANCE)
+
+
+def test_a_changed_map_constant_fails_the_golden_comparison(drake_models_dir, tmp_path):
+    """The cross-host tolerance still catches a real change: one gain of the map 1 + 1e-6 instead of 1."""
+    path = golden("postures.lcmlog")
+    recorded, _ = logio.read_log(path)
+    published = (resources.files("synteleop.config") / "allegro_map.yaml").read_text()
+    changed = tmp_path / "map.yaml"
+    changed.write_text(
+        published.replace("joint_1:  {source: index_mcp, gain: 1.0,", "joint_1:  {source: index_mcp, gain: 1.000001,")
     )
+    assert changed.read_text() != published
+    result = replay.replay_file(path, "retarget", retarget_config=RetargetConfig(map_file=str(changed)))
+    (command,) = replay.compare_events(
+        recorded, result.events, [replay.ALLEGRO_COMMAND], tolerances=replay.CROSS_HOST_TOLERANCE
+    )
+    assert command.matched > 0 and not command.ok, command.describe()
+    assert [d.field for d in command.diffs] == ["joint_position"], command.describe()
 
 
 @pytest.mark.parametrize("name", RETARGET_LOGS)
@@ -72,24 +92,53 @@ def test_postures_log_exercises_mode_change_and_tracking_loss(drake_models_dir):
     assert ks == {0, 2}
 
 
-@pytest.mark.slow
-def test_sim_replay_of_the_cube_grasp_is_bit_identical_and_reproducible(drake_models_dir, tmp_path):
-    from synteleop import cli
+# Another CPU's code paths on this one: glibc's and OpenBLAS's FMA, AVX2 and AVX-512 kernels masked. Every host
+# of this project's machines (Intel Xeon, AMD EPYC) has FMA, so the replay then takes other paths than natively.
+OTHER_CPU_PATHS = {"GLIBC_TUNABLES": "glibc.cpu.hwcaps=-AVX512F,-AVX512DQ,-AVX512VL,-AVX2,-FMA",
+                   "OPENBLAS_CORETYPE": "Sandybridge"}  # fmt: skip
 
+
+@pytest.mark.slow
+def test_sim_replay_of_the_cube_grasp_matches_the_recording_on_other_cpu_paths(drake_models_dir, tmp_path):
     path = golden("cube_grasp.lcmlog")
     recorded, _ = logio.read_log(path)
-    outs = [tmp_path / "a.lcmlog", tmp_path / "b.lcmlog"]
-    for out in outs:
-        assert cli.main(["replay", str(path), "--through", "sim", "--out", str(out)]) == 0
-    assert outs[0].read_bytes() == outs[1].read_bytes()
-    replayed, report = logio.read_log(outs[0])
-    assert report.clean
-    # Tolerance 0: the same commands at the same sim times give bit-identical status.
-    assert_same_streams(recorded, replayed, replay.SIM_OUT)
+    native = replay.replay_file(path, "sim", tmp_path / "native.lcmlog")
+    assert_same_streams(recorded, native.events, replay.SIM_OUT, tolerances=replay.CROSS_HOST_TOLERANCE)
+    other = tmp_path / "other.lcmlog"
+    argv = [sys.executable, "-m", "synteleop.cli", "replay", str(path), "--through", "sim", "--out", str(other),
+            "--compare", "--cross-host", "--json"]  # fmt: skip
+    run = subprocess.run(argv, env={**os.environ, **OTHER_CPU_PATHS}, capture_output=True, text=True, timeout=600)
+    assert run.returncode == 0, run.stdout + run.stderr
+    compare = json.loads(run.stdout.strip().splitlines()[-1])["compare"]
+    assert set(compare) == set(replay.SIM_OUT) and all(c["ok"] for c in compare.values()), compare
+    # It did take other paths: the last bits differ from the native replay's (else this test shows nothing).
+    assert max(c["max_error"] for c in compare.values()) > 0.0, compare
+    assert other.read_bytes() != (tmp_path / "native.lcmlog").read_bytes()
     # The log is not trivial: the cube was lifted.
     decoder = logio.Decoder()
-    z = [decoder.decode(e).position[0][2] for e in replayed if e.channel == replay.OBJECT_STATE]
+    z = [decoder.decode(e).position[0][2] for e in native.events if e.channel == replay.OBJECT_STATE]
     assert z[-1] - z[0] > 0.15
+
+
+@pytest.mark.slow
+def test_a_1e6_rad_change_of_one_joint_target_fails_the_golden_comparison(drake_models_dir):
+    """One Allegro target of one command, mid-grasp, moved by 1e-6 rad: the status comparison catches it."""
+    from drake import lcmt_allegro_command
+
+    events, _ = logio.read_log(golden("cube_grasp.lcmlog"))
+    commands = [i for i, e in enumerate(events) if e.channel == replay.ALLEGRO_COMMAND]
+    i = commands[len(commands) // 2]
+    msg = lcmt_allegro_command.decode(events[i].data)
+    msg.joint_position = [q + (1e-6 if j == 1 else 0.0) for j, q in enumerate(msg.joint_position)]
+    events[i] = logio.Event(events[i].timestamp, events[i].channel, msg.encode())
+    out, _ = replay.replay_events(events, "sim", decoder=logio.Decoder())
+    comparisons = {c.channel: c for c in replay.compare_events(events, out, replay.SIM_OUT,
+                                                               tolerances=replay.CROSS_HOST_TOLERANCE)}  # fmt: skip
+    hand = comparisons[replay.ALLEGRO_STATUS]
+    assert hand.matched > 0 and not hand.ok, hand.describe()
+    moved = {d.field: d.max_error for d in hand.diffs}
+    assert moved["joint_position_commanded"] == pytest.approx(1e-6, rel=1e-6), hand.describe()
+    assert moved["joint_position_measured"] > 100 * replay.CROSS_HOST_TOLERANCE[replay.ALLEGRO_STATUS], hand.describe()
 
 
 @pytest.mark.slow
@@ -100,7 +149,9 @@ def test_pipeline_replay_of_the_cube_grasp_reproduces_everything(drake_models_di
     for out in outs:
         result = replay.replay_file(path, "pipeline", out)
         assert result.sim_time_s == pytest.approx(8.5)
-        assert_same_streams(recorded, result.events, replay.RETARGET_OUT + replay.SIM_OUT)
+        channels = replay.RETARGET_OUT + replay.SIM_OUT
+        assert_same_streams(recorded, result.events, channels, tolerances=replay.CROSS_HOST_TOLERANCE)
+    # On one host, twice the same bytes (tolerance 0).
     assert outs[0].read_bytes() == outs[1].read_bytes()
 
 

@@ -75,6 +75,14 @@ STAGE_INPUTS = {
     "pipeline": (LANDMARKS, MODE, IIWA_COMMAND),
 }
 STAGE_OUTPUTS = {"retarget": RETARGET_OUT, "sim": SIM_OUT, "pipeline": RETARGET_OUT + SIM_OUT}
+# A comparison with a log recorded on another machine allows, per field, this max |replayed - recorded| (in the
+# field's unit: rad, rad/s, N m, m). numpy's BLAS, libm and Drake pick CPU-specific code paths (FMA, AVX2,
+# AVX-512), so the last bits differ between hosts, and a contact trial carries them along without growing them.
+# Measured on the golden logs: up to 3.2e-15 in the retarget streams (two Intel hosts); in the cube grasp's status
+# 4.9e-13 N m (iiwa torques, an AMD EPYC host against the Intel recording) and 4.8e-13 N m with this Intel host's
+# FMA/AVX2/AVX-512 paths masked. A real change is larger by far: a 1e-6 rad change of one Allegro joint target, or of
+# one map constant, is caught (tests/test_replay.py). On one host replays are byte-identical, tolerance 0.
+CROSS_HOST_TOLERANCE = {**dict.fromkeys(RETARGET_OUT, 1e-12), **dict.fromkeys(SIM_OUT, 1e-9)}
 # utimes below this are sim time [us]; above, wall-clock time (1e12 us = 11.6 days after the epoch).
 SIM_TIME_LIMIT_US = 10**12
 DEFAULT_SIM_CONFIG = Path(__file__).resolve().parent.parent / "sim" / "scene_cube.yaml"
@@ -792,6 +800,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--only-answered", action="store_true", help="retarget only the landmarks the log has a command "
                         "for (reproduces a live run that dropped stale landmarks)")  # fmt: skip
     parser.add_argument("--tolerance", type=float, default=0.0, help="--compare: allowed max |error| per field")
+    parser.add_argument("--cross-host", action="store_true", help="--compare against a log recorded on another "
+                        "machine: the stated per-channel CROSS_HOST_TOLERANCE (1e-12 retarget, 1e-9 simulation)")  # fmt: skip
     parser.add_argument("--record-golden", metavar="DIR", help="re-record the golden logs into DIR and exit")
     parser.add_argument("--json", action="store_true", help="print the result as JSON")
 
@@ -848,9 +858,8 @@ def run(args: argparse.Namespace) -> int:
                 summary["compare_by_time"][channel] = stats
                 print(f"{channel} (live log, paired by event time): " + ", ".join(
                     f"{name} max {v['max']:.4g} median {v['median']:.4g}" for name, v in stats.items()))  # fmt: skip
-        comparisons = compare_events(
-            recorded, result.events, channels, tolerances=dict.fromkeys(channels, args.tolerance)
-        )
+        tolerances = CROSS_HOST_TOLERANCE if args.cross_host else dict.fromkeys(channels, args.tolerance)
+        comparisons = compare_events(recorded, result.events, channels, tolerances=tolerances)
         for comparison in comparisons:
             print(comparison.describe())
         summary["compare"] = {c.channel: {"ok": c.ok, "max_error": c.max_error} for c in comparisons}
