@@ -3,7 +3,7 @@
 #
 #   synteleop up                      # default: the teleop group (camera + sliders)
 #   synteleop up core                 # simulation + retargeting only
-#   synteleop up --script demo --headless
+#   synteleop up --script demo --headless --set SIM_CONFIG=sim/scene_cube.yaml   # what `synteleop demo` runs
 #   synteleop up --dry-run teleop     # print the argv of every command
 #   synteleop up --set CAMERA=1 --set LOG_FILE=out/logs/trial3.lcmlog
 #
