@@ -3,8 +3,9 @@
 Every field carries its unit in its comment. `load_sim_config(path)` uses
 the project's one strict loader (`synteleop.config.load_config`, pydrake's
 `yaml_load_typed` over `SimConfig()`), so a key that is not a field is an
-error and missing keys keep the defaults written here. Frames: W is the world (z up, origin at the iiwa base), L7 is `iiwa_link_7`, H is the
-Allegro `hand_root` frame (fingers along +z, palm normal +x).
+error and missing keys keep the defaults written here. Frames: W is the
+world (z up, origin at the iiwa base), L7 is `iiwa_link_7`, H is the Allegro
+`hand_root` frame (fingers along +z, palm normal +x).
 """
 
 # No `from __future__ import annotations`: yaml_load_typed reads the field types at run time.
