@@ -76,7 +76,7 @@ def run_trial(
     meshcat=None,
     server=None,
 ) -> dict:
-    """Run one trial; returns a summary (object heights, grasp/lift verdicts, timings).
+    """Run one trial; returns a summary (object heights, grasp/lift verdicts, rejected landmarks, timings).
 
     `operator` (optional) replaces the synthetic script: a callable t -> RenderedFrame, or an object
     with frames(times) -> [RenderedFrame] (SyntheticOperator: all frames rendered in one batch).
@@ -192,6 +192,8 @@ def run_trial(
         "final_palm_distance_m": float(dist_a[-1]),
         "max_object_speed": max_speed,
         "sim_time_s": float(times_a[-1]),
+        # Landmarks frames the retargeting step could not use (NaN/inf, degenerate palm): held like lost ones.
+        "landmarks_rejected": core.landmarks_rejected,
         "wall_time_s": wall,
         "realtime_factor": float(times_a[-1] / wall) if wall > 0 else None,
         "trace": {"t": times_a.tolist(), "height": heights_a.tolist(), "palm_distance": dist_a.tolist()},

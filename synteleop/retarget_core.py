@@ -5,7 +5,9 @@ landmarks -> 20 angles -> projection onto k synergies -> Allegro map ->
 One Euro smoothing -> per-joint rate limit -> clamp to the joint limits.
 When tracking is lost (or the landmarks are unusable) the last command is
 held for `hold_s`, then eased to the open hand at `ease_rate_rad_s`; the rate
-limit applies throughout, so no target ever jumps. Pause holds the last
+limit applies throughout, so no target ever jumps. A tracking sample whose
+landmarks are unusable (NaN/inf, degenerate palm or bone) is handled as a lost
+frame and counted in `landmarks_rejected`. Pause holds the last
 command. Mode changes (k, projection, map) take effect at the next sample.
 Deterministic: the same inputs give bit-identical outputs.
 """
@@ -110,6 +112,8 @@ class RetargetCore:
         self.last_command = self.open_command.copy()
         self._last_t: float | None = None
         self._lost_since: float | None = None
+        # Tracking samples whose landmarks were unusable (held / eased like a lost frame) [-].
+        self.landmarks_rejected = 0
 
     # Mode changes -------------------------------------------------------------------------
     def set_projection(self, k: int, mode: str) -> None:
@@ -151,6 +155,7 @@ class RetargetCore:
         if self.paused:
             return StepOutput(self.last_command.copy(), angles, None, float("nan"), "paused")
         if angles is None:
+            self.landmarks_rejected += sample.tracking
             return self._lost(t, dt)
 
         if self._lost_since is not None:
@@ -160,6 +165,7 @@ class RetargetCore:
             try:
                 target = self._vector(sample.world, sample.handedness or "right")
             except InvalidLandmarksError:
+                self.landmarks_rejected += 1
                 return self._lost(t, dt)
             projected = angles
         else:

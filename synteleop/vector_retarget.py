@@ -462,6 +462,22 @@ def human_points(world_landmarks: np.ndarray, handedness: str = "right") -> np.n
     return rel @ R_CR
 
 
+def usable_human_points(frames_world: np.ndarray, handedness: str = "right") -> tuple[np.ndarray, np.ndarray]:
+    """Frames (n, 21, 3) [m, camera axes] -> (human points (m, 21, 3) in R of the usable frames, mask (n,)).
+
+    A frame is usable when `human_points` accepts it; the others (wrong shape, NaN/inf, degenerate palm)
+    are skipped, and `n - mask.sum()` is the count a caller reports.
+    """
+    hps, keep = [], []
+    for frame in frames_world:
+        try:
+            hps.append(human_points(frame, handedness))
+            keep.append(True)
+        except InvalidLandmarksError:
+            keep.append(False)
+    return np.array(hps).reshape(-1, NUM_LANDMARKS, 3), np.array(keep, dtype=bool)
+
+
 def robot_frame_rotation() -> np.ndarray:
     """R_RH (3, 3): p_R = R_RH p_H, the fixed rotation from the hand frame H to the Allegro frame R."""
     return np.eye(3)[list(_PERM)]

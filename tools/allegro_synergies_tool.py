@@ -6,7 +6,8 @@ The real video's MediaPipe world landmarks (an npz of `synteleop angles VIDEO
 --save-landmarks`, else tracked from ../shared/media/human_hand_video.mp4) are
 retargeted frame by frame with the packaged joint-space `vector` retargeter
 (synteleop/config/retarget_vector.yaml); the 16 Allegro joint angles of all
-detected frames are fitted by mean-centred SVD (`synergies.fit_synergies`).
+detected frames that `human_points` accepts are fitted by mean-centred SVD
+(frames with a degenerate palm are skipped and counted in the printed summary) (`synergies.fit_synergies`).
 The basis is what `VectorRetargeter` searches when `synergies = k > 0`
 (q = mean + V_k c). Regenerate the committed file with
 
@@ -23,17 +24,19 @@ import numpy as np
 
 from synteleop.allegro_map import ALLEGRO_JOINT_NAMES
 from synteleop.synergies import fit_synergies
-from synteleop.vector_retarget import VectorRetargeter, load_config, read_allegro_chains
+from synteleop.vector_retarget import VectorRetargeter, load_config, read_allegro_chains, usable_human_points
 
 DEFAULT_OUT = Path(__file__).resolve().parent.parent / "synteleop" / "data" / "allegro_synergies.json"
 
 
-def retarget_frames(frames_world: np.ndarray) -> np.ndarray:
-    """Allegro postures (n, 16) [rad] of the packaged joint-space vector retargeter over consecutive frames."""
+def retarget_frames(frames_world: np.ndarray) -> tuple[np.ndarray, int]:
+    """(Allegro postures (m, 16) [rad] of the packaged joint-space vector retargeter over the consecutive
+    usable frames, the number of frames skipped as unusable: NaN/inf or a degenerate palm)."""
     config = dataclasses.replace(load_config(None, "vector"), synergies=0)
     chains = read_allegro_chains()
     retargeter = VectorRetargeter(config, chains.lower, chains.upper, chains=chains)
-    return np.array([retargeter(f, "right") for f in frames_world])
+    hps, keep = usable_human_points(frames_world, "right")
+    return np.array([retargeter.solve(hp) for hp in hps]).reshape(-1, 16), int((~keep).sum())
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -44,7 +47,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", default=str(DEFAULT_OUT))
     args = parser.parse_args(argv)
     frames = load_frames(args.landmarks)
-    postures = retarget_frames(frames)
+    postures, rejected = retarget_frames(frames)
     config = dataclasses.asdict(load_config(None, "vector"))
     provenance = {
         "name": "allegro_vector_real_video",
@@ -54,11 +57,12 @@ def main(argv: list[str] | None = None) -> int:
         "retargeter_config": config,
         "command": "python -m synteleop.tools.allegro_synergies_tool --landmarks /tmp/video_landmarks.npz",
         "fit": "synteleop.synergies.fit_synergies(center=True)",
+        "frames_rejected_invalid": rejected,
     }
     basis = fit_synergies(postures, ALLEGRO_JOINT_NAMES, center=True, provenance=provenance)
     basis.save(args.out)
     cumulative = np.cumsum(basis.vaf)
-    print(f"{len(frames)} frames -> {args.out}")
+    print(f"{len(frames)} frames ({rejected} rejected as NaN/inf or a degenerate hand and skipped) -> {args.out}")
     print("VAF of synergies 1-4: " + ", ".join(f"{v:.3f}" for v in basis.vaf[:4]))
     print("cumulative: " + ", ".join(f"{v:.3f}" for v in cumulative[:4]))
     return 0

@@ -105,6 +105,8 @@ def summarise(
         "frames": track.frames,
         "detection_rate": float(track.detected.mean()) if track.frames else 0.0,
         "valid_rate": float(valid.mean()) if track.frames else 0.0,
+        # Detected frames without angles (NaN/inf, degenerate palm or bone): counted and skipped.
+        "frames_rejected_invalid": int((track.detected & ~valid).sum()),
         "ms_per_frame_median": float(np.median(ms)) if ms.size else None,
         "landmarks": landmarks,
         "projection": mode,
@@ -130,6 +132,7 @@ def _by_name(names, values) -> dict[str, float]:
 
 def print_summary(s: dict) -> None:
     print(f"frames {s['frames']}, hand detected in {s['detection_rate']:.1%}, valid angles in {s['valid_rate']:.1%}")
+    print(f"detected frames rejected (NaN/inf or degenerate hand) and skipped: {s['frames_rejected_invalid']}")
     if s["ms_per_frame_median"] is not None:
         print(f"MediaPipe median {s['ms_per_frame_median']:.1f} ms/frame")
     print(f"angle ranges [deg] ({s['landmarks']} landmarks):")

@@ -35,7 +35,7 @@ import numpy as np
 
 from synteleop import shared
 from synteleop.allegro_map import AllegroMap, allegro_limits_from_model
-from synteleop.hand_angles import landmarks_to_angles
+from synteleop.hand_angles import check_landmarks, landmarks_to_angles
 from synteleop.retarget_core import LandmarksSample, RetargetConfig, RetargetCore
 from synteleop.synergies import default_basis
 
@@ -76,10 +76,14 @@ def benchmark_frames() -> tuple[np.ndarray, str]:
 
 
 def core_row(frames: np.ndarray, repeats: int) -> dict:
+    """Per-call times of the core; frames landmarks_to_angles rejects (NaN/inf, degenerate hand) are skipped
+    for the angle, projection and map rows and counted (`frames_rejected_invalid`); the step gets them all."""
     basis = default_basis()
     amap = AllegroMap.from_yaml(None, allegro_limits_from_model())
-    angles = [landmarks_to_angles(f) for f in frames]
-    row = {"angles": _time_us(landmarks_to_angles, list(frames), repeats)}
+    usable = check_landmarks(np.asarray(frames, dtype=float))
+    good = list(np.asarray(frames, dtype=float)[usable])
+    angles = [landmarks_to_angles(f) for f in good]
+    row = {"frames_rejected_invalid": int((~usable).sum()), "angles": _time_us(landmarks_to_angles, good, repeats)}
     for k in (1, 2, 3, 4):
         proj = basis.projector(k, "linear")
         row[f"projection_k{k}"] = _time_us(proj.reconstruct, angles, repeats)

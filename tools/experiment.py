@@ -158,7 +158,7 @@ def run_one(spec: TrialSpec) -> dict:
         error = ""
     except Exception as exc:  # noqa: BLE001 - a failed trial is a result, not a crash of the sweep
         result = {"grasped": False, "lifted": False, "lift_height_m": float("nan"), "max_object_speed": float("nan"),
-                  "sim_time_s": 0.0, "trace": {"t": [], "height": []}}  # fmt: skip
+                  "sim_time_s": 0.0, "landmarks_rejected": 0, "trace": {"t": [], "height": []}}  # fmt: skip
         error = f"{type(exc).__name__}: {exc}"
     return {
         "object": spec.object_key,
@@ -177,6 +177,7 @@ def run_one(spec: TrialSpec) -> dict:
         "lift_height_m": float(result["lift_height_m"]),
         "max_object_speed": float(result["max_object_speed"]),
         "sim_time_s": float(result["sim_time_s"]),
+        "landmarks_rejected": int(result["landmarks_rejected"]),
         "wall_time_s": time.perf_counter() - start,
         "log": str(log_path) if log_path else "",
         "error": error,
@@ -291,12 +292,14 @@ def run(args: argparse.Namespace) -> int:
     summary = summarise(rows, objects, conditions + ([CONTROL] if args.control_row else []))
     summary["wall_time_s"] = wall
     summary["trials"] = len(rows)
+    summary["landmarks_rejected"] = sum(r["landmarks_rejected"] for r in rows)
     summary["command"] = "synteleop experiment " + " ".join(sys.argv[2:] if len(sys.argv) > 2 else [])
     write_outputs(out, rows, summary, objects)
     print_table(summary, objects)
     print(
         f"{len(rows)} trials in {wall:.0f} s ({len(rows) / wall * 60:.1f} trials/min, {args.jobs} jobs); results in {out}"
     )
+    print(f"landmarks frames rejected (NaN/inf or degenerate hand, held as lost): {summary['landmarks_rejected']}")
     failed = [r for r in rows if r["error"]]
     if failed:
         kinds = sorted({r["error"] for r in failed})
@@ -304,7 +307,7 @@ def run(args: argparse.Namespace) -> int:
               + "; ".join(kinds[:3]), file=sys.stderr)  # fmt: skip
     if args.json:
         print(json.dumps({"lift_rate": summary["lift_rate"], "grasp_rate": summary["grasp_rate"], "wall_time_s": wall,
-                          "errors": len(failed)}))  # fmt: skip
+                          "errors": len(failed), "landmarks_rejected": summary["landmarks_rejected"]}))  # fmt: skip
     return 1 if failed else 0
 
 

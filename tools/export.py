@@ -201,6 +201,8 @@ def build_episode(path, *, fps: float = 20.0, synergy_width: int | None = None, 
         "lift_height_m": lift,
         "channels_missing": sorted(set(s) - set(present)),
         "messages": {c: len(s[c][0]) for c in present},
+        # HAND_ANGLES messages the service sent without angles (its landmarks were lost or unusable).
+        "hand_angles_invalid": sum(not all(m.valid) for m in s["HAND_ANGLES"][1]),
         "problems": report.problems() + decoder.stats.problems(),
     }
     return Episode(columns, names, meta)

@@ -49,8 +49,10 @@ def run_finger_contacts(
 
     `track`: a TrackResult to use instead of tracking `video` (None: the shared real video).
     Returns frames, frames_with_contact, contact_pairs {"a-b": frames}, max_contacts (in one frame),
-    min_distance_m, min_distance_frame, pair_min_distance_m {"a-b": m}, fps, the retargeter and
-    hand_tracking_error_rad (mean |q_sim - q_command| over joints and frames, after each frame).
+    min_distance_m, min_distance_frame, pair_min_distance_m {"a-b": m}, fps, the retargeter,
+    hand_tracking_error_rad (mean |q_sim - q_command| over joints and frames, after each frame) and
+    landmarks_rejected (detected frames with unusable landmarks, e.g. a degenerate palm: the step holds
+    the last command, as for a lost frame).
     """
     from synteleop.allegro_map import AllegroLimits
     from synteleop.processes.arm import iiwa_command
@@ -147,6 +149,7 @@ def run_finger_contacts(
         "min_distance_frame": least_frame,
         "pair_min_distance_m": dict(sorted(pair_min.items())),
         "hand_tracking_error_rad": float(np.mean(tracking_error)) if tracking_error else None,
+        "landmarks_rejected": core.landmarks_rejected,
     }
 
 
@@ -163,6 +166,7 @@ def format_summary(result: dict) -> str:
         "contact points in one frame)",
         f"min signed distance between fingers: {least_text}",
         f"mean |q_sim - q_command| after each frame: {result['hand_tracking_error_rad']:.4f} rad",
+        f"detected frames rejected (NaN/inf or degenerate hand, command held): {result['landmarks_rejected']}",
     ]
     if result["contact_pairs"]:
         lines.append("contact frames per pair: " + ", ".join(f"{k} {v}" for k, v in result["contact_pairs"].items()))

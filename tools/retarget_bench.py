@@ -6,7 +6,9 @@ Frames are MediaPipe world landmarks (n, 21, 3) [m] (an npz written by
 `synteleop angles VIDEO --save-landmarks`, or tracked once from the real video).
 Both sides get the same human vectors: landmarks in the Allegro frame R of
 `vector_retarget.human_points` (hand frame, fixed rotation, wrist at the
-origin), unscaled; both scale by 1.6. dex-retargeting runs its shipped
+origin), unscaled; both scale by 1.6. Frames that `human_points` rejects (NaN/inf,
+degenerate palm, e.g. a palm seen edge-on) are skipped and counted
+(`frames_rejected_invalid`). dex-retargeting runs its shipped
 Allegro-right `teleop` configs with the output low-pass filter off (ours has
 none either; the service filters afterwards).
 
@@ -33,9 +35,9 @@ from synteleop.vector_retarget import (
     CHAIN_JOINTS,
     P_TIP,
     VectorRetargeter,
-    human_points,
     load_config,
     read_allegro_chains,
+    usable_human_points,
 )
 
 DEX_URDF_DIR = Path(__file__).resolve().parents[2] / "shared" / "peers" / "dex-urdf" / "robots" / "hands"
@@ -201,9 +203,13 @@ def finger_penetration(qs: np.ndarray, models_dir: str | None = None) -> dict:
 
 def retarget_vs_dex(frames_world: np.ndarray, repeats: int = 3, penetration: bool = True) -> dict:
     """Median/p99 ms per frame and mean fingertip-vector error [m] of ours and dex-retargeting's, and the ratios."""
+    hps, keep = usable_human_points(frames_world, "right")
+    frames_world = np.asarray(frames_world, dtype=float)[keep]
+    result: dict = {"frames": len(frames_world), "frames_rejected_invalid": int((~keep).sum()), "scaling": 1.6}
+    if not len(frames_world):
+        result["error"] = "no usable frames"
+        return result
     chains = read_allegro_chains()
-    hps = np.array([human_points(f, "right") for f in frames_world])
-    result: dict = {"frames": len(frames_world), "scaling": 1.6}
     for name in ("vector", "dexpilot"):
         stats, qs = run_ours(name, frames_world, chains, repeats)
         errors = tip_vector_errors(chains, qs, hps)
@@ -238,7 +244,8 @@ def retarget_vs_dex(frames_world: np.ndarray, repeats: int = 3, penetration: boo
 
 def format_table(result: dict) -> str:
     lines = [
-        f"{result['frames']} frames, scaling {result['scaling']}",
+        f"{result['frames']} frames, scaling {result['scaling']}; {result['frames_rejected_invalid']} frames "
+        "rejected (NaN/inf or degenerate hand) and skipped",
         f"{'retargeter':18s} {'median ms':>10s} {'p99 ms':>8s} {'tip err mm':>11s} {'min finger dist mm':>19s}",
     ]
     keys = ("ours_vector", "dex_vector", "ours_dexpilot", "dex_dexpilot") + tuple(
@@ -255,6 +262,8 @@ def format_table(result: dict) -> str:
         )
     if isinstance(result.get("dex"), str):
         lines.append(result["dex"])
+    if "error" in result:
+        lines.append(result["error"])
     for name in ("vector", "dexpilot"):
         ratio = result.get(f"ratio_{name}")
         if ratio:

@@ -4,8 +4,9 @@ Random plausible postures (uniform in synthetic_hand.POSTURE_RANGES) in random
 wrist orientations are rendered to 21 landmarks, optionally perturbed with
 isotropic Gaussian noise (sigma in mm per coordinate), and turned back into
 angles. Prints the median, 95th percentile and max absolute angle error
-(degrees, wrapped to [-180, 180)) per noise level, and the share of frames
-rejected as degenerate.
+(degrees, wrapped to [-180, 180)) per noise level over the accepted frames,
+and the share (and, in --json, the number `rejected_frames`) of frames
+rejected as degenerate, which are skipped.
 """
 
 from __future__ import annotations
@@ -44,12 +45,13 @@ def run(args: argparse.Namespace) -> int:
     results = {}
     for noise in args.noise_mm:
         err, valid = roundtrip_errors(args.samples, noise / 1000.0, args.seed)
-        good = np.degrees(err[valid])
+        good = np.degrees(err[valid]) if valid.any() else np.full(1, np.nan)
         results[f"{noise:g}"] = {
             "median_deg": float(np.median(good)),
             "p95_deg": float(np.percentile(good, 95)),
             "max_deg": float(good.max()),
             "rejected": float(1.0 - valid.mean()),
+            "rejected_frames": int((~valid).sum()),
         }
     if args.json:
         print(json.dumps({"samples": args.samples, "noise_mm": results}))
