@@ -5,6 +5,12 @@ Runs MediaPipe Hands on a video (or reads landmarks saved with
 their reconstruction error through k = 1..4 synergies of the default basis,
 and the Allegro targets of the published map; prints a summary (or one JSON
 object with --json) and plots the traces with --plot.
+
+The map clamps its output to the model's joint limits, so the targets are
+within limits by construction. What the recording says about the map is its
+output before that clamp (`allegro_unclamped_min/max`) and how many frames
+needed the clamp (`frames_clamped`, and per joint `frames_clamped_per_joint`);
+`allegro_within_limits` is true iff no valid frame needed it.
 """
 
 from __future__ import annotations
@@ -94,17 +100,22 @@ def summarise(
             angles[rows], valid[rows] = landmarks_to_angles_batch(points[rows], hand)
     good = angles[valid]
     allegro = np.full((track.frames, len(ALLEGRO_JOINT_NAMES)), np.nan)
+    unclamped = np.full_like(allegro, np.nan)
     projected = {k: np.full_like(angles, np.nan) for k in KS}
     if valid.any():
         allegro[valid] = allegro_map(good)
+        unclamped[valid] = allegro_map.unclamped(good)
         for k in KS:
             projected[k][valid] = basis.projector(k, mode).reconstruct(good)
     lim = allegro_map.limits
+    # Valid frames x joints whose published formula lands outside the limits (the clamp changed them).
+    outside = (unclamped[valid] < lim.lower) | (unclamped[valid] > lim.upper)
     ms = track.ms_per_frame[np.isfinite(track.ms_per_frame)]
     summary = {
         "frames": track.frames,
         "detection_rate": float(track.detected.mean()) if track.frames else 0.0,
         "valid_rate": float(valid.mean()) if track.frames else 0.0,
+        "valid_frames": int(valid.sum()),
         "ms_per_frame_median": float(np.median(ms)) if ms.size else None,
         "landmarks": landmarks,
         "projection": mode,
@@ -116,9 +127,17 @@ def summarise(
         else {},
         "allegro_min": _by_name(ALLEGRO_JOINT_NAMES, np.min(allegro[valid], axis=0) if valid.any() else None),
         "allegro_max": _by_name(ALLEGRO_JOINT_NAMES, np.max(allegro[valid], axis=0) if valid.any() else None),
-        "allegro_within_limits": bool(
-            valid.any() and np.all(allegro[valid] >= lim.lower) and np.all(allegro[valid] <= lim.upper)
+        "allegro_unclamped_min": _by_name(
+            ALLEGRO_JOINT_NAMES, np.min(unclamped[valid], axis=0) if valid.any() else None
         ),
+        "allegro_unclamped_max": _by_name(
+            ALLEGRO_JOINT_NAMES, np.max(unclamped[valid], axis=0) if valid.any() else None
+        ),
+        "frames_clamped": int(outside.any(axis=1).sum()),
+        "frames_clamped_per_joint": {
+            n: int(c) for n, c in zip(ALLEGRO_JOINT_NAMES, outside.sum(axis=0), strict=True) if c
+        },
+        "allegro_within_limits": bool(valid.any() and not outside.any()),
     }
     series = {"angles": angles, "allegro": allegro, "projected": projected, "fps": track.fps, "limits": lim}
     return summary, series
@@ -139,12 +158,17 @@ def print_summary(s: dict) -> None:
     print(f"synergy reconstruction RMSE [rad] ({s['projection']}, basis {s['basis_id']}):")
     for k, v in s["reconstruction_rmse_rad"].items():
         print(f"  k={k}: {v:.3f}")
-    print("Allegro target ranges [rad]:")
+    print("Allegro target ranges [rad], before the clamp to the limits -> after it:")
     for name in ALLEGRO_JOINT_NAMES:
         if name in s["allegro_min"]:
             lo, hi = s["allegro_min"][name], s["allegro_max"][name]
-            print(f"  {name:9s} {ALLEGRO_JOINT_ROLES[name]:15s} {lo:6.3f} .. {hi:6.3f}")
-    print(f"all targets within the model's limits: {s['allegro_within_limits']}")
+            raw_lo, raw_hi = s["allegro_unclamped_min"][name], s["allegro_unclamped_max"][name]
+            clamped = s["frames_clamped_per_joint"].get(name, 0)
+            note = f"  (clamped in {clamped} frames)" if clamped else ""
+            print(
+                f"  {name:9s} {ALLEGRO_JOINT_ROLES[name]:15s} {raw_lo:6.3f} .. {raw_hi:6.3f} -> {lo:6.3f} .. {hi:6.3f}{note}"
+            )
+    print(f"frames whose map output needed the clamp to the limits: {s['frames_clamped']} of {s['valid_frames']}")
 
 
 def plot_summary(series: dict, summary: dict, path: str | Path) -> None:
