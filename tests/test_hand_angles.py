@@ -18,21 +18,28 @@ def test_joint_names_are_the_documented_twenty():
     assert HUMAN_JOINT_NAMES[-1] == "little_abduction"
 
 
-def test_roundtrip_without_noise_meets_the_bar():
-    err, valid = roundtrip_errors(3000, 0.0, seed=1)
+# The README calls the synthetic hand the exact inverse (its roundtrip table: 0.000 deg without noise). Exact here
+# means to floating-point rounding: the largest error over 5000 postures is 3e-14 rad (measured), so 1e-12 rad.
+EXACT_RAD = 1e-12
+
+
+def test_roundtrip_without_noise_is_exact():
+    err, valid = roundtrip_errors(5000, 0.0, seed=0)  # the README table's run (`synteleop roundtrip`)
     assert valid.all()
-    deg = np.degrees(err)
-    assert np.median(deg) <= 2.0
-    assert deg.max() <= 5.0
+    assert err.max() < EXACT_RAD, err.max()
 
 
-def test_roundtrip_with_noise_degrades_gracefully():
-    medians = []
-    for noise in (0.002, 0.005):
-        err, valid = roundtrip_errors(2000, noise, seed=2)
-        assert valid.mean() > 0.95
-        medians.append(np.median(np.degrees(err[valid])))
-    assert 0.5 < medians[0] < medians[1] < 30.0
+@pytest.mark.parametrize(
+    "noise_mm, median_deg, p95_deg, rejected",
+    [(2.0, 4.9, 18.0, 0.0), (5.0, 13.8, 55.9, 0.0058)],
+)
+def test_roundtrip_with_noise_gives_the_readme_table(noise_mm, median_deg, p95_deg, rejected):
+    """The README's roundtrip rows (`synteleop roundtrip`: 5000 postures per level, seed 0), to their printed digits."""
+    err, valid = roundtrip_errors(5000, noise_mm / 1000.0, seed=0)
+    deg = np.degrees(err[valid])
+    assert np.median(deg) == pytest.approx(median_deg, abs=0.05)
+    assert np.percentile(deg, 95) == pytest.approx(p95_deg, abs=0.05)
+    assert 1.0 - valid.mean() == pytest.approx(rejected, abs=0.00005)
 
 
 @pytest.mark.parametrize("handedness", ["right", "left"])
@@ -42,14 +49,14 @@ def test_both_hands_give_the_same_angles(handedness):
     points = forward_kinematics(q, rotation=random_rotations(rng, 50), handedness=handedness)
     angles, valid = landmarks_to_angles_batch(points, handedness)
     assert valid.all()
-    np.testing.assert_allclose(angles, q, atol=1e-9)
+    np.testing.assert_allclose(angles, q, rtol=0, atol=EXACT_RAD)
 
 
 def test_wrong_handedness_flips_flexion_sign():
     q = np.zeros(20)
     q[JOINT_INDEX["index_pip"]] = 1.0
     left_read_as_right = landmarks_to_angles(forward_kinematics(q, handedness="left"), "right")
-    assert left_read_as_right[JOINT_INDEX["index_pip"]] == pytest.approx(-1.0)
+    assert left_read_as_right[JOINT_INDEX["index_pip"]] == pytest.approx(-1.0, rel=0, abs=EXACT_RAD)
 
 
 def test_flexion_is_positive_towards_the_palm():
@@ -58,7 +65,7 @@ def test_flexion_is_positive_towards_the_palm():
     points = forward_kinematics(q)
     # Hand frame z is the palmar normal: the flexed middle PIP moves to +z.
     assert points[10, 2] > 0.02
-    assert landmarks_to_angles(points)[JOINT_INDEX["middle_mcp"]] == pytest.approx(0.8)
+    assert landmarks_to_angles(points)[JOINT_INDEX["middle_mcp"]] == pytest.approx(0.8, rel=0, abs=EXACT_RAD)
 
 
 def test_image_landmarks_work_through_weak_perspective():
@@ -114,7 +121,7 @@ def test_batch_marks_invalid_rows_and_keeps_the_rest():
     angles, valid = landmarks_to_angles_batch(points)
     assert valid.tolist() == [True, False, False, True]
     assert np.isnan(angles[1]).all() and np.isnan(angles[2]).all()
-    np.testing.assert_allclose(angles[0], np.linspace(0, 1, 20), atol=1e-9)
+    np.testing.assert_allclose(angles[0], np.linspace(0, 1, 20), rtol=0, atol=EXACT_RAD)
 
 
 def test_bad_handedness_is_an_error():

@@ -20,6 +20,10 @@ def _random_data(n=400, d=6, seed=0):
     return latent @ rng.normal(size=(3, d)) + 0.05 * rng.normal(size=(n, d)) + rng.normal(size=d) * 2
 
 
+# The README: "VAF within 1e-15, V within 1e-13 up to sign" (measured here: 7.8e-16 and 3.7e-14).
+WH_VAF_ATOL, WH_V_ATOL = 1e-15, 1e-13
+
+
 @pytest.mark.parametrize("task", ["R2G", "Manipulation"])
 def test_reproduces_west_hogan_per_subject_exactly(task):
     X = load_table(require_shared(f"{WH}/X_{task}_bySubject.mat"))
@@ -28,9 +32,9 @@ def test_reproduces_west_hogan_per_subject_exactly(task):
     assert X.shape[1:] == (23, 7) and V.shape == (23, 23, 7) and VAF.shape == (23, 7)
     for s in range(X.shape[2]):
         basis = fit_synergies(X[:, :, s], WEST_HOGAN_COLUMN_NAMES, center=True)
-        np.testing.assert_allclose(basis.vaf, VAF[:, s], rtol=0, atol=1e-9)
+        np.testing.assert_allclose(basis.vaf, VAF[:, s], rtol=0, atol=WH_VAF_ATOL)
         signs = np.sign(np.sum(basis.V * V[:, :, s], axis=0))
-        np.testing.assert_allclose(basis.V * signs, V[:, :, s], rtol=0, atol=1e-9)
+        np.testing.assert_allclose(basis.V * signs, V[:, :, s], rtol=0, atol=WH_V_ATOL)
 
 
 def test_uncentred_svd_differs_from_the_published_files():
@@ -108,7 +112,7 @@ def test_default_basis_is_our_twenty_joints_with_provenance():
     assert basis.joint_names == HUMAN_JOINT_NAMES
     assert "10.5281/zenodo.14532969" in basis.provenance["citation"]
     assert basis.provenance["command"].startswith("synteleop synergies fit X_R2G_bySubject.mat")
-    np.testing.assert_allclose(basis.V.T @ basis.V, np.eye(20), atol=1e-9)
+    np.testing.assert_allclose(basis.V.T @ basis.V, np.eye(20), rtol=0, atol=1e-13)  # measured 1.6e-15
     assert 0.4 < basis.vaf[0] < 0.7
 
 
@@ -130,7 +134,7 @@ def _assert_same_document(a, b, tolerance: float, path: str = "") -> None:
 
 def test_default_basis_regenerates_from_the_shared_data(tmp_path):
     # The committed basis is what its recorded command computes. LAPACK's SVD picks code paths by CPU, so on
-    # another host the last bits differ (8e-14 measured in V between two x86-64 hosts); every other byte, and
+    # another host the last bits differ (8e-14 measured in V between two x86-64 hosts, hence 1e-12); every other byte, and
     # a second run on one machine, are identical.
     import json
 
@@ -142,7 +146,7 @@ def test_default_basis_regenerates_from_the_shared_data(tmp_path):
     for out in outs:
         assert cli.main(["synergies", *default_basis_command(source), "--out", str(out)]) == 0
     assert outs[0].read_bytes() == outs[1].read_bytes()
-    _assert_same_document(json.loads(outs[0].read_text()), json.loads(DEFAULT_BASIS_PATH.read_text()), 1e-10)
+    _assert_same_document(json.loads(outs[0].read_text()), json.loads(DEFAULT_BASIS_PATH.read_text()), 1e-12)
 
 
 def test_west_hogan_conversion_selects_and_signs():
