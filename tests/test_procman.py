@@ -2,6 +2,13 @@
 
 Fake processes are small `python -c` children; every process a test starts is
 stopped by the test (Supervisor.close, then SIGKILL by PID) even when it fails.
+
+No wall-clock figure is asserted: tests wait on events (a line of output, a PID
+change, an exit) with generous timeouts, and check the supervisor's decisions
+(the back-off delays it scheduled, exit codes) and causal lower bounds (a
+respawn never comes before its delay). How fast a respawn is belongs to
+`synteleop bench`. A supervisor that never acts fails through the timeouts,
+or pytest-timeout.
 """
 
 from __future__ import annotations
@@ -55,7 +62,7 @@ def kill_pids(pids) -> None:
             pass
 
 
-def wait_until(condition, timeout: float = 5.0) -> bool:
+def wait_until(condition, timeout: float = 60.0) -> bool:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         if condition():
@@ -235,7 +242,6 @@ def test_ordered_start_prefixed_output_and_log_dir(tmp_path, make_sup):
     interrupt, hurry = events()
     assert procman.run_names(sup, names, interrupt, hurry) == 0
     assert [name for _, name, _ in sup.history] == names
-    assert [t for t, _, _ in sup.history] == sorted(t for t, _, _ in sup.history)
     sup.close()
     lines = out.getvalue().splitlines()
     for n in names:
@@ -253,23 +259,24 @@ def test_start_delay_is_waited_before_the_start(tmp_path, make_sup):
     assert tb - ta >= 0.3
 
 
-def test_respawn_after_sigkill_within_2s(tmp_path, make_sup):
+def test_respawn_after_sigkill(tmp_path, make_sup):
     out = io.StringIO()
-    code = "import os, time\nprint('ready', os.getpid(), flush=True)\ntime.sleep(60)"
-    sup = make_sup([launch("server", code, tmp_path, auto_respawn=True)], out=out)
+    code = "import os, time\nprint('ready', os.getpid(), flush=True)\ntime.sleep(600)"
+    sup = make_sup([launch("server", code, tmp_path, auto_respawn=True)], out=out)  # the default back-off
     sup.start(["server"])
-    assert wait_until(lambda: "ready" in out.getvalue())
     first = sup.pid("server")
-    t0 = time.monotonic()
+    assert wait_until(lambda: f"ready {first}" in out.getvalue())
     os.kill(first, signal.SIGKILL)
-    assert wait_until(lambda: sup.pid("server") not in (None, first), 5)
-    respawned = time.monotonic() - t0
+    assert wait_until(lambda: sup.pid("server") not in (None, first))
     second = sup.pid("server")
-    assert wait_until(lambda: f"ready {second}" in out.getvalue(), 5)
-    ready = time.monotonic() - t0
-    print(f"respawn after SIGKILL: process started {respawned:.3f} s, printing {ready:.3f} s after the kill")
-    assert respawned < 2.0 and ready < 2.0
+    assert wait_until(lambda: f"ready {second}" in out.getvalue())
     assert gone(first)
+    assert [(name, code) for _, name, code in sup.exits] == [("server", -signal.SIGKILL)]
+    # One respawn, after the default back-off's first delay and not before it.
+    initial = procman.Backoff().initial
+    assert sup.respawns == [("server", initial)]
+    (waited,) = respawn_delays(sup)
+    assert waited >= initial
 
 
 def respawn_delays(sup: procman.Supervisor) -> list[float]:
@@ -282,12 +289,12 @@ def test_backoff_grows_and_is_capped(tmp_path, make_sup):
     backoff = procman.Backoff(initial=0.1, maximum=0.4, stable=5.0)
     sup = make_sup([launch("crash", "raise SystemExit(3)", tmp_path, auto_respawn=True)], backoff=backoff)
     sup.start(["crash"])
-    assert wait_until(lambda: len(sup.history) >= 5, 10)
+    assert wait_until(lambda: len(sup.history) >= 5)
     sup.stop(["crash"])
-    delays = respawn_delays(sup)[:4]
-    for delay, expected in zip(delays, [0.1, 0.2, 0.4, 0.4], strict=True):
-        assert expected - 0.01 <= delay < expected + 0.25  # the monitor polls every 0.05 s
-    assert delays[0] < delays[1] < delays[2]
+    scheduled = [delay for _, delay in sup.respawns[:4]]
+    assert scheduled == [0.1, 0.2, 0.4, 0.4]
+    # Each respawn waited at least its delay (the monitor's polling only adds to it).
+    assert all(waited >= delay for waited, delay in zip(respawn_delays(sup), scheduled, strict=False))
     assert not sup.failures  # respawned exits are not failures
 
 
@@ -304,9 +311,11 @@ def test_backoff_resets_after_a_stable_run(tmp_path, make_sup):
     code = "import time\ntime.sleep(0.3)\nraise SystemExit(1)"
     sup = make_sup([launch("flaky", code, tmp_path, auto_respawn=True)], backoff=backoff)
     sup.start(["flaky"])
-    assert wait_until(lambda: len(sup.history) >= 4, 10)
+    assert wait_until(lambda: len(sup.history) >= 4)
     sup.stop(["flaky"])
-    assert all(0.09 <= delay < 0.35 for delay in respawn_delays(sup)[:3])
+    # Every run lasts >= 0.3 s > stable, so every delay is back to `initial` (without the reset: 0.1, 0.2, 0.4).
+    assert [delay for _, delay in sup.respawns[:3]] == [0.1, 0.1, 0.1]
+    assert all(waited >= 0.1 for waited in respawn_delays(sup)[:3])
 
 
 def test_on_failure_respawns_only_after_a_failure(tmp_path, make_sup):
@@ -337,9 +346,9 @@ def test_stop_escalates_to_sigkill_for_the_whole_group(tmp_path, make_sup):
         t0 = time.monotonic()
         sup.stop(["stubborn"])
         took = time.monotonic() - t0
-        assert 0.45 <= took < 2.0
+        assert took >= 0.5  # stop_time_allowed was given before the SIGKILL
         assert sup.returncode("stubborn") == -signal.SIGKILL
-        assert gone(leader) and wait_until(lambda: gone(grandchild), 2)
+        assert gone(leader) and wait_until(lambda: gone(grandchild))
         assert not sup.failures
     finally:
         kill_pids([grandchild])
@@ -357,22 +366,22 @@ def test_group_members_die_with_their_leader(tmp_path, make_sup):
     assert wait_until(lambda: "child" in out.getvalue())
     grandchild = int(out.getvalue().split()[-1])
     try:
-        assert wait_until(lambda: gone(grandchild), 3)
+        assert wait_until(lambda: gone(grandchild))
     finally:
         kill_pids([grandchild])
 
 
 def test_required_failure_stops_everything_and_fails(tmp_path, make_sup):
     launches = [
-        launch("server", "import time; time.sleep(60)", tmp_path),
+        launch("server", "import time; time.sleep(600)", tmp_path),
         launch("broken", "import time; time.sleep(0.2); raise SystemExit(3)", tmp_path),
     ]
     sup = make_sup(launches)
     interrupt, hurry = events()
-    t0 = time.monotonic()
     assert procman.run_names(sup, ["server", "broken"], interrupt, hurry) == 1
-    assert time.monotonic() - t0 < 5
     assert sup.failures == ["broken"] and sup.returncode("broken") == 3
+    # The server was stopped by its stop signal (it would otherwise sleep for 10 minutes).
+    assert sup.returncode("server") == -signal.SIGINT
     assert not sup.running("server") and gone(sup.history[0][2])
 
 
@@ -398,7 +407,7 @@ def test_program_that_cannot_start_is_a_failure(tmp_path, make_sup):
 SCRIPT = """
 commands:
   - name: server
-    exec: ["${PYTHON}", "-c", "import time; print('serving', flush=True); time.sleep(60)"]
+    exec: ["${PYTHON}", "-c", "import time; print('serving', flush=True); time.sleep(600)"]
   - name: job
     exec: ["${PYTHON}", "-c", "import sys, time; time.sleep(0.3); sys.exit(${CODE})"]
   - name: window
@@ -436,11 +445,11 @@ def test_script_start_wait_stop(tmp_path, make_sup, script, code, expected):
     launches = procman.resolve(config, {"CODE": str(code)}, {})
     sup = make_sup(launches.values(), out=out)
     interrupt, hurry = events()
-    t0 = time.monotonic()
     assert procman.run_script(sup, config, script, interrupt, hurry) == expected
-    assert time.monotonic() - t0 < 5
     assert not sup.any_active()
     assert "[server]" in out.getvalue()
+    # The server (10 minutes of sleep) was stopped: by the script's stop step, or after the timed-out wait.
+    assert sup.returncode("server") == -signal.SIGINT
     if script == "run":
         assert sup.returncode("job") == code
 
@@ -490,13 +499,13 @@ def test_signal_to_up_stops_all_children(tmp_path, sig):
     pids: list[int] = []
     try:
         files = [tmp_path / "polite.pids", tmp_path / "stubborn.pids"]
-        assert wait_until(lambda: all(f.exists() and f.read_text() for f in files), 15)
+        assert wait_until(lambda: all(f.exists() and f.read_text() for f in files))
         pids = [int(p) for f in files for p in f.read_text().split()]
         assert all(psutil.pid_exists(p) for p in pids)
         upper.send_signal(sig)
         output, _ = upper.communicate(timeout=15)
         assert upper.returncode == 0, output
-        assert wait_until(lambda: all(gone(p) for p in pids), 3), output
+        assert wait_until(lambda: all(gone(p) for p in pids)), output
         assert "stubborn: still running after stop, sending SIGKILL" in output
         assert output.index("stubborn: stopping") < output.index("polite: stopping")  # reverse start order
     finally:
@@ -550,21 +559,38 @@ def test_shipped_logger_program_exists():
     assert launches["sim"].argv[:3] == (PY, "-m", "synteleop.cli")
 
 
+def logged(path: Path) -> list[tuple[str, bytes]]:
+    """(channel, data) of the events lcm-logger has written to path so far (a partly written last one left out)."""
+    events = []
+    try:
+        for event in lcm.EventLog(str(path), "r"):
+            events.append((event.channel, event.data))
+    except (OSError, ValueError):
+        pass
+    return events
+
+
+def wait_logged(lc: lcm.LCM, path: Path, channel: str) -> bool:
+    """Publish `channel` until lcm-logger has written one: it is subscribed, and everything sent before is in."""
+    return wait_until(lambda: lc.publish(channel, b"sync") or any(c == channel for c, _ in logged(path)))
+
+
 def test_shipped_logger_records_and_flushes_on_stop(tmp_path, lcm_url, make_sup):
-    """The real lcm-logger command of procman.yaml, on a per-test URL: what was published is in the log."""
+    """The real lcm-logger command of procman.yaml, on a per-test URL: what was published is in the log,
+    which its stop signal closes cleanly (exit 0, every event readable)."""
     launches = procman.resolve(SHIPPED, {"LCM_URL": lcm_url, "LOG_DIR": str(tmp_path / "logs")}, {})
     out = io.StringIO()
     sup = make_sup([launches["logger"]], out=out)
     sup.start(["logger"])
-    time.sleep(0.5)  # let it subscribe
+    log = tmp_path / "logs" / "run.lcmlog.00"
     lc = lcm.LCM(lcm_url)
+    assert wait_logged(lc, log, "PROCMAN_SYNC"), out.getvalue()
     for i in range(20):
         lc.publish("PROCMAN_TEST", bytes([i]))
-        time.sleep(0.005)
-    time.sleep(0.2)
+    assert wait_logged(lc, log, "PROCMAN_END"), out.getvalue()
     sup.stop(["logger"])
     assert sup.returncode("logger") == 0, out.getvalue()
-    events = list(lcm.EventLog(str(tmp_path / "logs" / "run.lcmlog.00"), "r"))
+    events = list(lcm.EventLog(str(log), "r"))
     assert [e.data for e in events if e.channel == "PROCMAN_TEST"] == [bytes([i]) for i in range(20)]
 
 
@@ -575,21 +601,21 @@ def test_children_get_their_stop_signal_when_up_was_started_with_it_ignored(tmp_
         import io, signal, sys, time
         signal.signal(signal.SIGINT, signal.SIG_IGN)
         from synteleop.tools import procman
-        sleeper = procman.Launch(name="sleeper", argv=(sys.executable, "-c", "import time; time.sleep(60)"), env=(),
-                                 cwd={str(tmp_path)!r}, stop_time_allowed=5.0)
-        sup = procman.Supervisor({{"sleeper": sleeper}}, out=io.StringIO())
+        child = "import time; print('ready', flush=True); time.sleep(600)"
+        sleeper = procman.Launch(name="sleeper", argv=(sys.executable, "-c", child), env=(),
+                                 cwd={str(tmp_path)!r}, stop_time_allowed=60.0)
+        out = io.StringIO()
+        sup = procman.Supervisor({{"sleeper": sleeper}}, out=out)
         sup.start(["sleeper"])
-        deadline = time.monotonic() + 10
-        while not sup.running("sleeper") and time.monotonic() < deadline:
+        deadline = time.monotonic() + 60
+        while "ready" not in out.getvalue() and time.monotonic() < deadline:  # the child's interpreter is up
             time.sleep(0.02)
-        time.sleep(0.5)  # the child's interpreter is up
-        t0 = time.monotonic()
         sup.stop(["sleeper"])
-        print("took", time.monotonic() - t0, "code", sup.returncode("sleeper"), flush=True)
+        print("code", sup.returncode("sleeper"), flush=True)
         sup.close()
     """
-    result = subprocess.run(py(code), capture_output=True, text=True, timeout=60)
+    result = subprocess.run(py(code), capture_output=True, text=True, timeout=240)
     assert result.returncode == 0, result.stderr[-2000:]
     words = result.stdout.split()
-    took, returncode = float(words[words.index("took") + 1]), int(words[words.index("code") + 1])
-    assert took < 2.0 and returncode != -signal.SIGKILL, result.stdout
+    # Ended by its SIGINT; had SIGINT stayed ignored, only the SIGKILL after stop_time_allowed would end it.
+    assert int(words[words.index("code") + 1]) == -signal.SIGINT, result.stdout

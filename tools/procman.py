@@ -667,6 +667,7 @@ class Supervisor:
         self.failures: list[str] = []  # names of required commands that failed
         self.history: list[tuple[float, str, int]] = []  # (monotonic seconds, name, pid) of every start
         self.exits: list[tuple[float, str, int]] = []  # (monotonic seconds, name, exit code) of every exit seen
+        self.respawns: list[tuple[str, float]] = []  # (name, back-off delay in seconds) of every respawn scheduled
         self.start_order: list[str] = []
         self._width = max((len(n) for n in self.procs), default=0) + 3  # "[name] "
         self._lock = threading.Condition()
@@ -865,6 +866,7 @@ class Supervisor:
         elif p.wanted and self._respawns(p, code, ran):
             log.warning("%s: %s after %.1f s; respawn in %g s", name, _describe(code), ran, p.delay)
             p.respawn_at = now + p.delay
+            self.respawns.append((name, p.delay))
             p.delay = min(p.delay * 2, self.backoff.maximum)
         else:
             p.wanted = False
