@@ -1,5 +1,11 @@
-"""The pipeline under faults: a flood on HAND_LANDMARKS, and SIGKILLed processes under `synteleop up`."""
+"""The pipeline under faults: a flood on HAND_LANDMARKS, and SIGKILLed processes under `synteleop up`.
 
+No wall-clock figure is asserted (latencies and respawn times are printed; speeds belong in `synteleop bench`):
+the tests wait on events (a heartbeat, a message, a PID change) with generous timeouts.
+"""
+
+import os
+import signal
 import subprocess
 import sys
 import threading
@@ -22,7 +28,7 @@ class Listener:
 
         from synteleop_lcm import process_status_t
 
-        self.commands, self.counters, self.pids = [], {}, {}
+        self.commands, self.counters, self.pids, self.beats = [], {}, {}, 0
         self._lcm = lcm.LCM(lcm_url)
         self._lcm.subscribe(
             "ALLEGRO_COMMAND", lambda _c, d: self.commands.append((time.time(), lcmt_allegro_command.decode(d).utime))
@@ -37,6 +43,7 @@ class Listener:
         msg = self._types.decode(data)
         self.counters[msg.process] = dict(zip(msg.counter_names, msg.counter_values, strict=True))
         self.pids[msg.process] = msg.pid
+        self.beats += 1
 
     def _loop(self):
         while not self._stop.is_set():
@@ -45,6 +52,58 @@ class Listener:
     def close(self):
         self._stop.set()
         self._thread.join(5)
+
+
+def wait_for(condition, timeout: float = 60.0, poll: float = 0.05) -> bool:
+    """Wait until condition() is true (True) or timeout seconds pass (False)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if condition():
+            return True
+        time.sleep(poll)
+    return bool(condition())
+
+
+def test_only_the_newest_waiting_landmarks_are_processed(lcm_url, drake_models_dir):
+    """The retargeting service's loop, in process: 10 waiting messages give one command, for the newest, and 9
+    stale drops; nothing is left behind (the next step has nothing to do). (10: the kernel's default receive
+    buffer holds about 30 of these datagrams.)"""
+    import lcm
+    from drake import lcmt_allegro_command
+
+    from synteleop.processes.retarget import RetargetProcess, build_core
+    from synteleop.processes.runtime import ProcessRuntime
+    from synteleop.retarget_core import RetargetConfig
+
+    handlers = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        rt = ProcessRuntime("retarget", lcm_url)
+    finally:
+        for sig, handler in handlers.items():  # ProcessRuntime installs its own; give pytest back its Ctrl-C
+            signal.signal(sig, handler)
+    service = RetargetProcess(rt, build_core(RetargetConfig()), publish_extras=False)
+    listener = lcm.LCM(lcm_url)
+    commands = []
+    listener.subscribe("ALLEGRO_COMMAND", lambda _c, d: commands.append(lcmt_allegro_command.decode(d).utime))
+    frame = SyntheticOperator(make_script("open")).frame(0.0)
+    sender = lcm.LCM(lcm_url)
+    for i in range(10):
+        sender.publish(
+            "HAND_LANDMARKS",
+            landmarks_message(i, 1_000 + i, world=frame.world, image=frame.image, utime=1_000 + i).encode(),
+        )
+
+    def received() -> int:
+        rt.drain(0.05)
+        return rt.counters["landmarks_dropped_stale"] + (service._pending is not None)
+
+    assert wait_for(lambda: received() >= 10, poll=0.0), received()
+    assert service.process_pending() is not None
+    assert service.process_pending() is None  # no backlog
+    assert wait_for(lambda: listener.handle_timeout(100) >= 0 and bool(commands), poll=0.0)
+    listener.handle_timeout(200)  # a second command, if one was (wrongly) sent
+    assert commands == [1_009]
+    assert rt.counters["commands"] == 1 and rt.counters["landmarks_dropped_stale"] == 9
 
 
 def _tail(path, n=40) -> str:
@@ -73,9 +132,7 @@ def test_flood_on_landmarks_is_dropped_bounded_and_leaves_no_backlog(lcm_url, dr
     try:
         lc = lcm.LCM(lcm_url)
         frames = [SyntheticOperator(make_script("tour", period_s=1.0)).frame(i / 30.0) for i in range(60)]
-        deadline = time.time() + 60
-        while "retarget" not in listener.counters and time.time() < deadline:
-            time.sleep(0.2)
+        assert wait_for(lambda: "retarget" in listener.counters), "the retargeting service never sent a heartbeat"
         proc = psutil.Process(retarget.pid)
         rss_before = proc.memory_info().rss
         start, n = time.time(), 0
@@ -86,32 +143,33 @@ def test_flood_on_landmarks_is_dropped_bounded_and_leaves_no_backlog(lcm_url, dr
             time.sleep(max(0.0, start + n / 300.0 - time.time()))
         flood_end = time.time()
         rss_after = proc.memory_info().rss
-        time.sleep(1.5)
-        # After the flood: one fresh message is answered at once (no backlog).
+        # After the flood: a fresh message is answered.
         probe_utime = int(time.time() * 1e6)
         lc.publish(
             "HAND_LANDMARKS",
             landmarks_message(n, probe_utime, world=frames[0].world, image=frames[0].image, utime=probe_utime).encode(),
         )
         t_probe = time.time()
-        while time.time() - t_probe < 2.0 and not any(u == probe_utime for _, u in listener.commands):
-            time.sleep(0.01)
+        wait_for(lambda: any(u == probe_utime for _, u in listener.commands))
         answered = [t for t, u in listener.commands if u == probe_utime]
-        time.sleep(1.2)  # one more heartbeat with the final counters
+        # A heartbeat sent after the answer carries the final counters.
+        beats = listener.beats
+        wait_for(lambda: listener.beats > beats + 1)
         counters = listener.counters["retarget"]
     finally:
         _stop(retarget)
         listener.close()
     assert retarget.returncode == 0
-    assert answered and answered[0] - t_probe < 0.5, "a message after the flood waited behind a backlog"
+    assert answered, "no answer to a fresh message after the flood"
     flood = [(t, u) for t, u in listener.commands if t <= flood_end]
     latency_ms = np.array([t * 1e3 - u / 1e3 for t, u in flood])
-    assert np.median(latency_ms) < 100 and np.percentile(latency_ms, 99) < 500, np.percentile(latency_ms, [50, 99])
+    # Every message was answered or counted as a stale drop (UDP may lose a few under the flood).
     assert counters.get("landmarks_dropped_stale", 0) + counters.get("commands", 0) >= 0.9 * n
     assert rss_after - rss_before < 50e6, (rss_before, rss_after)
     print(f"flood: {n} msgs in {seconds:.0f} s; commands {counters.get('commands')}, dropped stale "
           f"{counters.get('landmarks_dropped_stale', 0)}; latency median {np.median(latency_ms):.1f} ms p99 "
-          f"{np.percentile(latency_ms, 99):.1f} ms; RSS {rss_before / 1e6:.1f} -> {rss_after / 1e6:.1f} MB")  # fmt: skip
+          f"{np.percentile(latency_ms, 99):.1f} ms; fresh message answered in {answered[0] - t_probe:.3f} s; "
+          f"RSS {rss_before / 1e6:.1f} -> {rss_after / 1e6:.1f} MB")  # fmt: skip
 
 
 PIPELINE_YAML = """
@@ -175,10 +233,12 @@ def _respawned_pid(up_pid: int, name: str, old: int, timeout: float) -> tuple[in
 def test_each_killed_process_is_respawned_and_the_pipeline_resumes(lcm_url, drake_models_dir, tmp_path):
     """SIGKILL tracker, retarget, arm and sim in turn under `synteleop up`, during a running pipeline.
 
-    Each is respawned within 2 s and comes back on the bus; the flow it feeds resumes. While the
-    tracker or the retargeting service is down the simulation's watchdog holds the hand (posture
-    steady, watchdog counted); while the simulation is down the other three keep running (same
-    PIDs) and the new simulation receives their commands.
+    Each is respawned and comes back on the bus; the flow it feeds resumes. While the tracker or the
+    retargeting service is down the simulation's watchdog holds the hand (posture steady, watchdog counted):
+    each is frozen (SIGSTOP) first, so the outage lasts until the watchdog has tripped and the held posture has
+    been seen, however fast a respawn is, then SIGKILLed. While the simulation is down the other three keep
+    running (same PIDs) and the new simulation receives their commands. Respawn times are printed, not asserted
+    (the supervisor's back-off is tested in test_procman.py).
     """
     config = tmp_path / "procman.yaml"
     config.write_text(PIPELINE_YAML.format(lcm_url=lcm_url, summary=tmp_path / "sim_summary.json"))
@@ -190,51 +250,69 @@ def test_each_killed_process_is_respawned_and_the_pipeline_resumes(lcm_url, drak
                               stdout=out, stderr=subprocess.STDOUT, text=True)  # fmt: skip
     names = ("tracker", "retarget", "arm", "sim")
     report = {}
-    try:
-        deadline = time.time() + 120
-        while not set(names) <= set(bus.pids) and time.time() < deadline:
-            time.sleep(0.2)
-        assert set(names) <= set(bus.pids), f"not all processes came up: {sorted(bus.pids)}"
-        time.sleep(3.0)
-        for name in names:
-            old = bus.pids[name]
-            others = {n: bus.pids[n] for n in names if n != name}
-            watchdog_before = bus.counters.get("sim", {}).get("allegro_watchdog_timeouts", 0)
-            psutil.Process(old).kill()
-            killed = time.time()
-            new, respawn_s = _respawned_pid(up.pid, name, old, timeout=30)
-            assert new is not None, f"{name} was not respawned"
-            while bus.pids.get(name) != new and time.time() - killed < 90:
-                time.sleep(0.1)
-            assert bus.pids.get(name) == new, f"{name}: the new process never sent a heartbeat\n" + _tail(up_log)
-            back = time.time()
-            time.sleep(3.0)
-            entry = {"respawn_s": round(respawn_s, 3), "back_on_bus_s": round(back - killed, 2)}
-            # The flow downstream of the killed process resumes.
-            flows = {"tracker": bus.commands, "retarget": bus.commands, "arm": bus.iiwa_times, "sim": bus.status}
-            resumed = _after([x[0] if isinstance(x, tuple) else x for x in flows[name]], back)
-            entry["resumed_messages_3s"] = resumed
-            assert resumed > 30, (name, resumed)
-            if name in ("tracker", "retarget"):
-                # No ALLEGRO_COMMAND during the outage (after the last one in flight): the watchdog holds.
-                first_new = min([t for t, _ in list(bus.commands) if t > killed + 0.3], default=back)
-                # From 1 s after the kill: the last command has been reached and the watchdog (0.5 s) holds.
-                outage = [q for t, q in list(bus.status) if killed + 1.0 < t < min(back, first_new)]
-                if len(outage) > 2:
-                    drift = float(np.max(np.abs(np.array(outage) - outage[0])))
-                    entry["held_posture_drift_rad"] = round(drift, 4)
-                    assert drift < 0.05, (name, drift)
-                    assert bus.counters["sim"]["allegro_watchdog_timeouts"] > watchdog_before, name
-            if name == "sim":
-                # The others kept running (no restart) and the new simulation hears them.
-                assert {n: bus.pids[n] for n in others} == others
+    frozen = []  # a SIGSTOPped process not yet SIGKILLed
+
+    def kill_and_check(name: str) -> dict:
+        old = bus.pids[name]
+        others = {n: bus.pids[n] for n in names if n != name}
+        entry = {}
+        if name in ("tracker", "retarget"):
+            # No ALLEGRO_COMMAND while it is down: the watchdog trips, is counted, and holds the hand.
+            watchdog_before = bus.counters["sim"].get("allegro_watchdog_timeouts", 0)
+            frozen.append(old)
+            os.kill(old, signal.SIGSTOP)
+            tripped = wait_for(lambda: bus.counters["sim"].get("allegro_watchdog_timeouts", 0) > watchdog_before)
+            assert tripped, (name, bus.counters["sim"])
+            t_trip = time.time()
+            assert wait_for(lambda: _after([t for t, _ in list(bus.status)], t_trip) >= 50), name
+            assert _after([t for t, _ in list(bus.commands)], t_trip) == 0, f"{name}: commands while it was down"
+            held = np.array([q for t, q in list(bus.status) if t > t_trip])
+            drift = float(np.max(np.abs(held - held[0])))
+            entry["held_posture_drift_rad"] = round(drift, 4)
+            assert drift < 0.05, (name, drift)
+        psutil.Process(old).kill()
+        frozen.clear()
+        killed = time.time()
+        new, respawn_s = _respawned_pid(up.pid, name, old, timeout=60)
+        assert new is not None, f"{name} was not respawned\n" + _tail(up_log)
+        assert wait_for(lambda: bus.pids.get(name) == new, 120), (
+            f"{name}: the new process never sent a heartbeat\n" + _tail(up_log)
+        )
+        back = time.time()
+        entry.update(respawn_s=round(respawn_s, 3), back_on_bus_s=round(back - killed, 2))
+        # The flow downstream of the killed process resumes.
+        flow = {"tracker": bus.commands, "retarget": bus.commands, "arm": bus.iiwa_times, "sim": bus.status}[name]
+
+        def resumed() -> int:
+            return _after([x[0] if isinstance(x, tuple) else x for x in list(flow)], back)
+
+        assert wait_for(lambda: resumed() > 30), (name, resumed())
+        if name == "sim":
+            # The others kept running (no restart) and the new simulation hears them.
+            assert {n: bus.pids[n] for n in others} == others
+
+            def heard() -> bool:
                 received = bus.counters["sim"]
-                entry["new_sim_received"] = {k: received[k] for k in ("ALLEGRO_COMMAND_received",
-                                                                      "IIWA_COMMAND_received")}  # fmt: skip
-                assert received["ALLEGRO_COMMAND_received"] > 30 and received["IIWA_COMMAND_received"] > 30
-            report[name] = entry
+                return bus.pids["sim"] == new and min(received.get("ALLEGRO_COMMAND_received", 0),
+                                                      received.get("IIWA_COMMAND_received", 0)) > 30  # fmt: skip
+
+            assert wait_for(heard), bus.counters["sim"]
+            entry["new_sim_received"] = {k: bus.counters["sim"][k] for k in ("ALLEGRO_COMMAND_received",
+                                                                              "IIWA_COMMAND_received")}  # fmt: skip
+        return entry
+
+    try:
+        assert wait_for(lambda: set(names) <= set(bus.pids), 180), f"not all processes came up: {sorted(bus.pids)}"
+        # The whole pipeline flows: commands reach the simulation and it reports back.
+        assert wait_for(lambda: len(bus.commands) > 30 and len(bus.status) > 30 and len(bus.iiwa_times) > 30)
+        for name in names:
+            report[name] = kill_and_check(name)
     finally:
+        for pid in frozen:
+            try:
+                os.kill(pid, signal.SIGCONT)  # so that the stop below can end it
+            except ProcessLookupError:
+                pass
         _stop(up, timeout=30)
         bus.close()
     print(f"kill/respawn: {report}")
-    assert all(entry["respawn_s"] < 2.0 for entry in report.values()), report
