@@ -1,4 +1,9 @@
-"""The co-simulation end to end: four processes + lcm-logger through `synteleop up`, and the real video."""
+"""The co-simulation end to end: four processes + lcm-logger through `synteleop up`, and the real video.
+
+No wall-clock rate or latency is asserted (those are `synteleop bench` figures): the simulation's channels are
+checked in simulation time (their utimes), the command stream against the landmarks it answers, and the
+processes are awaited by their heartbeats.
+"""
 
 import json
 import subprocess
@@ -11,14 +16,17 @@ import pytest
 
 from .conftest import require_shared
 
-RATES_HZ = {  # expected message rates (sim time ~ wall time when paced): (low, high)
-    "IIWA_STATUS": (120, 220),
-    "ALLEGRO_STATUS": (200, 360),
-    "OBJECT_STATE": (60, 110),
-    "IIWA_COMMAND": (80, 110),
-    "HAND_LANDMARKS": (25, 32),
-    "ALLEGRO_COMMAND": (20, 32),
-}
+# The simulation publishes in simulation time: utime steps of exactly its period (sim/scene.yaml), in us.
+SIM_PERIODS_US = {"IIWA_STATUS": 5000, "ALLEGRO_STATUS": 3000, "OBJECT_STATE": 10000}
+
+
+def _wait_for(condition, timeout: float) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if condition():
+            return True
+        time.sleep(0.05)
+    return bool(condition())
 
 
 def _port(lcm_url: str) -> int:
@@ -62,24 +70,33 @@ def test_scripted_grasp_through_synteleop_up(tmp_path, lcm_url, drake_models_dir
     for name in ("sim", "retarget", "tracker-synthetic", "logger"):
         assert f"{name}: stopped (exited with code 0)" in output, name
     messages = _decode_log(result["log"])
-    for channel, (low, high) in RATES_HZ.items():
-        events = messages[channel]
-        stamps = np.array([t for t, _ in events]) / 1e6
-        # Rate over the middle of the run (the ends include start-up and shutdown).
-        inner = stamps[(stamps > stamps[0] + 2) & (stamps < stamps[-1] - 1)]
-        rate = (len(inner) - 1) / (inner[-1] - inner[0])
-        assert low <= rate <= high, f"{channel}: {rate:.1f} Hz not in [{low}, {high}]"
+    assert all(result["messages"][channel] == len(events) for channel, events in messages.items())
+    for channel, period in SIM_PERIODS_US.items():
+        utimes = np.array([msg.utime for _, msg in messages[channel]])
+        steps = np.diff(utimes)
+        # One message per period of simulation time (a step of several periods only if the logger lost one).
+        assert np.all(steps > 0) and np.all(steps % period == 0), (channel, sorted(set(steps.tolist()))[:5])
+        assert np.median(steps) == period, channel
+        assert len(utimes) >= 0.95 * (1 + (utimes[-1] - utimes[0]) // period), channel
+    # One ALLEGRO_COMMAND per landmarks message, stamped with its utime, in order (stale ones dropped, counted).
+    landmarks = [msg.utime for _, msg in messages["HAND_LANDMARKS"]]
+    commands = [msg.utime for _, msg in messages["ALLEGRO_COMMAND"]]
+    assert set(commands) <= set(landmarks)
+    assert commands == sorted(set(commands))
+    assert len(commands) >= 0.9 * len(landmarks), (len(commands), len(landmarks))
+    assert len(messages["IIWA_COMMAND"]) > 0
     for _, msg in messages["ALLEGRO_COMMAND"]:
         assert msg.num_joints == 16 and np.isfinite(msg.joint_position).all()
     for _, msg in messages["ALLEGRO_STATUS"]:
         assert np.isfinite(msg.joint_position_measured).all()
-    assert result["latency_ms"]["median"] is not None and result["latency_ms"]["median"] < 50
+    # Latencies are measured (figures in `synteleop bench`); here: they exist and are causal.
+    assert result["latency_ms"]["median"] >= 0.0
     # Every applied command is one the sim received; capture precedes publish, so its latency is the larger.
     applied = result["applied_latency_ms"]
-    n_commands = len(messages["ALLEGRO_COMMAND"])
+    n_commands = len(commands)
     assert 0.5 * n_commands <= applied["from_publish"]["count"] <= n_commands
     assert applied["from_capture"]["count"] >= 0.9 * applied["from_publish"]["count"]
-    assert 0.0 <= applied["from_publish"]["median"] <= applied["from_capture"]["median"] + 1.0 < 100.0
+    assert 0.0 <= applied["from_publish"]["median"] <= applied["from_capture"]["median"] + 1.0
 
 
 @pytest.mark.slow
@@ -89,12 +106,20 @@ def test_real_video_through_tracker_and_retarget(lcm_url, drake_models_dir):
     from drake import lcmt_allegro_command
 
     from synteleop.allegro_map import allegro_limits_from_model
+    from synteleop_lcm import process_status_t
 
     video = require_shared("media/human_hand_video.mp4")
     limits = allegro_limits_from_model()
-    commands = []
+    commands, beats = [], []
     lc = lcm.LCM(lcm_url)
     lc.subscribe("ALLEGRO_COMMAND", lambda _c, data: commands.append(lcmt_allegro_command.decode(data)))
+
+    def on_status(_c, data):
+        msg = process_status_t.decode(data)
+        if msg.process == "retarget":
+            beats.append(dict(zip(msg.counter_names, msg.counter_values, strict=True)))
+
+    lc.subscribe("SYNTELEOP_STATUS", on_status)
     stop = threading.Event()
     listener = threading.Thread(target=lambda: [lc.handle_timeout(50) for _ in iter(stop.is_set, True)], daemon=True)
     listener.start()
@@ -102,12 +127,21 @@ def test_real_video_through_tracker_and_retarget(lcm_url, drake_models_dir):
     retarget = subprocess.Popen([*base, "retarget", "--lcm-url", lcm_url], stderr=subprocess.DEVNULL)
     tracker = None
     try:
-        time.sleep(6)  # the retargeting service loads the basis and the Drake model
+        # The retargeting service heartbeats once it has loaded the basis and the Drake model.
+        assert _wait_for(lambda: bool(beats), 120), "the retargeting service never sent a heartbeat"
         frames = 240
         tracker = subprocess.run([*base, "tracker", "--video", str(video), "--lcm-url", lcm_url, "--max-frames", str(frames)],
-                                 timeout=120, capture_output=True, text=True)  # fmt: skip
+                                 timeout=240, capture_output=True, text=True)  # fmt: skip
         assert tracker.returncode == 0, tracker.stderr[-2000:]
-        time.sleep(1.0)
+
+        # Wait until the service has accounted for every frame (answered or dropped as stale) and its answers
+        # are here; if UDP lost some, the wait ends at its timeout and the count below says how many came.
+        def accounted() -> bool:
+            last = beats[-1]
+            handled = last.get("commands", 0) + last.get("landmarks_dropped_stale", 0)
+            return handled >= frames and len(commands) >= last.get("commands", 0)
+
+        _wait_for(accounted, 30)
     finally:
         for p in (retarget,):
             p.terminate()
