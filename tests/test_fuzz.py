@@ -391,6 +391,20 @@ class Monitor:
         while not self._stop.is_set():
             self._lcm.handle_timeout(50)
 
+    def beats_after(self, name: str, t: float) -> int:
+        """Heartbeats of `name` received after monotonic time t."""
+        with self._lock:
+            return sum(1 for b in self.heartbeats.get(name, []) if b > t)
+
+    def wait_until(self, condition, timeout: float = 60.0) -> bool:
+        """Wait until condition() (True) or timeout seconds pass (False)."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if condition():
+                return True
+            time.sleep(0.05)
+        return bool(condition())
+
     def wait_for(self, names, timeout: float) -> None:
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
@@ -501,7 +515,9 @@ def test_fuzz_every_subscribed_channel(processes, lcm_url, fuzz_count, tmp_path)
     try:
         monitor.wait_for(processes, timeout=90)
         # Wait until the arm's commands reach the simulation (the arm is the slowest to start).
-        time.sleep(1.0)
+        assert monitor.wait_until(lambda: monitor.counters.get("sim", {}).get("IIWA_COMMAND_received", 0) > 0), (
+            "the arm's commands never reached the simulation"
+        )
         bus = lcm.LCM(lcm_url)
         channels = list(fuzzer.types)
         period = 1.0 / RATE_HZ
@@ -518,8 +534,10 @@ def test_fuzz_every_subscribed_channel(processes, lcm_url, fuzz_count, tmp_path)
                 assert not dead, f"died during the fuzz: {dead}\n" + "\n".join(
                     f"--- {n}\n{_tail(tmp_path / f'{n}.log')}" for n in dead
                 )
-        fuzz_wall = time.monotonic() - start
-        time.sleep(3.0)  # let the last heartbeats (once a second) come in
+        fuzz_end = time.monotonic()
+        fuzz_wall = fuzz_end - start
+        # The last counters: two heartbeats of every process after the fuzz (the first may predate its last drain).
+        monitor.wait_until(lambda: all(monitor.beats_after(n, fuzz_end) >= 2 for n in processes))
         now = time.monotonic()
         with monitor._lock:
             for name in processes:
@@ -574,7 +592,7 @@ def test_fuzz_every_subscribed_channel(processes, lcm_url, fuzz_count, tmp_path)
         assert heartbeat_gaps[name] < MAX_HEARTBEAT_GAP_S, (
             f"{name}: no heartbeat for {heartbeat_gaps[name]:.1f} s\n{text}"
         )
-        assert monitor.heartbeats[name][-1] > now - 3.0, f"{name}: no heartbeat after the fuzz\n{text}"
+        assert monitor.heartbeats[name][-1] > fuzz_end, f"{name}: no heartbeat after the fuzz\n{text}"
     for name, keys in EXPECTED_REJECTIONS.items():
         for key in keys:
             assert counters[name].get(key, 0) > 0, f"{name}: no {key} counted\n{text}"
@@ -614,8 +632,10 @@ def _survives(name, argv, messages, lcm_url, drake_models_dir, tmp_path) -> dict
             for _ in range(5):
                 for channel, data in messages:
                     bus.publish(channel, data)
-                time.sleep(0.2)
-            time.sleep(2.5)
+                time.sleep(0.2)  # pacing, not synchronisation: five bursts, none overflowing a receive buffer
+            sent = time.monotonic()
+            # Two heartbeats after the last message: the second carries counters that include its handling.
+            assert monitor.wait_until(lambda: monitor.beats_after(name, sent) >= 2 or proc.poll() is not None)
             assert proc.poll() is None, f"{name} died (exit {proc.returncode}):\n{_tail(tmp_path / f'{name}.log')}"
             with monitor._lock:
                 return dict(monitor.counters[name])

@@ -649,9 +649,18 @@ def test_bench_reports_a_skip_without_the_peer(chains):
     frames = np.array([posture_landmarks(chains, clear_random_posture(chains, rng), rng=rng) for _ in range(5)])
     result = retarget_vs_dex(frames, repeats=1, penetration=False)
     assert result["dex"].startswith("skipped: dex-retargeting not installed")
-    for name in ("vector", "dexpilot"):
-        assert result[f"ours_{name}"]["median_ms"] > 0
-        assert np.isfinite(result[f"ours_{name}"]["tip_vector_error_m"])
+    # Our rows only: no peer rows, no ratios (timings are bench figures, not asserted).
+    ours = ["ours_vector", "ours_dexpilot"] + [f"ours_vector_k{k}" for k in range(1, 5)]
+    assert set(result) == {"frames", "scaling", "dex", *ours}
+    assert result["frames"] == 5
+    for key in ours:
+        assert set(result[key]) == {"median_ms", "p99_ms", "tip_vector_error_m"}, key
+    # The frames are reachable Allegro postures: all 16 DOF fit their fingertip vectors to millimetres (measured
+    # 1.3 mm vector, 4.9 mm DexPilot with its pinch term; the real video gives 39 mm), and k synergies no better.
+    assert result["ours_vector"]["tip_vector_error_m"] < 0.003
+    assert result["ours_dexpilot"]["tip_vector_error_m"] < 0.01
+    for k in range(1, 5):
+        assert result[f"ours_vector_k{k}"]["tip_vector_error_m"] > result["ours_vector"]["tip_vector_error_m"]
 
 
 def test_config_dataclass_validates():
