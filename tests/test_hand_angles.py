@@ -19,7 +19,8 @@ def test_joint_names_are_the_documented_twenty():
 
 
 # The README calls the synthetic hand the exact inverse (its roundtrip table: 0.000 deg without noise). Exact here
-# means to floating-point rounding: the largest error over 5000 postures is 3e-14 rad (measured), so 1e-12 rad.
+# means to floating-point rounding: the largest error over its 5000 postures is 1.1e-14 rad (`synteleop roundtrip
+# --json --noise-mm 0`: max_deg 6.4e-13), so 1e-12 rad.
 EXACT_RAD = 1e-12
 
 
