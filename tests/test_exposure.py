@@ -70,9 +70,26 @@ def test_lcm_logger_keeps_every_message_at_nominal_rates(tmp_path, lcm_url):
     rates = {"HAND_LANDMARKS": (30, 1100), "ALLEGRO_COMMAND": (30, 300), "IIWA_COMMAND": (100, 150),
              "IIWA_STATUS": (200, 450), "ALLEGRO_STATUS": (333, 600), "OBJECT_STATE": (100, 200)}  # fmt: skip
     sent = dict.fromkeys(rates, 0)
+
+    def logged(channel: str) -> bool:
+        """Publish `channel` once; whether lcm-logger has written one to the log yet."""
+        lc.publish(channel, b"sync")
+        try:
+            return any(event.channel == channel for event in lcm.EventLog(str(log), "r"))
+        except (OSError, ValueError):  # not created yet, or a partly written last event
+            return False
+
+    def wait_logged(channel: str) -> bool:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            if logged(channel):
+                return True
+            time.sleep(0.01)
+        return False
+
     try:
-        time.sleep(1.0)
         lc = lcm.LCM(lcm_url)
+        assert wait_logged("SYNC"), "lcm-logger never logged a message"  # it is subscribed
         start = time.time()
         while time.time() - start < 5.0:
             t = time.time() - start
@@ -81,12 +98,9 @@ def test_lcm_logger_keeps_every_message_at_nominal_rates(tmp_path, lcm_url):
                     lc.publish(channel, sent[channel].to_bytes(8, "big") + os.urandom(size))
                     sent[channel] += 1
             time.sleep(0.001)
-        # lcm-logger writes an event only once later traffic arrives: keep the bus busy a little
-        # after the last counted message (what the processes' heartbeats do in a real run).
-        for _ in range(50):
-            lc.publish("END", b"end")
-            time.sleep(0.01)
-        time.sleep(0.5)
+        # lcm-logger writes an event only once later traffic arrives: keep the bus busy after the last counted
+        # message (what the processes' heartbeats do in a real run) until it has logged that traffic too.
+        assert wait_logged("END"), "lcm-logger stopped logging"
     finally:
         logger.send_signal(2)
         try:
