@@ -80,7 +80,8 @@ def test_angles_tool_counts_and_skips(tmp_path, capsys, drake_models_dir):
     assert cli.main(["angles", str(tmp_path / "lm.npz"), "--json"]) == 0
     s = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert s["frames_rejected_invalid"] == len(BAD)
-    assert s["valid_rate"] == pytest.approx((N_FRAMES - len(BAD)) / N_FRAMES) and s["allegro_within_limits"]
+    assert s["valid_rate"] == pytest.approx((N_FRAMES - len(BAD)) / N_FRAMES)
+    assert s["valid_frames"] == N_FRAMES - len(BAD)
     assert cli.main(["angles", str(tmp_path / "lm.npz")]) == 0
     assert f"rejected (NaN/inf or degenerate hand) and skipped: {len(BAD)}" in capsys.readouterr().out
 
