@@ -20,8 +20,10 @@ def _random_data(n=400, d=6, seed=0):
     return latent @ rng.normal(size=(3, d)) + 0.05 * rng.normal(size=(n, d)) + rng.normal(size=d) * 2
 
 
-# The README: "VAF within 1e-15, V within 1e-13 up to sign" (measured here: 7.8e-16 and 3.7e-14).
-WH_VAF_ATOL, WH_V_ATOL = 1e-15, 1e-13
+# The README: "VAF within 5e-15, V within 5e-13 up to sign". LAPACK's results depend on the CPU's kernels:
+# measured at most 1.3e-15 and 7.3e-14 over OpenBLAS's SkylakeX, Zen, Haswell, Sandybridge, Nehalem and Prescott
+# paths (OPENBLAS_CORETYPE; 7.8e-16 and 3.7e-14 natively on an Intel Xeon), so the bounds leave 4-7x for other hosts.
+WH_VAF_ATOL, WH_V_ATOL = 5e-15, 5e-13
 
 
 @pytest.mark.parametrize("task", ["R2G", "Manipulation"])
