@@ -26,7 +26,8 @@ def test_reduced_sweep_writes_consistent_results(tmp_path, capsys, drake_models_
                      "--jobs", "2", "--out", str(out), "--json"])  # fmt: skip
     assert code == 0
     last = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    assert set(last) == {"lift_rate", "grasp_rate", "wall_time_s", "errors"} and last["errors"] == 0
+    assert set(last) == {"lift_rate", "grasp_rate", "wall_time_s", "errors", "landmarks_rejected"}
+    assert last["errors"] == 0 and last["landmarks_rejected"] == 0
     rows = list(csv.DictReader((out / "results.csv").open()))
     assert len(rows) == len(OBJECTS) * 2 * 2
     assert not any(r["error"] for r in rows), [r["error"] for r in rows if r["error"]]

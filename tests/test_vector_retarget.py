@@ -645,8 +645,8 @@ def test_bench_reports_a_skip_without_the_peer(chains, monkeypatch):
     assert result["dex"].startswith("skipped: dex-retargeting not installed")
     # Our rows only: no peer rows, no ratios (timings are bench figures, not asserted).
     ours = ["ours_vector", "ours_dexpilot"] + [f"ours_vector_k{k}" for k in range(1, 5)]
-    assert set(result) == {"frames", "scaling", "dex", *ours}
-    assert result["frames"] == 5
+    assert set(result) == {"frames", "frames_rejected_invalid", "scaling", "dex", *ours}
+    assert result["frames"] == 5 and result["frames_rejected_invalid"] == 0
     for key in ours:
         assert set(result[key]) == {"median_ms", "p99_ms", "tip_vector_error_m"}, key
     # The frames are reachable Allegro postures: all 16 DOF fit their fingertip vectors to millimetres (measured
