@@ -153,9 +153,6 @@ class RetargetCore:
         if angles is None:
             return self._lost(t, dt)
 
-        if self._lost_since is not None:
-            self._lost_since = None
-            self.filter.reset(self.last_command, t)
         if self._vector is not None:
             try:
                 target = self._vector(sample.world, sample.handedness or "right")
@@ -165,6 +162,11 @@ class RetargetCore:
         else:
             projected = self.projector.reconstruct(angles)
             target = self.allegro_map(projected)
+        # Tracking is back only once a target was computed: landmarks the vector retargeter rejects keep
+        # the loss timer running (they used to restart it every frame, so the hand was held forever).
+        if self._lost_since is not None:
+            self._lost_since = None
+            self.filter.reset(self.last_command, t)
         smoothed = self.filter(target, t)
         command = rate_limit(self.last_command, smoothed, max_step) if dt > 0 else self.last_command
         command = np.clip(command, self.limits.lower, self.limits.upper)
