@@ -233,6 +233,13 @@ def test_image_landmarks_without_an_image_size_are_a_loss(width, height):
     assert out.state == "holding" and out.angles is None
 
 
+def test_a_one_pixel_image_is_still_an_image_size():
+    pts = world("peace")
+    out = core(landmarks="image").step(sample(0.0, w=np.full((21, 3), np.nan), image=pts, width=1, height=1))
+    assert out.state == "tracking"
+    np.testing.assert_allclose(out.angles, landmarks_to_angles(pts), atol=1e-12)
+
+
 def test_unknown_handedness_is_read_as_right():
     pts = world("peace")
     a = core().step(sample(0.0, w=pts, handedness=""))
