@@ -15,7 +15,7 @@ export SYNTELEOP_SHARED ?= $(abspath $(SHARED))
 BENCH_VENV ?= .venv-bench
 BENCH_STAMP := $(BENCH_VENV)/.installed
 
-.PHONY: install demo test lint format clean bench bench-venv
+.PHONY: install demo test lint format clean bench bench-venv mutation
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -49,6 +49,26 @@ bench-venv: $(BENCH_STAMP)
 bench: $(BENCH_STAMP)
 	$(BENCH_VENV)/bin/synteleop bench $(BENCH_ARGS)
 
+# Mutation score of the core (allegro_map, synergies, hand_angles, filters, retarget_core) against
+# its unit tests, with mutmut (the [mutation] extra; settings in pyproject's [tool.mutmut]). Not part of
+# `make test`. A fresh run each time (mutants/ is recreated); fails below MUTATION_MIN percent killed.
+MUTATION_STAMP := $(VENV)/.mutation-installed
+MUTATION_JOBS ?= 2
+MUTATION_MIN ?= 85
+
+$(MUTATION_STAMP): $(STAMP) pyproject.toml
+	$(PY) -m pip install --quiet -e '.[dev,mutation]'
+	touch $(MUTATION_STAMP)
+
+mutation: $(MUTATION_STAMP)
+	rm -rf mutants
+	mkdir -p out
+	@echo "mutmut run --max-children $(MUTATION_JOBS) (progress in out/mutation-run.log)"
+	$(VENV)/bin/mutmut run --max-children $(MUTATION_JOBS) > out/mutation-run.log 2>&1 \
+		|| { tr '\r' '\n' < out/mutation-run.log | tail -n 40; exit 1; }
+	tr '\r' '\n' < out/mutation-run.log | grep -v -e 'Generating mutants' -e 'Running' | grep . | tail -n 2
+	$(PY) -m synteleop.tools.mutation_score --mutmut $(VENV)/bin/mutmut --min $(MUTATION_MIN)
+
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/ruff format --check .
@@ -58,4 +78,4 @@ format: $(STAMP)
 	$(VENV)/bin/ruff format .
 
 clean:
-	rm -rf $(VENV) out build *.egg-info
+	rm -rf $(VENV) out build *.egg-info mutants
