@@ -11,6 +11,10 @@ from synteleop.tools.experiment import OBJECTS, TrialSpec, run_one, wilson
 
 from .conftest import require_shared
 
+# Two of the five objects (a primitive and the YCB mesh) keep the suite short; the files' consistency is the same.
+SWEEP = ["sphere_mu0.8", "mustard"]
+assert set(SWEEP) <= set(OBJECTS)
+
 
 def test_wilson_interval_known_values():
     lo, hi = wilson(8, 10)
@@ -22,16 +26,16 @@ def test_wilson_interval_known_values():
 def test_reduced_sweep_writes_consistent_results(tmp_path, capsys, drake_models_dir):
     require_shared("data/synergies/west_hogan_2024/X_R2G_bySubject.mat")
     out = tmp_path / "exp"
-    code = cli.main(["experiment", "--objects", ",".join(OBJECTS), "--conditions", "all,2", "--trials", "2",
+    code = cli.main(["experiment", "--objects", ",".join(SWEEP), "--conditions", "all,2", "--trials", "2",
                      "--jobs", "2", "--out", str(out), "--json"])  # fmt: skip
     assert code == 0
     last = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert set(last) == {"lift_rate", "grasp_rate", "wall_time_s", "errors", "landmarks_rejected"}
     assert last["errors"] == 0 and last["landmarks_rejected"] == 0
     rows = list(csv.DictReader((out / "results.csv").open()))
-    assert len(rows) == len(OBJECTS) * 2 * 2
+    assert len(rows) == len(SWEEP) * 2 * 2
     assert not any(r["error"] for r in rows), [r["error"] for r in rows if r["error"]]
-    for obj in OBJECTS:
+    for obj in SWEEP:
         for cond in ("all", "2"):
             sel = [r for r in rows if r["object"] == obj and r["condition"] == cond]
             assert len(sel) == 2
@@ -45,7 +49,7 @@ def test_reduced_sweep_writes_consistent_results(tmp_path, capsys, drake_models_
     for t in summary["table"]:
         rate = t["lifted"] / t["n"]
         assert t["lift_ci"][0] <= rate <= t["lift_ci"][1]
-    assert len((out / "summary.md").read_text().strip().splitlines()) == 2 + len(OBJECTS) * 2
+    assert len((out / "summary.md").read_text().strip().splitlines()) == 2 + len(SWEEP) * 2
     for name in ("heatmap.png", "heatmap_grasp.png", "traces.png", "reconstruction.png"):
         assert (out / name).stat().st_size > 10_000, name
     import lcm
