@@ -14,6 +14,7 @@ from synteleop.allegro_map import (
     allegro_limits_from_model,
     load_map_rules,
 )
+from synteleop.config import ConfigError
 from synteleop.joints import JOINT_INDEX
 
 WIDE = AllegroLimits(np.full(16, -10.0), np.full(16, 10.0))
@@ -182,9 +183,7 @@ def test_from_yaml_reads_the_given_file_with_the_given_limits(tmp_path):
 
 def test_defaults_of_a_rule_entry(tmp_path):
     path = tmp_path / "m.yaml"
-    path.write_text(
-        "joints:\n  joint_0: {source: index_mcp}\n  joint_1: {gain: 2.0, floor: null}\n  joint_2: {floor: 0.5}\n"
-    )
+    path.write_text("joints:\n  joint_0: {source: index_mcp}\n  joint_1: {gain: 2.0}\n  joint_2: {floor: 0.5}\n")
     rules = load_map_rules(path)
     assert rules["joint_0"] == JointRule("index_mcp", 1.0, 0.0, -math.inf)
     assert rules["joint_1"] == JointRule(None, 2.0, 0.0, -math.inf)
@@ -222,31 +221,33 @@ def test_a_file_in_the_working_directory_wins_over_a_packaged_map_of_that_name(t
 
 
 def test_a_missing_path_with_folders_is_not_looked_up_in_the_package(tmp_path):
-    with pytest.raises(FileNotFoundError):
-        load_map_rules(tmp_path / "allegro_map.yaml")
-    with pytest.raises(FileNotFoundError):
-        load_map_rules(str(tmp_path / "allegro_map.yaml"))
+    for path in (tmp_path / "allegro_map.yaml", str(tmp_path / "allegro_map.yaml")):
+        with pytest.raises(ConfigError, match=f"^{tmp_path}/allegro_map.yaml: no such config file$"):
+            load_map_rules(path)
+    with pytest.raises(ConfigError, match="no packaged config 'allegro_map_typo.yaml'"):
+        load_map_rules("allegro_map_typo.yaml")
 
 
 @pytest.mark.parametrize(
     "text, message",
     [
-        ("joints: [1, 2\n", "not valid YAML: "),
-        ("- 1\n- 2\n", "expected a single top-level key 'joints' holding a mapping"),
-        ("{}\n", "expected a single top-level key 'joints' holding a mapping"),
-        ("joints: {}\nextra: 1\n", "expected a single top-level key 'joints' holding a mapping"),
-        ("joints: [1]\n", "expected a single top-level key 'joints' holding a mapping"),
-        ("joints:\n  joint_0: 0.5\n", "joint_0: expected a mapping with source, gain, offset, floor"),
-        ("joints:\n  joint_0: {gian: 1, ofset: 2, gain: 1}\n", "joint_0: unknown keys ['gian', 'ofset']"),
-        ("joints:\n  joint_1: {gain: abc}\n", "joint_1: could not convert string to float: 'abc'"),
-        ("joints:\n  joint_2: {offset: [1]}\n", "joint_2: float() argument must be"),
-        ("joints:\n  joint_3: {floor: {a: 1}}\n", "joint_3: float() argument must be"),
+        ("joints: [1, 2\n", "not valid YAML: while parsing a flow sequence"),
+        ("- 1\n- 2\n", "AllegroMapConfig: YAML root was a <class 'list'> but should have been a dict"),
+        ("joints: {}\nextra: 1\n", "AllegroMapConfig: The fields ['extra'] were unknown to the schema"),
+        ("joints: [1]\n", "AllegroMapConfig: 'list' object has no attribute 'items'"),
+        ("joints:\n  joint_0: 0.5\n", "AllegroMapConfig: 0.5 where a mapping was expected"),
+        ("joints:\n  joint_0: {gian: 1, ofset: 2, gain: 1}\n", "AllegroMapConfig: The fields ['gian', 'ofset'] were"),
+        ("joints:\n  joint_1: {gain: abc}\n", "AllegroMapConfig: could not convert string to float: 'abc'"),
+        ("joints:\n  joint_2: {offset: [1]}\n", "AllegroMapConfig: Expected a <class 'float'> value for 'offset'"),
+        ("joints:\n  joint_3: {floor: {a: 1}}\n", "AllegroMapConfig: Expected a <class 'float'> value for 'floor'"),
+        ("joints:\n  joint_3: {floor: null}\n", "AllegroMapConfig: Expected a <class 'float'> value for 'floor'"),
+        ("joints:\n  joint_0: {source: 3}\n", "AllegroMapConfig: Expected a <class 'str'> value for 'source'"),
     ],
 )
 def test_bad_files_are_errors_that_name_the_file(tmp_path, text, message):
     path = tmp_path / "bad.yaml"
     path.write_text(text)
-    with pytest.raises(ValueError) as exc:
+    with pytest.raises(ConfigError) as exc:
         load_map_rules(path)
     assert str(exc.value).startswith(f"{path}: {message}"), str(exc.value)
 

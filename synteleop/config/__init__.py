@@ -12,6 +12,8 @@ at run time (tests/test_configs.py checks every schema and shipped file).
 from importlib import resources
 from pathlib import Path
 
+import yaml
+
 PACKAGE = "synteleop.config"
 
 
@@ -42,8 +44,13 @@ def load_config(
     source = {"data": text} if text is not None else {"filename": str(path)}
     try:
         config = yaml_load_typed(schema=schema, child_name=child_name, defaults=schema(), **source)
-    except (RuntimeError, TypeError, ValueError) as exc:
-        raise ConfigError(f"{where}: {schema.__name__}: {_first_line(exc)}") from None
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{where}: not valid YAML: {_one_line(exc)}") from None
+    except AssertionError as exc:
+        # pydrake asserts when a scalar stands where the schema wants a mapping (a nested config).
+        raise ConfigError(f"{where}: {schema.__name__}: {exc!s} where a mapping was expected") from None
+    except (RuntimeError, TypeError, ValueError, AttributeError) as exc:
+        raise ConfigError(f"{where}: {schema.__name__}: {_one_line(exc)}") from None
     validate = getattr(config, "validate", None)
     if validate is not None:
         try:
@@ -53,6 +60,6 @@ def load_config(
     return config
 
 
-def _first_line(exc: BaseException) -> str:
+def _one_line(exc: BaseException) -> str:
     text = str(exc).strip() or type(exc).__name__
-    return text.splitlines()[0]
+    return " ".join(line.strip() for line in text.splitlines() if line.strip())
