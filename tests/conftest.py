@@ -10,6 +10,7 @@ did not run for each missing thing.
 
 import os
 import shutil
+import time
 import zlib
 from collections import Counter
 from pathlib import Path
@@ -58,6 +59,17 @@ def pytest_configure(config):
         path = shared.shared_path(DRAKE_MODELS)
         if path is not None:
             os.environ[DRAKE_MODELS_ENV] = str(path.parent)
+
+
+def wait_until(condition, timeout: float = 60.0, poll: float = 0.05) -> bool:
+    """Poll condition() until it is true (True) or `timeout` seconds pass (its last value): waits on events,
+    never a fixed sleep."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if condition():
+            return True
+        time.sleep(poll)
+    return bool(condition())
 
 
 @pytest.fixture(scope="session")

@@ -18,6 +18,8 @@ import pytest
 from synteleop.processes.tracker import landmarks_message
 from synteleop.synthetic_operator import SyntheticOperator, make_script
 
+from .conftest import wait_until
+
 
 class Listener:
     """Collects ALLEGRO_COMMAND receipt times and utimes, and the retarget heartbeat counters."""
@@ -54,16 +56,6 @@ class Listener:
         self._thread.join(5)
 
 
-def wait_for(condition, timeout: float = 60.0, poll: float = 0.05) -> bool:
-    """Wait until condition() is true (True) or timeout seconds pass (False)."""
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if condition():
-            return True
-        time.sleep(poll)
-    return bool(condition())
-
-
 def test_only_the_newest_waiting_landmarks_are_processed(lcm_url, drake_models_dir):
     """The retargeting service's loop, in process: 10 waiting messages give one command, for the newest, and 9
     stale drops; nothing is left behind (the next step has nothing to do). (10: the kernel's default receive
@@ -97,10 +89,10 @@ def test_only_the_newest_waiting_landmarks_are_processed(lcm_url, drake_models_d
         rt.drain(0.05)
         return rt.counters["landmarks_dropped_stale"] + (service._pending is not None)
 
-    assert wait_for(lambda: received() >= 10, poll=0.0), received()
+    assert wait_until(lambda: received() >= 10, poll=0.0), received()
     assert service.process_pending() is not None
     assert service.process_pending() is None  # no backlog
-    assert wait_for(lambda: listener.handle_timeout(100) >= 0 and bool(commands), poll=0.0)
+    assert wait_until(lambda: listener.handle_timeout(100) >= 0 and bool(commands), poll=0.0)
     listener.handle_timeout(200)  # a second command, if one was (wrongly) sent
     assert commands == [1_009]
     assert rt.counters["commands"] == 1 and rt.counters["landmarks_dropped_stale"] == 9
@@ -132,7 +124,7 @@ def test_flood_on_landmarks_is_dropped_bounded_and_leaves_no_backlog(lcm_url, dr
     try:
         lc = lcm.LCM(lcm_url)
         frames = [SyntheticOperator(make_script("tour", period_s=1.0)).frame(i / 30.0) for i in range(60)]
-        assert wait_for(lambda: "retarget" in listener.counters), "the retargeting service never sent a heartbeat"
+        assert wait_until(lambda: "retarget" in listener.counters), "the retargeting service never sent a heartbeat"
         proc = psutil.Process(retarget.pid)
         rss_before = proc.memory_info().rss
         start, n = time.time(), 0
@@ -150,11 +142,11 @@ def test_flood_on_landmarks_is_dropped_bounded_and_leaves_no_backlog(lcm_url, dr
             landmarks_message(n, probe_utime, world=frames[0].world, image=frames[0].image, utime=probe_utime).encode(),
         )
         t_probe = time.time()
-        wait_for(lambda: any(u == probe_utime for _, u in listener.commands))
+        wait_until(lambda: any(u == probe_utime for _, u in listener.commands))
         answered = [t for t, u in listener.commands if u == probe_utime]
         # A heartbeat sent after the answer carries the final counters.
         beats = listener.beats
-        wait_for(lambda: listener.beats > beats + 1)
+        wait_until(lambda: listener.beats > beats + 1)
         counters = listener.counters["retarget"]
     finally:
         _stop(retarget)
@@ -261,10 +253,10 @@ def test_each_killed_process_is_respawned_and_the_pipeline_resumes(lcm_url, drak
             watchdog_before = bus.counters["sim"].get("allegro_watchdog_timeouts", 0)
             frozen.append(old)
             os.kill(old, signal.SIGSTOP)
-            tripped = wait_for(lambda: bus.counters["sim"].get("allegro_watchdog_timeouts", 0) > watchdog_before)
+            tripped = wait_until(lambda: bus.counters["sim"].get("allegro_watchdog_timeouts", 0) > watchdog_before)
             assert tripped, (name, bus.counters["sim"])
             t_trip = time.time()
-            assert wait_for(lambda: _after([t for t, _ in list(bus.status)], t_trip) >= 50), name
+            assert wait_until(lambda: _after([t for t, _ in list(bus.status)], t_trip) >= 50), name
             assert _after([t for t, _ in list(bus.commands)], t_trip) == 0, f"{name}: commands while it was down"
             held = np.array([q for t, q in list(bus.status) if t > t_trip])
             drift = float(np.max(np.abs(held - held[0])))
@@ -275,7 +267,7 @@ def test_each_killed_process_is_respawned_and_the_pipeline_resumes(lcm_url, drak
         killed = time.time()
         new, respawn_s = _respawned_pid(up.pid, name, old, timeout=60)
         assert new is not None, f"{name} was not respawned\n" + _tail(up_log)
-        assert wait_for(lambda: bus.pids.get(name) == new, 120), (
+        assert wait_until(lambda: bus.pids.get(name) == new, 120), (
             f"{name}: the new process never sent a heartbeat\n" + _tail(up_log)
         )
         back = time.time()
@@ -286,7 +278,7 @@ def test_each_killed_process_is_respawned_and_the_pipeline_resumes(lcm_url, drak
         def resumed() -> int:
             return _after([x[0] if isinstance(x, tuple) else x for x in list(flow)], back)
 
-        assert wait_for(lambda: resumed() > 30), (name, resumed())
+        assert wait_until(lambda: resumed() > 30), (name, resumed())
         if name == "sim":
             # The others kept running (no restart) and the new simulation hears them.
             assert {n: bus.pids[n] for n in others} == others
@@ -296,15 +288,15 @@ def test_each_killed_process_is_respawned_and_the_pipeline_resumes(lcm_url, drak
                 return bus.pids["sim"] == new and min(received.get("ALLEGRO_COMMAND_received", 0),
                                                       received.get("IIWA_COMMAND_received", 0)) > 30  # fmt: skip
 
-            assert wait_for(heard), bus.counters["sim"]
+            assert wait_until(heard), bus.counters["sim"]
             entry["new_sim_received"] = {k: bus.counters["sim"][k] for k in ("ALLEGRO_COMMAND_received",
                                                                               "IIWA_COMMAND_received")}  # fmt: skip
         return entry
 
     try:
-        assert wait_for(lambda: set(names) <= set(bus.pids), 180), f"not all processes came up: {sorted(bus.pids)}"
+        assert wait_until(lambda: set(names) <= set(bus.pids), 180), f"not all processes came up: {sorted(bus.pids)}"
         # The whole pipeline flows: commands reach the simulation and it reports back.
-        assert wait_for(lambda: len(bus.commands) > 30 and len(bus.status) > 30 and len(bus.iiwa_times) > 30)
+        assert wait_until(lambda: len(bus.commands) > 30 and len(bus.status) > 30 and len(bus.iiwa_times) > 30)
         for name in names:
             report[name] = kill_and_check(name)
     finally:

@@ -30,6 +30,8 @@ import pytest
 from synteleop import cli
 from synteleop.tools import procman, up
 
+from .conftest import wait_until
+
 PY = sys.executable
 
 
@@ -60,15 +62,6 @@ def kill_pids(pids) -> None:
             psutil.Process(pid).kill()
         except psutil.Error:
             pass
-
-
-def wait_until(condition, timeout: float = 60.0) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if condition():
-            return True
-        time.sleep(0.01)
-    return condition()
 
 
 @pytest.fixture
