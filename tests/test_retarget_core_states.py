@@ -325,6 +325,29 @@ def test_vector_handedness(models):
     np.testing.assert_allclose(run(mirror_x(pts), "left"), right, atol=1e-9)
 
 
+def test_rejected_landmarks_are_counted_one_each_and_lost_frames_are_not():
+    c = core()
+    assert c.landmarks_rejected == 0
+    collinear = world("fist").copy()
+    collinear[5] = collinear[0] + 0.5 * (collinear[9] - collinear[0])  # index MCP on the wrist-middle MCP line
+    frames = [sample(0.0), sample(1 / 30, w=collinear), sample(2 / 30, w=np.full((21, 3), np.nan)),
+              sample(3 / 30, tracking=False), sample(4 / 30), sample(5 / 30, w=collinear)]  # fmt: skip
+    counts = []
+    for frame in frames:
+        c.step(frame)
+        counts.append(c.landmarks_rejected)
+    assert counts == [0, 1, 2, 2, 2, 3]
+
+
+def test_vector_rejections_are_counted_one_each(models):
+    image = world("pinch") / np.array([W, H, W])
+    c = vcore(models, landmarks="image")
+    c.step(sample(0.0, "pinch", image=image, width=W, height=H))
+    for i in range(1, 4):
+        c.step(sample(i / 16, w=np.full((21, 3), np.nan), image=image, width=W, height=H))
+        assert c.landmarks_rejected == i
+
+
 def test_vector_rejecting_the_world_landmarks_is_a_loss(models):
     # Image landmarks give angles, but the vector retargeter solves on the world ones: NaN there is a loss.
     image = world("pinch") / np.array([W, H, W])
