@@ -156,18 +156,18 @@ def _stats(samples: list[float]) -> dict:
 
 
 def object_summary(server, initial_z: dict[str, float]) -> dict:
-    """Height change of each object [m], its distance to the palm centre [m], and sim-check's lift verdict."""
-    from synteleop.sim.check import PALM_CENTER_H
+    """Height change of each object [m], its distance to the palm centre [m] now, and the lift verdict of
+    sim.measures.lifted on that one distance (a live run does not know when its rise started)."""
+    from synteleop.sim import measures
 
     out = {}
-    X_WH = server.frame_pose("hand_root")
-    palm = X_WH @ np.asarray(PALM_CENTER_H)
+    palm = measures.palm_center_W(server.frame_pose("hand_root"))
     for name in server.handles.object_bodies:
         p = server.object_pose(name).translation()
         z0 = initial_z[name]
         rise = float(p[2] - z0)
         distance = float(np.linalg.norm(p - palm))
-        out[name] = {"rise_m": rise, "palm_distance_m": distance, "lifted": bool(rise > 0.1 and distance < 0.1)}
+        out[name] = {"rise_m": rise, "palm_distance_m": distance, "lifted": measures.lifted(rise, [distance])}
     return out
 
 

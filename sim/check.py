@@ -31,6 +31,7 @@ import time
 import numpy as np
 
 from .config import ObjectConfig, SimConfig, load_sim_config
+from .measures import PALM_CENTER_H
 from .scene import ALLEGRO_JOINT_NAMES, IIWA_JOINT_NAMES
 
 log = logging.getLogger(__name__)
@@ -41,8 +42,6 @@ COMMAND_PERIOD = 0.01  # command message period [s]
 START_HEIGHT = 0.8  # wanted start height of G above the object centre [m]
 PRE_GRASP_HEIGHT = 0.06  # pre-grasp height above the grasp pose [m]
 LIFT_HEIGHT = 0.2  # [m]
-# Centre of the palm's front (palmar) face in the hand frame H [m].
-PALM_CENTER_H = (0.011, 0.0, 0.0475)
 # Fingers (index, middle, ring: joint_1..3 etc.) closing targets [rad]; the PD
 # saturates at the 0.7 N m effort limit long before reaching them.
 FINGER_CLOSE = (1.3, 1.2, 1.0)

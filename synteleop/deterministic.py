@@ -85,7 +85,7 @@ def run_trial(
     from synteleop.processes.arm import iiwa_command
     from synteleop.processes.retarget import command_message, sample_from_message
     from synteleop.processes.tracker import landmarks_message
-    from synteleop.sim.check import PALM_CENTER_H
+    from synteleop.sim import measures
     from synteleop.sim.scene import ALLEGRO_JOINT_NAMES, joint_limits
     from synteleop.sim.server import build_simulation
     from synteleop.synthetic_operator import IMAGE_SIZE, SyntheticOperator, make_script
@@ -133,10 +133,10 @@ def run_trial(
     max_speed = 0.0
     next_frame, next_arm = 0, 0
     t_status = 0.0
-    grasp_contacts: dict = {}
+    grasp_contacts = None
     while t_status <= end + 1e-9:
-        if not grasp_contacts and t_status >= traj_cfg.rise_start:
-            grasp_contacts = hand_contacts(server, obj)
+        if grasp_contacts is None and t_status >= traj_cfg.rise_start:
+            grasp_contacts = object_contacts(server, obj)
         batch = []
         while next_arm < n_arm and next_arm * trial.arm_period_s <= t_status + 1e-9:
             t = next_arm * trial.arm_period_s
@@ -166,8 +166,7 @@ def run_trial(
         p = server.object_pose(obj).translation()
         v = server.object_velocity(obj).translational()
         max_speed = max(max_speed, float(np.linalg.norm(v)))
-        X_WH = server.frame_pose("hand_root")
-        palm = X_WH @ np.asarray(PALM_CENTER_H)
+        palm = measures.palm_center_W(server.frame_pose("hand_root"))
         times.append(t_status)
         heights.append(float(p[2] - p_obj0[2]))
         palm_distance.append(float(np.linalg.norm(p - palm)))
@@ -182,10 +181,9 @@ def run_trial(
     wall = time.perf_counter() - wall0
     return {
         "object": obj,
-        # Held before the rise: touched by at least two digits (thumb, fingers, palm) when the arm starts rising.
-        "grasped": len(grasp_contacts.get("digits", [])) >= 2,
-        "contacts_at_rise": sorted(grasp_contacts.get("links", [])),
-        "lifted": bool(heights_a[-1] > 0.1 and (dist_a[rising] < 0.1).all()),
+        "grasped": grasp_contacts is not None and measures.grasped(grasp_contacts),
+        "contacts_at_rise": list(grasp_contacts.links) if grasp_contacts is not None else [],
+        "lifted": measures.lifted(heights_a[-1], dist_a[rising]),
         "lift_height_m": float(heights_a[-1]),
         "final_palm_distance_m": float(dist_a[-1]),
         "max_object_speed": max_speed,
@@ -198,31 +196,9 @@ def run_trial(
     }
 
 
-THUMB_LINKS = {"link_12", "link_13", "link_14", "link_15"}
-DIGITS = {**{f"link_{i}": d for d, r in (("index", range(0, 4)), ("middle", range(4, 8)), ("ring", range(8, 12)),
-                                         ("thumb", range(12, 16))) for i in r}, "hand_root": "palm"}  # fmt: skip
+def object_contacts(server, object_name: str):
+    """The hand's contacts with one object of the server's scene now (sim.measures.HandContacts)."""
+    from synteleop.sim.measures import hand_contacts
 
-
-def hand_contacts(server, object_name: str) -> dict:
-    """Hand links touching the object now: {"links": [...], "digits": [...], "thumb": bool, "finger": bool}.
-
-    Digits are index, middle, ring, thumb and the palm; a grasp holds the object between at least two.
-    """
-    plant = server.plant
-    results = plant.get_contact_results_output_port().Eval(server.plant_context)
     body = server.handles.object_bodies[object_name]
-    hand = server.handles.hand
-    links = set()
-    for i in range(results.num_point_pair_contacts()):
-        info = results.point_pair_contact_info(i)
-        a, b = plant.get_body(info.bodyA_index()), plant.get_body(info.bodyB_index())
-        for mine, other in ((a, b), (b, a)):
-            if other.index() == body.index() and mine.model_instance() == hand:
-                links.add(mine.name())
-    digits = sorted({DIGITS.get(link, link) for link in links})
-    return {
-        "links": sorted(links),
-        "digits": digits,
-        "thumb": bool(links & THUMB_LINKS),
-        "finger": bool(links - THUMB_LINKS),
-    }
+    return hand_contacts(server.plant, server.plant_context, server.handles.hand, body)
