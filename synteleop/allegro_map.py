@@ -26,6 +26,8 @@ ALLEGRO_JOINT_ROLES: dict[str, str] = {
 }  # fmt: skip
 
 DEFAULT_MAP_FILE = "allegro_map.yaml"
+# Named maps: `--map published` (the default) and `--map calibrated` (synteleop calibrate-map).
+NAMED_MAPS = {"published": DEFAULT_MAP_FILE, "calibrated": "allegro_map_calibrated.yaml"}
 
 
 @dataclass
@@ -106,9 +108,11 @@ class AllegroMapConfig:
 
 def load_map_rules(path: str | Path | None = None) -> dict[str, JointRule]:
     """Rules from a YAML file, loaded strictly (synteleop.config.load_config): None is the packaged default;
-    a bare name that is not a file is the packaged map of that name, e.g. allegro_map_dip_coupled.yaml."""
+    a bare name that is not a file is the packaged map of that name, e.g. allegro_map_dip_coupled.yaml, or
+    one of NAMED_MAPS (published, calibrated)."""
     from .config import load_config, packaged
 
+    path = NAMED_MAPS.get(str(path), path) if path is not None else None
     if path is None or (not Path(path).exists() and Path(path).name == str(path)):
         path = packaged(DEFAULT_MAP_FILE if path is None else str(path))
     return load_config(AllegroMapConfig, path).joints

@@ -120,6 +120,13 @@ class TrajectoryConfig:
     def rise_start(self) -> float:
         return self.wait_s + self.descend_s + self.approach_s + self.hold_s
 
+    def phase(self, t: float) -> str:
+        """The trajectory's phase at time t [s]: wait, descend, approach, hold, rise or done."""
+        ends = np.cumsum([self.wait_s, self.descend_s, self.approach_s, self.hold_s, self.rise_s])
+        names = ("wait", "descend", "approach", "hold", "rise")
+        i = int(np.searchsorted(ends, t, side="right"))
+        return names[i] if i < len(names) else "done"
+
 
 def _smoothstep(s: np.ndarray) -> np.ndarray:
     s = np.clip(s, 0.0, 1.0)

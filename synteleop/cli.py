@@ -27,6 +27,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "sim": ("synteleop.processes.sim", "Drake simulation server process (LCM)"),
     "experiment": ("synteleop.tools.experiment", "the grasp-and-lift experiment: objects x synergy conditions"),
     "bench": ("synteleop.tools.bench", "speed benchmarks (printed, never asserted)"),
+    "calibrate-map": ("synteleop.tools.calibrate_map", "fit the calibrated human-to-Allegro map (--map calibrated)"),
     "sim-check": ("synteleop.sim.check", "scripted grasp-and-lift check of the Drake simulation"),
     "finger-contacts": ("synteleop.tools.finger_contacts", "finger-finger contact in the sim over the real video"),
     "up": ("synteleop.tools.up", "start the processes of procman.yaml"),

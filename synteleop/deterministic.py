@@ -126,7 +126,11 @@ def run_trial(
     end = traj_cfg.duration + trial.tail_s
     frame_period = 1.0 / trial.operator_fps
     n_frames = int(np.floor(end / frame_period)) + 1
-    rendered = operator.frames([i * frame_period for i in range(n_frames)]) if hasattr(operator, "frames") else None
+    # A closed-loop operator's script watches the page (observe), so its frames are rendered one at a time.
+    watcher = getattr(getattr(operator, "script", None), "observe", None)
+    batch_frames = hasattr(operator, "frames") and watcher is None
+    rendered = operator.frames([i * frame_period for i in range(n_frames)]) if batch_frames else None
+    render = getattr(operator, "frame", operator)
     n_arm = int(np.floor(end / trial.arm_period_s)) + 1
 
     heights, palm_distance, times = [], [], []
@@ -145,7 +149,7 @@ def run_trial(
         while next_frame < n_frames and next_frame * frame_period <= t_status + 1e-9:
             t = next_frame * frame_period
             utime = int(round(t * 1e6))
-            frame = rendered[next_frame] if rendered is not None else operator(t)
+            frame = rendered[next_frame] if rendered is not None else render(t)
             lm = landmarks_message(
                 next_frame, utime, world=frame.world if frame.tracking else None,
                 image=frame.image if frame.tracking else None, size=IMAGE_SIZE,
@@ -166,7 +170,10 @@ def run_trial(
         p = server.object_pose(obj).translation()
         v = server.object_velocity(obj).translational()
         max_speed = max(max_speed, float(np.linalg.norm(v)))
-        palm = measures.palm_center_W(server.frame_pose("hand_root"))
+        X_WH = server.frame_pose("hand_root")
+        palm = measures.palm_center_W(X_WH)
+        if watcher is not None:
+            watcher(page_state(server, obj, X_WH, traj_cfg.phase(t_status), t_status))
         times.append(t_status)
         heights.append(float(p[2] - p_obj0[2]))
         palm_distance.append(float(np.linalg.norm(p - palm)))
@@ -193,7 +200,22 @@ def run_trial(
         "wall_time_s": wall,
         "realtime_factor": float(times_a[-1] / wall) if wall > 0 else None,
         "trace": {"t": times_a.tolist(), "height": heights_a.tolist(), "palm_distance": dist_a.tolist()},
+        "operator_events": list(getattr(getattr(operator, "script", None), "events", [])),
+        "operator_amplitude": getattr(getattr(operator, "script", None), "amplitude", None),
     }
+
+
+def page_state(server, object_name: str, X_WH, arm_phase: str, t: float):
+    """What the operator page shows now (visual_operator.Seen): arm phase, digits touching, their drawn
+    normal force [N], the object's position in the hand frame [m]."""
+    from synteleop.sim.measures import object_in_hand
+
+    from .visual_operator import Seen
+
+    contacts = object_contacts(server, object_name)
+    p_HO = object_in_hand(X_WH, server.object_pose(object_name).translation())
+    return Seen(t=t, arm_phase=arm_phase, digits=contacts.digits, force_n=contacts.total_normal_force,
+                p_HO=tuple(float(v) for v in p_HO))  # fmt: skip
 
 
 def object_contacts(server, object_name: str):

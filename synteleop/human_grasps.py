@@ -74,6 +74,14 @@ def load_movements(path) -> np.ndarray:
     return np.stack([split_movements(x[:, :, s]) for s in range(x.shape[2])])
 
 
+def human_ranges(movements: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per-joint (lower, upper) [rad] of (..., 200, 20) movements re-zeroed as the operator plays them:
+    the glove data's range over all subjects, movements and samples."""
+    moves = np.asarray(movements, dtype=float).reshape(-1, SAMPLES_PER_MOVEMENT, movements.shape[-1])
+    angles = np.concatenate([rezero(m) for m in moves])
+    return angles.min(axis=0), angles.max(axis=0)
+
+
 def fit_jitter(world: np.ndarray) -> np.ndarray:
     """Per-landmark, per-axis noise sigma (21, 3) [m] of world landmarks (n, 21, 3) of a tracked video."""
     w = world[np.isfinite(world).all(axis=(1, 2))]

@@ -72,6 +72,8 @@ class TrialSpec:
     retargeter: str = "direct"
     map_file: str = ""
     amplitude: float = 1.0
+    feedback: str = "none"
+    operator_config: str = ""
 
 
 def wilson(successes: int, n: int, z: float = 1.959964) -> tuple[float, float]:
@@ -128,9 +130,12 @@ def run_one(spec: TrialSpec) -> dict:
         movements = _movements(str(path))
         subject, movement = int(rng.integers(movements.shape[0])), int(rng.integers(movements.shape[1]))
         movement_id = f"s{subject}m{movement}"
-        script = movement_script(
-            movements[subject, movement], close_at_s=close_at, grasp_s=2.0, amplitude=spec.amplitude
-        )
+        if spec.feedback == "visual":
+            script = _visual_operator(movements, movements[subject, movement], spec)
+        else:
+            script = movement_script(
+                movements[subject, movement], close_at_s=close_at, grasp_s=2.0, amplitude=spec.amplitude
+            )
         noise = default_jitter()
     else:
         script = make_script(spec.operator, close_at_s=close_at)
@@ -169,6 +174,8 @@ def run_one(spec: TrialSpec) -> dict:
         "retargeter": spec.retargeter,
         "map": spec.map_file or "published",
         "amplitude": spec.amplitude,
+        "feedback": spec.feedback if spec.operator == "human" else "none",
+        "operator_amplitude": result.get("operator_amplitude"),
         "controller": spec.controller,
         "offset_x_m": float(offset[0]),
         "offset_y_m": float(offset[1]),
@@ -183,6 +190,33 @@ def run_one(spec: TrialSpec) -> dict:
         "error": error,
         "trace": {"t": result["trace"]["t"][::10], "height": result["trace"]["height"][::10]},
     }
+
+
+def _visual_operator(movements: np.ndarray, movement: np.ndarray, spec: TrialSpec):
+    """The closed-loop operator (synteleop.visual_operator) playing one recorded movement, within the
+    glove data's joint ranges over all subjects."""
+    from synteleop.config import load_config, packaged
+    from synteleop.human_grasps import rezero
+    from synteleop.visual_operator import VisualFeedbackConfig, VisualFeedbackOperator
+
+    config = load_config(VisualFeedbackConfig, spec.operator_config or packaged(OPERATOR_CONFIG))
+    lower, upper = _ranges(movements)
+    operator = VisualFeedbackOperator(rezero(movement), config, lower, upper)
+    operator.amplitude = spec.amplitude
+    return operator
+
+
+OPERATOR_CONFIG = "operator_visual.yaml"
+_RANGES: dict = {}
+
+
+def _ranges(movements: np.ndarray):
+    from synteleop.human_grasps import human_ranges
+
+    key = id(movements)
+    if key not in _RANGES:
+        _RANGES[key] = human_ranges(movements)
+    return _RANGES[key]
 
 
 _SIMULATIONS: dict = {}
@@ -249,6 +283,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="human operator: scale of each recorded movement's excursion (1: as recorded)",
     )
     parser.add_argument(
+        "--feedback", default="visual", choices=["visual", "none"],
+        help="human operator: visual = a person watching the operator page closes the loop (contacts, forces, "
+             "slip, arm phase; synteleop/visual_operator.py); none = the recorded movement played open loop",
+    )  # fmt: skip
+    parser.add_argument(
+        "--operator-config", help=f"--feedback visual: the operator's parameters (default config/{OPERATOR_CONFIG})"
+    )
+    parser.add_argument(
         "--map", help="direct retargeter: a map YAML (default: the published map, config/allegro_map.yaml)"
     )
     parser.add_argument(
@@ -280,11 +322,12 @@ def run(args: argparse.Namespace) -> int:
     if args.operator == "camera":
         return _run_camera(args, objects, conditions, out)
     specs = [TrialSpec(o, c, i, args.seed, args.operator, "pd", args.time_step, args.offset, str(out), not args.no_logs,
-                       args.retargeter, args.map or "", args.amplitude)
+                       args.retargeter, args.map or "", args.amplitude, args.feedback, args.operator_config or "")
              for o in objects for c in conditions for i in range(args.trials)]  # fmt: skip
     if args.control_row:
         specs += [TrialSpec(o, CONTROL, i, args.seed, args.operator, "inverse_dynamics", args.time_step, args.offset,
-                            str(out), not args.no_logs, args.retargeter, args.map or "", args.amplitude) for o in objects for i in range(args.trials)]  # fmt: skip
+                            str(out), not args.no_logs, args.retargeter, args.map or "", args.amplitude, args.feedback,
+                            args.operator_config or "") for o in objects for i in range(args.trials)]  # fmt: skip
     start = time.perf_counter()
     rows = _run_all(specs, args.jobs, quiet=args.json)
     wall = time.perf_counter() - start

@@ -1,0 +1,100 @@
+"""A calibrated human-to-Allegro map, fitted per joint from paired canonical postures.
+
+Pure numpy. Five canonical grasps (open, power, precision pinch, tripod,
+lateral) are given twice: as the recorded human hands make them and as the
+Allegro makes them (config/map_calibration.yaml). For each Allegro joint the
+fit gives the line
+value = gain * human[source] + offset with the smallest squared error over the
+five pairs (least squares), from the same human joint as the published map (the
+anatomical correspondence). Abduction joints the published map holds constant
+stay constant.
+
+The human side comes from the West & Hogan glove data (DOI
+10.5281/zenodo.14532969), so the map is calibrated to the hands that operate
+it: "open" is the median first sample of all recorded movements (re-zeroed as
+the operator plays them); each grasp is the median final posture of the
+`nearest` recorded movements whose final posture is closest to that grasp's
+prototype (synthetic_hand postures), in joint angles scaled by their spread
+over all final postures.
+"""
+
+import dataclasses
+
+import numpy as np
+
+from .allegro_map import ALLEGRO_JOINT_NAMES, JointRule
+from .joints import HUMAN_JOINT_NAMES, JOINT_INDEX
+
+GRASPS = ("open", "power", "pinch", "tripod", "lateral")
+def canonical_human(movements: np.ndarray, prototypes: dict[str, np.ndarray], nearest: int = 10) -> dict:
+    """Human canonical postures (20,) [rad] from re-zeroed movements (n, samples, 20); see the module doc."""
+    starts, ends = movements[:, 0], movements[:, -1]
+    spread = ends.std(axis=0)
+    spread[spread < 1e-9] = 1.0
+    out = {"open": np.median(starts, axis=0)}
+    for name in GRASPS[1:]:
+        distance = np.linalg.norm((ends - prototypes[name]) / spread, axis=1)
+        out[name] = np.median(ends[np.argsort(distance)[:nearest]], axis=0)
+    return out
+
+
+def fit_rule(source: str | None, human: np.ndarray, allegro: np.ndarray, constant: float) -> tuple[JointRule, float]:
+    """(rule, RMS error [rad]) of one Allegro joint: the least-squares line from human[:, source] over the
+    paired grasps, human (grasps, 20), allegro (grasps,) [rad]; a None source keeps the constant."""
+    if source is None:
+        return JointRule(source=None, gain=0.0, offset=float(constant)), 0.0
+    x = human[:, JOINT_INDEX[source]]
+    design = np.stack([x, np.ones_like(x)], axis=1)
+    (gain, offset), *_ = np.linalg.lstsq(design, allegro, rcond=None)
+    rms = float(np.sqrt(np.mean((design @ [gain, offset] - allegro) ** 2)))
+    return JointRule(source=source, gain=float(gain), offset=float(offset)), rms
+
+
+def fit_map(human: dict, allegro: dict, published: dict[str, JointRule]) -> dict[str, tuple[JointRule, float]]:
+    """Rules and RMS errors for all 16 Allegro joints, each from its source in the published map (the
+    anatomical correspondence) with a refitted line; human/allegro: {grasp: (20,) / (16,)} [rad]."""
+    h = np.array([human[g] for g in GRASPS])
+    a = np.array([allegro[g] for g in GRASPS])
+    return {
+        name: fit_rule(published[name].source, h, a[:, i], published[name].offset)
+        for i, name in enumerate(ALLEGRO_JOINT_NAMES)
+    }
+
+
+@dataclasses.dataclass
+class GraspPair:
+    """One canonical grasp: the human prototype that finds it in the data, and the Allegro's posture [rad].
+    Joints left out are 0; the open grasp's human side is the data's first samples (no prototype)."""
+
+    human_prototype: dict[str, float] = dataclasses.field(default_factory=dict)
+    allegro: dict[str, float] = dataclasses.field(default_factory=dict)
+
+
+@dataclasses.dataclass
+class CalibrationConfig:
+    """The paired canonical postures (config/map_calibration.yaml)."""
+
+    nearest: int = 10
+    grasps: dict[str, GraspPair] = dataclasses.field(default_factory=dict)
+
+    def validate(self) -> None:
+        if sorted(self.grasps) != sorted(GRASPS):
+            raise ValueError(f"grasps must be exactly {list(GRASPS)}, got {sorted(self.grasps)}")
+        for name, pair in self.grasps.items():
+            unknown = sorted(set(pair.human_prototype) - set(HUMAN_JOINT_NAMES)) + sorted(
+                set(pair.allegro) - set(ALLEGRO_JOINT_NAMES)
+            )
+            if unknown:
+                raise ValueError(f"grasp {name}: unknown joints {unknown}")
+        if self.nearest < 1:
+            raise ValueError(f"nearest must be >= 1, got {self.nearest}")
+
+    def prototypes(self) -> dict[str, np.ndarray]:
+        return {g: _vector(self.grasps[g].human_prototype, HUMAN_JOINT_NAMES) for g in GRASPS[1:]}
+
+    def allegro_postures(self) -> dict[str, np.ndarray]:
+        return {g: _vector(self.grasps[g].allegro, ALLEGRO_JOINT_NAMES) for g in GRASPS}
+
+
+def _vector(values: dict[str, float], names: tuple[str, ...]) -> np.ndarray:
+    return np.array([float(values.get(n, 0.0)) for n in names])

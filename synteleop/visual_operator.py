@@ -1,0 +1,157 @@
+"""A closed-loop human operator: one recorded reach-and-grasp movement, replayed by a person watching the robot.
+
+Pure numpy: no Drake, no LCM, no I/O. The trial loop (synteleop.deterministic)
+feeds it, every status period, what the operator page shows (`Seen`); it
+answers 20 human joint angles [rad] for each camera frame, which the synthetic
+hand renders as landmarks. It reads the page only after a visuomotor delay
+(`delay_s`, 0.2 s by default: the time visual feedback needs to change an
+ongoing hand movement, 190-260 ms in Keele & Posner 1968, J. Exp. Psychol.
+77(1):155-158), and never reads friction, mass, undrawn forces or future
+states.
+
+The rules (the README has them in words):
+1. Keep the hand open (the movement's first sample) until the page shows the
+   arm holding at the grasp.
+2. Play the recorded movement over `grasp_s`: its shape (every joint's path,
+   hence its synergy content) is kept; only how far (`amplitude`, the scale of
+   the excursion from the first sample of every joint that closes during the
+   movement: flexion, thumb opposition; a person closing harder does not
+   extend the joints that extend) and how fast change.
+3. While the page does not show a grasp (the thumb and a finger touching the
+   object), keep closing: after the movement has played out, the amplitude
+   grows at `close_rate` per second.
+4. Once a grasp is seen, squeeze: the amplitude grows by `squeeze` over
+   `squeeze_s`, then holds.
+5. While the arm rises, if the object is seen to move in the palm by more than
+   `slip_m` since the grasp was squeezed, squeeze again (`slip_squeeze`).
+6. Every posture is clipped to the human joint ranges given (the glove data's
+   range over all subjects and samples; see human_grasps.human_ranges).
+"""
+
+import dataclasses
+
+import numpy as np
+
+
+@dataclasses.dataclass
+class VisualFeedbackConfig:
+    """Parameters of the closed-loop operator, the same for every object. Times [s], lengths [m]."""
+
+    delay_s: float = 0.2
+    grasp_s: float = 1.0
+    close_rate: float = 1.0
+    max_amplitude: float = 3.0
+    squeeze: float = 0.3
+    squeeze_s: float = 0.3
+    slip_m: float = 0.005
+    slip_squeeze: float = 0.2
+
+    def validate(self) -> None:
+        for name in ("delay_s", "grasp_s", "squeeze_s"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        if self.delay_s < 0.2:
+            raise ValueError(f"delay_s must be at least a human visuomotor delay (0.2 s), got {self.delay_s}")
+        if not self.max_amplitude >= 1.0:
+            raise ValueError(f"max_amplitude must be >= 1, got {self.max_amplitude}")
+        for name in ("close_rate", "squeeze", "slip_m", "slip_squeeze"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+
+
+@dataclasses.dataclass(frozen=True)
+class Seen:
+    """What the operator page shows at sim time t [s].
+
+    arm_phase: the scripted arm's phase ("wait", "descend", "approach", "hold", "rise", "done");
+    digits: the digits drawn touching the object; force_n: the total drawn normal force [N];
+    p_HO: the object's position in the hand frame [m] (its drawn pose against the palm).
+    """
+
+    t: float
+    arm_phase: str
+    digits: tuple[str, ...] = ()
+    force_n: float = 0.0
+    p_HO: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    @property
+    def grasp(self) -> bool:
+        return "thumb" in self.digits and any(d in self.digits for d in ("index", "middle", "ring"))
+
+
+class VisualFeedbackOperator:
+    """Script t [s] -> 20 human angles [rad] for one (n, 20) movement, steered by what it has seen.
+
+    Call observe(seen) with every new page state in time order, and the operator at non-decreasing t.
+    `lower`, `upper` (20,): the human joint ranges [rad].
+    """
+
+    def __init__(self, movement: np.ndarray, config: VisualFeedbackConfig, lower: np.ndarray, upper: np.ndarray):
+        self.movement = np.asarray(movement, dtype=float)
+        self.config = config
+        self.lower, self.upper = np.asarray(lower, dtype=float), np.asarray(upper, dtype=float)
+        self._phases = np.linspace(0.0, 1.0, self.movement.shape[0])
+        self._closing = self.movement[-1] > self.movement[0]
+        self._pending: list[Seen] = []
+        self._seen: Seen | None = None
+        self._t = None
+        self._start_t = None
+        self.phase = 0.0
+        self.amplitude = 1.0
+        self._squeeze_left = 0.0
+        self._slip_ref = None
+        self.events: list[tuple[float, str]] = []
+
+    def observe(self, seen: Seen) -> None:
+        """Queue a page state; it reaches the operator delay_s later."""
+        self._pending.append(seen)
+
+    def __call__(self, t: float) -> np.ndarray:
+        dt = 0.0 if self._t is None else max(0.0, t - self._t)
+        self._t = t
+        self._perceive(t)
+        self._act(t, dt)
+        return self.posture()
+
+    def posture(self) -> np.ndarray:
+        """The current posture [rad]: the movement at its phase; the joints that close during the movement
+        (positive excursion: flexion, thumb opposition) scaled from the first sample by the amplitude; clipped."""
+        first = self.movement[0]
+        at = np.array([np.interp(self.phase, self._phases, self.movement[:, j]) for j in range(self.movement.shape[1])])
+        gain = np.where(self._closing, self.amplitude, 1.0)
+        return np.clip(first + gain * (at - first), self.lower, self.upper)
+
+    def _perceive(self, t: float) -> None:
+        while self._pending and self._pending[0].t <= t - self.config.delay_s + 1e-9:
+            self._seen = self._pending.pop(0)
+
+    def _act(self, t: float, dt: float) -> None:
+        c, seen = self.config, self._seen
+        if seen is None:
+            return
+        if self._start_t is None:
+            if seen.arm_phase not in ("hold", "rise", "done"):
+                return
+            self._start_t = t
+            self.events.append((t, "start closing"))
+        if not seen.grasp:
+            self._slip_ref = None
+            if self.phase < 1.0:
+                self.phase = min(1.0, self.phase + dt / c.grasp_s)
+            else:
+                self._grow(c.close_rate * dt)
+            return
+        if self._slip_ref is None:
+            self._slip_ref = np.asarray(seen.p_HO, dtype=float)
+            self._squeeze_left = c.squeeze
+            self.events.append((t, "grasp seen: squeeze"))
+        elif seen.arm_phase == "rise" and np.linalg.norm(np.asarray(seen.p_HO) - self._slip_ref) > c.slip_m:
+            self._slip_ref = np.asarray(seen.p_HO, dtype=float)
+            self._squeeze_left += c.slip_squeeze
+            self.events.append((t, "slip seen: squeeze harder"))
+        step = min(self._squeeze_left, c.squeeze / c.squeeze_s * dt)
+        self._squeeze_left -= step
+        self._grow(step)
+
+    def _grow(self, delta: float) -> None:
+        self.amplitude = min(self.config.max_amplitude, self.amplitude + delta)
