@@ -60,24 +60,33 @@ class TableConfig:
 
 @dc.dataclass
 class ObjectConfig:
-    """One free object. `shape` is "sphere", "cube" or "mustard"."""
+    """One free object. `shape` is "sphere", "cube", "mustard", "box", "cylinder" or "ycb"."""
 
     # Model-instance name (also its name in OBJECT_STATE).
     name: str = "sphere"
-    # "sphere" (radius), "cube" (edge length), or "mustard" (the YCB 006 model file).
+    # "sphere" (radius), "cube" (edge length), "mustard" (the YCB 006 model file), "box"
+    # (box_size), "cylinder" (radius size, length height along the body z) or "ycb" (model).
     shape: str = "sphere"
-    # Sphere radius or cube edge length of the VISUAL geometry [m] (ignored for mustard).
+    # Sphere or cylinder radius, or cube edge length, of the VISUAL geometry [m] (ignored for
+    # mustard, box and ycb).
     size: float = 0.04
+    # Box edge lengths along the body x, y, z of the VISUAL geometry [m] (box only).
+    box_size: list[float] = dc.field(default_factory=lambda: [0.05, 0.05, 0.05])
+    # Cylinder length along the body z of the VISUAL geometry [m] (cylinder only).
+    height: float = 0.1
+    # ycb: the model drake_models/ycb/<model>.sdf, e.g. "003_cracker_box" (its mass and inertia).
+    model: str = ""
     # Collision geometry is this much smaller than the visual, per face [m].
     collision_inset: float = 0.0005
-    # Corner-sphere radius of a cube [m] (the cube also keeps its inset box).
+    # Corner-sphere radius of a cube or box, rim-sphere radius of a cylinder [m] (each also
+    # keeps its inset box or cylinder).
     corner_radius: float = 0.002
-    # Mass [kg] (ignored for mustard, which uses its model file's 0.603 kg).
+    # Mass [kg] (ignored for mustard and ycb, which use their model file's, e.g. 0.603 kg).
     mass: float = 0.1
     # Coulomb friction of the object's collision geometry, static = dynamic [-].
     # Drake combines two surfaces as 2*mu1*mu2/(mu1+mu2) (see sim/README.md).
-    # For mustard, mu < 0 keeps the model file's friction (the SDF sets none, so
-    # Drake's default 1.0 applies).
+    # For mustard and ycb, mu < 0 keeps the model file's friction (the ycb SDFs set
+    # none, so Drake's default 1.0 applies).
     mu: float = 0.8
     # Initial position of the body origin in W [m]; z may be "on the table" (see z_on_table).
     xyz: list[float] = dc.field(default_factory=lambda: [0.6, 0.0, 0.04])

@@ -12,15 +12,22 @@ which is why nothing here indexes the plant by number.
 from __future__ import annotations
 
 import dataclasses as dc
+import functools
 import logging
 
 import numpy as np
 
-from synteleop.drake_models import ALLEGRO_RIGHT_SDF, IIWA14_URDF, MUSTARD_SDF, make_parser
+from synteleop.drake_models import ALLEGRO_RIGHT_SDF, IIWA14_URDF, MUSTARD_SDF, make_parser, ycb_sdf
 
 from .config import ObjectConfig, SimConfig
 
 log = logging.getLogger(__name__)
+
+# Object shapes given by a model file, and those placed on the table from their collision geometry.
+MODEL_SHAPES = ("mustard", "ycb")
+NEW_SHAPES = ("box", "cylinder", "ycb")
+# Rim spheres per end of a cylinder (like a cube's corner spheres: stable resting contact points).
+RIM_SPHERES = 8
 
 IIWA_JOINT_NAMES: tuple[str, ...] = tuple(f"iiwa_joint_{i}" for i in range(1, 8))
 ALLEGRO_JOINT_NAMES: tuple[str, ...] = tuple(f"joint_{i}" for i in range(16))
@@ -70,10 +77,12 @@ def add_robot(plant, config: SimConfig):
     return iiwa, hand, X_L7H
 
 
-def _object_rest_height(obj: ObjectConfig) -> float:
+def _object_rest_height(obj: ObjectConfig, drake_models: str = "") -> float:
     """Height of the body origin above the table when resting in its configured rpy [m]."""
     from pydrake.math import RollPitchYaw, RotationMatrix
 
+    if obj.shape in NEW_SHAPES:
+        return -resting_box(obj, drake_models)[0][2]
     if obj.shape == "sphere":
         return obj.size - obj.collision_inset
     R = RotationMatrix(RollPitchYaw(np.radians(obj.rpy_deg))).matrix()
@@ -90,54 +99,179 @@ def _object_rest_height(obj: ObjectConfig) -> float:
 
 def add_object(plant, obj: ObjectConfig, config: SimConfig, table_top_z: float):
     """Add one free object; returns (model instance, body, X_WO initial pose)."""
-    from pydrake.geometry import Box, Sphere
     from pydrake.math import RigidTransform, RollPitchYaw
-    from pydrake.multibody.plant import CoulombFriction
-    from pydrake.multibody.tree import SpatialInertia, UnitInertia
 
-    if obj.shape != "mustard" and not obj.mu >= 0:
-        raise ValueError(f"object {obj.name}: mu must be >= 0, got {obj.mu}")
-    friction = CoulombFriction(max(obj.mu, 0.0), max(obj.mu, 0.0))
-    if obj.shape == "mustard":
-        parser = make_parser(plant, config.drake_models or None, auto_renaming=True)
-        (instance,) = parser.AddModels(url=MUSTARD_SDF)
-        plant.RenameModelInstance(instance, obj.name)
-        body = plant.GetBodyByName("base_link_mustard", instance)
-    else:
-        instance = plant.AddModelInstance(obj.name)
-        if obj.shape == "sphere":
-            r = obj.size
-            inertia = UnitInertia.SolidSphere(r)
-            body = plant.AddRigidBody(obj.name, instance, SpatialInertia(obj.mass, np.zeros(3), inertia))
-            plant.RegisterVisualGeometry(body, RigidTransform(), Sphere(r), obj.name + "_visual", [0.8, 0.3, 0.2, 1.0])
-            plant.RegisterCollisionGeometry(body, RigidTransform(), Sphere(r - obj.collision_inset), obj.name, friction)
-        elif obj.shape == "cube":
-            s = obj.size
-            inertia = UnitInertia.SolidCube(s)
-            body = plant.AddRigidBody(obj.name, instance, SpatialInertia(obj.mass, np.zeros(3), inertia))
-            plant.RegisterVisualGeometry(
-                body, RigidTransform(), Box(s, s, s), obj.name + "_visual", [0.2, 0.4, 0.8, 1.0]
-            )
-            c = s - 2 * obj.collision_inset
-            plant.RegisterCollisionGeometry(body, RigidTransform(), Box(c, c, c), obj.name + "_box", friction)
-            # Corner spheres touching the visual corners: stable resting contact points.
-            h = 0.5 * s - obj.corner_radius
-            for i, corner in enumerate([(sx, sy, sz) for sx in (-h, h) for sy in (-h, h) for sz in (-h, h)]):
-                plant.RegisterCollisionGeometry(
-                    body,
-                    RigidTransform(corner),
-                    Sphere(obj.corner_radius),
-                    f"{obj.name}_corner_{i}",
-                    friction,
-                )
-        else:
-            raise ValueError(f"object {obj.name}: unknown shape {obj.shape!r}")
+    instance, body = _add_object_body(plant, obj, config.drake_models)
     xyz = np.asarray(obj.xyz, float).copy()
     if obj.z_on_table:
-        xyz[2] = table_top_z + _object_rest_height(obj)
+        xyz[2] = table_top_z + _object_rest_height(obj, config.drake_models)
     X_WO = RigidTransform(RollPitchYaw(np.radians(obj.rpy_deg)), xyz)
     plant.SetDefaultFloatingBaseBodyPose(body, X_WO)
     return instance, body, X_WO
+
+
+def _add_object_body(plant, obj: ObjectConfig, drake_models: str):
+    """The object's model instance and body with its inertia and geometry (pose not set)."""
+    from pydrake.multibody.plant import CoulombFriction
+
+    if obj.shape not in MODEL_SHAPES and not obj.mu >= 0:
+        raise ValueError(f"object {obj.name}: mu must be >= 0, got {obj.mu}")
+    friction = CoulombFriction(max(obj.mu, 0.0), max(obj.mu, 0.0))
+    if obj.shape in MODEL_SHAPES:
+        url = MUSTARD_SDF if obj.shape == "mustard" else ycb_sdf(obj.model)
+        parser = make_parser(plant, drake_models or None, auto_renaming=True)
+        (instance,) = parser.AddModels(url=url)
+        plant.RenameModelInstance(instance, obj.name)
+        if obj.shape == "mustard":
+            return instance, plant.GetBodyByName("base_link_mustard", instance)
+        (index,) = plant.GetBodyIndices(instance)
+        return instance, plant.get_body(index)
+    instance = plant.AddModelInstance(obj.name)
+    adders = {"sphere": _add_sphere, "cube": _add_cube, "box": _add_box, "cylinder": _add_cylinder}
+    if obj.shape not in adders:
+        raise ValueError(f"object {obj.name}: unknown shape {obj.shape!r}")
+    return instance, adders[obj.shape](plant, obj, instance, friction)
+
+
+def _add_sphere(plant, obj: ObjectConfig, instance, friction):
+    from pydrake.geometry import Sphere
+    from pydrake.math import RigidTransform
+    from pydrake.multibody.tree import SpatialInertia, UnitInertia
+
+    r = obj.size
+    inertia = UnitInertia.SolidSphere(r)
+    body = plant.AddRigidBody(obj.name, instance, SpatialInertia(obj.mass, np.zeros(3), inertia))
+    plant.RegisterVisualGeometry(body, RigidTransform(), Sphere(r), obj.name + "_visual", [0.8, 0.3, 0.2, 1.0])
+    plant.RegisterCollisionGeometry(body, RigidTransform(), Sphere(r - obj.collision_inset), obj.name, friction)
+    return body
+
+
+def _add_cube(plant, obj: ObjectConfig, instance, friction):
+    from pydrake.geometry import Box
+    from pydrake.math import RigidTransform
+    from pydrake.multibody.tree import SpatialInertia, UnitInertia
+
+    s = obj.size
+    inertia = UnitInertia.SolidCube(s)
+    body = plant.AddRigidBody(obj.name, instance, SpatialInertia(obj.mass, np.zeros(3), inertia))
+    plant.RegisterVisualGeometry(body, RigidTransform(), Box(s, s, s), obj.name + "_visual", [0.2, 0.4, 0.8, 1.0])
+    _register_box_collision(plant, body, obj, (s, s, s), friction)
+    return body
+
+
+def _add_box(plant, obj: ObjectConfig, instance, friction):
+    """A box of edge lengths obj.box_size [m] along its body x, y, z (its origin at the centre)."""
+    from pydrake.geometry import Box
+    from pydrake.math import RigidTransform
+    from pydrake.multibody.tree import SpatialInertia, UnitInertia
+
+    size = [float(v) for v in obj.box_size]
+    if len(size) != 3 or not min(size) > 2 * max(obj.corner_radius, obj.collision_inset):
+        raise ValueError(f"object {obj.name}: box_size must be 3 edges > 2 corner radii, got {obj.box_size}")
+    inertia = UnitInertia.SolidBox(*size)
+    body = plant.AddRigidBody(obj.name, instance, SpatialInertia(obj.mass, np.zeros(3), inertia))
+    plant.RegisterVisualGeometry(body, RigidTransform(), Box(*size), obj.name + "_visual", [0.2, 0.6, 0.4, 1.0])
+    _register_box_collision(plant, body, obj, size, friction)
+    return body
+
+
+def _register_box_collision(plant, body, obj: ObjectConfig, size, friction) -> None:
+    """An inset box plus eight corner spheres touching the visual corners (stable resting contact)."""
+    from pydrake.geometry import Box, Sphere
+    from pydrake.math import RigidTransform
+
+    cx, cy, cz = (e - 2 * obj.collision_inset for e in size)
+    plant.RegisterCollisionGeometry(body, RigidTransform(), Box(cx, cy, cz), obj.name + "_box", friction)
+    hx, hy, hz = (0.5 * e - obj.corner_radius for e in size)
+    for i, corner in enumerate([(sx, sy, sz) for sx in (-hx, hx) for sy in (-hy, hy) for sz in (-hz, hz)]):
+        plant.RegisterCollisionGeometry(
+            body, RigidTransform(corner), Sphere(obj.corner_radius), f"{obj.name}_corner_{i}", friction
+        )
+
+
+def _add_cylinder(plant, obj: ObjectConfig, instance, friction):
+    """A cylinder of radius obj.size and length obj.height [m] along its body z, origin at the centre:
+    an inset cylinder plus RIM_SPHERES spheres on each end's rim touching the visual edge."""
+    from pydrake.geometry import Cylinder, Sphere
+    from pydrake.math import RigidTransform
+    from pydrake.multibody.tree import SpatialInertia, UnitInertia
+
+    r, length, cr = obj.size, obj.height, obj.corner_radius
+    if not (r > 2 * cr and length > 2 * cr and min(r, length) > 2 * obj.collision_inset):
+        raise ValueError(f"object {obj.name}: cylinder radius and height must exceed 2 rim radii, got {r}, {length}")
+    inertia = UnitInertia.SolidCylinder(r, length, np.array([0.0, 0.0, 1.0]))
+    body = plant.AddRigidBody(obj.name, instance, SpatialInertia(obj.mass, np.zeros(3), inertia))
+    plant.RegisterVisualGeometry(
+        body, RigidTransform(), Cylinder(r, length), obj.name + "_visual", [0.7, 0.6, 0.2, 1.0]
+    )
+    inner = Cylinder(r - obj.collision_inset, length - 2 * obj.collision_inset)
+    plant.RegisterCollisionGeometry(body, RigidTransform(), inner, obj.name + "_cylinder", friction)
+    angles = 2 * np.pi * np.arange(RIM_SPHERES) / RIM_SPHERES
+    for i, (z, a) in enumerate([(z, a) for z in (-1.0, 1.0) for a in angles]):
+        p = [(r - cr) * np.cos(a), (r - cr) * np.sin(a), z * (0.5 * length - cr)]
+        plant.RegisterCollisionGeometry(body, RigidTransform(p), Sphere(cr), f"{obj.name}_rim_{i}", friction)
+    return body
+
+
+def resting_box(obj: ObjectConfig, drake_models: str = "") -> tuple[np.ndarray, np.ndarray]:
+    """Bounds (lo, hi) [m] of the object's collision geometry in W's axes, relative to its body
+    origin, in its configured rpy: the bounding box as it rests on the table. Exact for Drake's
+    primitives (support functions) and a mesh's convex hull; computed once per geometry."""
+    lo, hi = _resting_box(_geometry_key(obj), drake_models)
+    return np.array(lo), np.array(hi)
+
+
+def _geometry_key(obj: ObjectConfig) -> tuple:
+    return (obj.shape, obj.size, tuple(obj.box_size), obj.height, obj.model, obj.collision_inset,
+            obj.corner_radius, tuple(obj.rpy_deg))  # fmt: skip
+
+
+@functools.lru_cache(maxsize=64)
+def _resting_box(key: tuple, drake_models: str) -> tuple[tuple, tuple]:
+    from pydrake.math import RollPitchYaw, RotationMatrix
+    from pydrake.multibody.plant import AddMultibodyPlantSceneGraph, MultibodyPlant
+    from pydrake.systems.framework import DiagramBuilder
+
+    shape, size, box_size, height, model, inset, corner, rpy = key
+    obj = ObjectConfig(name="probe", shape=shape, size=size, box_size=list(box_size), height=height, model=model,
+                       collision_inset=inset, corner_radius=corner, rpy_deg=list(rpy))  # fmt: skip
+    plant, scene_graph = AddMultibodyPlantSceneGraph(DiagramBuilder(), MultibodyPlant(0.0))
+    _, body = _add_object_body(plant, obj, drake_models)
+    inspector = scene_graph.model_inspector()
+    R_WB = RotationMatrix(RollPitchYaw(np.radians(list(rpy)))).matrix()
+    hi = np.full(3, -np.inf)
+    lo = np.full(3, np.inf)
+    for geometry_id in plant.GetCollisionGeometriesForBody(body):
+        X_BG = inspector.GetPoseInFrame(geometry_id)
+        shape_ = inspector.GetShape(geometry_id)
+        R_WG = R_WB @ X_BG.rotation().matrix()
+        p_W = R_WB @ X_BG.translation()
+        for i in range(3):
+            e = np.zeros(3)
+            e[i] = 1.0
+            hi[i] = max(hi[i], p_W[i] + _support(shape_, R_WG.T @ e))
+            lo[i] = min(lo[i], p_W[i] - _support(shape_, -R_WG.T @ e))
+    return tuple(lo), tuple(hi)
+
+
+def _support(shape, u: np.ndarray) -> float:
+    """max over the shape's points p (its own frame G) of u . p, for a unit direction u in G."""
+    from pydrake.geometry import Box, Capsule, Convex, Cylinder, Ellipsoid, Mesh, Sphere
+
+    if isinstance(shape, Box):
+        return float(np.abs(u) @ (0.5 * np.array([shape.width(), shape.depth(), shape.height()])))
+    if isinstance(shape, Sphere):
+        return shape.radius()
+    if isinstance(shape, Cylinder):
+        return shape.radius() * float(np.sqrt(max(0.0, 1.0 - u[2] ** 2))) + 0.5 * shape.length() * abs(u[2])
+    if isinstance(shape, Capsule):
+        return shape.radius() + 0.5 * shape.length() * abs(u[2])
+    if isinstance(shape, Ellipsoid):
+        return float(np.linalg.norm(np.array([shape.a(), shape.b(), shape.c()]) * u))
+    if isinstance(shape, (Convex, Mesh)):
+        hull = shape.GetConvexHull()
+        return float(max(hull.vertex(i) @ u for i in range(hull.num_vertices())))
+    raise ValueError(f"no bounding box for collision shape {type(shape).__name__}")
 
 
 def _set_body_friction(plant, scene_graph, body, mu: float) -> None:
@@ -227,7 +361,7 @@ def add_scene(builder, config: SimConfig) -> SceneHandles:
         objects[obj.name], bodies[obj.name], _ = add_object(plant, obj, config, table_top_z)
     plant.Finalize()
     for obj in config.objects:
-        if obj.shape == "mustard" and obj.mu >= 0:
+        if obj.shape in MODEL_SHAPES and obj.mu >= 0:
             _set_body_friction(plant, scene_graph, bodies[obj.name], obj.mu)
     if config.hand_mu >= 0:
         for index in plant.GetBodyIndices(hand):

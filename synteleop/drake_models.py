@@ -20,6 +20,11 @@ IIWA14_URDF = "package://drake_models/iiwa_description/urdf/iiwa14_primitive_col
 MUSTARD_SDF = "package://drake_models/ycb/006_mustard_bottle.sdf"
 
 
+def ycb_sdf(name: str) -> str:
+    """The package URL of the YCB model `name` (e.g. "003_cracker_box")."""
+    return f"package://drake_models/ycb/{name}.sdf"
+
+
 class DrakeModelsError(RuntimeError):
     """The configured local drake_models folder is missing or is not that package."""
 

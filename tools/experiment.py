@@ -1,12 +1,20 @@
 """`synteleop experiment`: the published grasp-and-lift protocol, run through the whole pipeline.
 
-    synteleop experiment [--objects ...] [--conditions all,1,2,3,4] [--trials N] [--seed S]
-                         [--jobs J] [--out DIR] [--operator human|top_grasp|power_grasp|pinch_grasp]
-                         [--control-row] [--json]
+    synteleop experiment [--objects KEYS] [--object SPEC ...] [--conditions all,1,2,3,4] [--trials N]
+                         [--seed S] [--jobs J] [--out DIR]
+                         [--operator human|top_grasp|power_grasp|pinch_grasp] [--control-row] [--json]
 
 Objects: sphere (r 0.04 m) and cube (0.055 m) with mu 0.2 and 0.8, the YCB
 mustard bottle (its model's friction), placed as in `sim-check` plus a seeded
-uniform offset of up to `--offset` m in x and y. Conditions: all DOF, 1..4
+uniform offset of up to `--offset` m in x and y. `--object SPEC` (repeatable,
+after the --objects keys; see synteleop/object_spec.py) adds one of those keys,
+any drake_models YCB model (`ycb:003_cracker_box[,mu=M]`) or a primitive in SI
+units (`sphere:r=R,mu=M,mass=KG`, `box:x=X,y=Y,z=Z,mu=M,mass=KG`,
+`cylinder:r=R,h=H,mu=M,mass=KG`); a bad spec is a one-line error, exit 2,
+before any trial. Such an object rests in its model orientation with its
+bounding box centred where the presets stand and is grasped by one rule from
+that box (sim/objects.py grasp_center_in_hand); results are keyed by the spec
+as given. Conditions: all DOF, 1..4
 synergies (default basis, linear projection). Each trial is the whole
 pipeline in simulation time (synteleop.deterministic.run_trial): the
 operator's landmarks go through the retargeting service's code into the
@@ -46,13 +54,10 @@ from pathlib import Path
 
 import numpy as np
 
-OBJECTS = {
-    "sphere_mu0.2": ("sphere", 0.2),
-    "sphere_mu0.8": ("sphere", 0.8),
-    "cube_mu0.2": ("cube", 0.2),
-    "cube_mu0.8": ("cube", 0.8),
-    "mustard": ("mustard", -1.0),
-}
+from synteleop.object_spec import PRESETS, ObjectSpecError, parse_object_spec, ycb_names
+
+# The published protocol's five objects: key -> (sim/check.py preset, mu).
+OBJECTS = PRESETS
 CONDITIONS = {"all": 0, "1": 1, "2": 2, "3": 3, "4": 4}
 CONTROL = "all_published_controller"
 
@@ -86,8 +91,17 @@ def wilson(successes: int, n: int, z: float = 1.959964) -> tuple[float, float]:
 
 
 def trial_rng(seed: int, object_key: str, index: int) -> np.random.Generator:
-    """The same draws (offset, movement, noise) for every condition of one trial."""
-    return np.random.default_rng([seed, list(OBJECTS).index(object_key), index])
+    """The same draws (offset, movement, noise) for every condition of one trial; the object's
+    stream is ObjectSpec.seed_index (a preset's position in OBJECTS, else 5 + crc32 of the spec)."""
+    return np.random.default_rng([seed, parse_object_spec(object_key).seed_index, index])
+
+
+def object_setup(object_key: str):
+    """The object's scene config and grasp point (`.object`, `.center_in_hand`): the preset's
+    GraspSpec for the five keys, else sim/objects.py's generic rule."""
+    from synteleop.sim.objects import object_grasp
+
+    return object_grasp(parse_object_spec(object_key), _base_sim_config().drake_models)
 
 
 def experiment_trajectory():
@@ -103,11 +117,9 @@ def run_one(spec: TrialSpec) -> dict:
     from synteleop.deterministic import TrialConfig, run_trial
     from synteleop.human_grasps import default_jitter, movement_script
     from synteleop.retarget_core import RetargetConfig
-    from synteleop.sim.check import object_preset
     from synteleop.synthetic_operator import SyntheticOperator, make_script
 
-    shape, mu = OBJECTS[spec.object_key]
-    preset = object_preset(shape, mu)
+    preset = object_setup(spec.object_key)
     rng = trial_rng(spec.seed, spec.object_key, spec.index)
     offset = rng.uniform(-spec.offset_m, spec.offset_m, 2)
     obj = dataclasses.replace(
@@ -228,7 +240,14 @@ def _movements(path: str):
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--objects", default=",".join(OBJECTS), help=f"comma-separated, from {list(OBJECTS)}")
+    parser.add_argument(
+        "--objects", help=f"comma-separated, from {list(OBJECTS)} (default: all five, unless --object is given)"
+    )
+    parser.add_argument(
+        "--object", action="append", default=[], metavar="SPEC",
+        help="repeatable: a key above, ycb:NAME[,mu=M] (a drake_models/ycb model), sphere:r=R,mu=M,mass=KG, "
+             "box:x=X,y=Y,z=Z,mu=M,mass=KG or cylinder:r=R,h=H,mu=M,mass=KG (m, kg)",
+    )  # fmt: skip
     parser.add_argument("--conditions", default="all,1,2,3,4", help="comma-separated: all (all DOF), 1, 2, 3, 4")
     parser.add_argument("--trials", type=int, default=10, help="trials per object and condition")
     parser.add_argument("--seed", type=int, default=0)
@@ -269,11 +288,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     if args.fit_jitter:
         return _fit_jitter(args.fit_jitter)
-    objects = [o.strip() for o in args.objects.split(",") if o.strip()]
+    keys = [o.strip() for o in (args.objects or ("" if args.object else ",".join(OBJECTS))).split(",") if o.strip()]
     conditions = [c.strip() for c in args.conditions.split(",") if c.strip()]
-    bad = [o for o in objects if o not in OBJECTS] + [c for c in conditions if c not in CONDITIONS]
+    bad = [o for o in keys if o not in OBJECTS] + [c for c in conditions if c not in CONDITIONS]
     if bad:
-        print(f"synteleop experiment: unknown objects/conditions {bad}", file=sys.stderr)
+        print(f"synteleop experiment: unknown objects/conditions {bad} (other objects: --object SPEC)", file=sys.stderr)
+        return 2
+    try:
+        objects = resolve_objects(keys, args.object)
+    except (ObjectSpecError, RuntimeError) as exc:
+        print(f"synteleop experiment: {exc}", file=sys.stderr)
         return 2
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -288,7 +312,7 @@ def run(args: argparse.Namespace) -> int:
     start = time.perf_counter()
     rows = _run_all(specs, args.jobs, quiet=args.json)
     wall = time.perf_counter() - start
-    rows.sort(key=lambda r: (list(OBJECTS).index(r["object"]), r["condition"], r["trial"]))
+    rows.sort(key=lambda r: (_object_order(r["object"], objects), r["condition"], r["trial"]))
     summary = summarise(rows, objects, conditions + ([CONTROL] if args.control_row else []))
     summary["wall_time_s"] = wall
     summary["trials"] = len(rows)
@@ -309,6 +333,36 @@ def run(args: argparse.Namespace) -> int:
         print(json.dumps({"lift_rate": summary["lift_rate"], "grasp_rate": summary["grasp_rate"], "wall_time_s": wall,
                           "errors": len(failed), "landmarks_rejected": summary["landmarks_rejected"]}))  # fmt: skip
     return 1 if failed else 0
+
+
+def resolve_objects(keys: list[str], specs: list[str]) -> list[str]:
+    """The --objects keys then the --object specs, as given and without repeats; every spec is
+    parsed (ycb names checked against the drake_models folder) so a bad one fails before any trial."""
+    objects = list(dict.fromkeys(keys + list(specs)))
+    available = _ycb_available() if any(o.startswith("ycb:") for o in objects) else None
+    for o in objects:
+        parse_object_spec(o, available)
+    return objects
+
+
+def _ycb_available() -> list[str]:
+    """The model names in drake_models/ycb (the configured local folder, else Drake's own copy)."""
+    from synteleop.drake_models import DrakeModelsError, resolve_models_dir
+
+    try:
+        path = resolve_models_dir(_base_sim_config().drake_models)
+    except DrakeModelsError as exc:
+        raise RuntimeError(str(exc)) from None
+    if path is None:
+        from pydrake.multibody.parsing import PackageMap
+
+        path = Path(PackageMap().GetPath("drake_models"))
+    return ycb_names(path)
+
+
+def _object_order(key: str, objects: list[str]) -> tuple[int, int]:
+    """Row order: the presets in OBJECTS order (as before --object), then the others as given."""
+    return (list(OBJECTS).index(key), 0) if key in OBJECTS else (len(OBJECTS), objects.index(key))
 
 
 def _run_all(specs, jobs: int, *, quiet: bool) -> list[dict]:
@@ -485,14 +539,11 @@ def _run_camera(args, objects: list[str], conditions: list[str], out: Path) -> i
 
     import yaml
 
-    from synteleop.sim.check import object_preset
-
     trials = [(o, c, i) for i in range(args.trials) for o in objects for c in conditions]
     rows = []
     port = 20000 + os.getpid() % 20000
     for n, (o, c, i) in enumerate(trials, start=1):
-        shape, mu = OBJECTS[o]
-        preset = object_preset(shape, mu)
+        preset = object_setup(o)
         offset = trial_rng(args.seed, o, i).uniform(-args.offset, args.offset, 2)
         obj = dataclasses.asdict(preset.object)
         obj["xyz"] = [float(obj["xyz"][0] + offset[0]), float(obj["xyz"][1] + offset[1]), float(obj["xyz"][2])]

@@ -1,0 +1,68 @@
+"""An object spec (synteleop.object_spec) as a scene object and where the hand grasps it.
+
+The five presets are sim/check.py's `object_preset`, unchanged. Every other object rests on the
+table in its model orientation (rpy 0; z_on_table), its bounding box centred at the presets'
+x, y (check.OBJECT_XY), and is grasped by the one rule of `grasp_center_in_hand`.
+"""
+
+import dataclasses as dc
+
+import numpy as np
+
+from synteleop.object_spec import PRESETS, ObjectSpec
+
+from .check import OBJECT_XY, object_preset
+from .config import ObjectConfig
+from .scene import resting_box
+
+# Height of hand_root's palm plane (x_H = 0) above the object's top [m]: the cube preset's
+# (0.05 - 0.0275), i.e. the palm's front face (check.PALM_CENTER_H, x_H = 0.011) 11.5 mm above.
+PALM_ABOVE_TOP = 0.0225
+# Where the bounding box's centre sits along the fingers (z_H) [m]: the cube's and mustard's value.
+ALONG_FINGERS = 0.082
+
+
+@dc.dataclass(frozen=True)
+class ObjectGrasp:
+    """What a trial needs of an object: its scene config and G (its body origin at the grasp) in H [m]."""
+
+    object: ObjectConfig
+    center_in_hand: tuple[float, float, float]
+
+
+def grasp_center_in_hand(lo: np.ndarray, hi: np.ndarray) -> tuple[float, float, float]:
+    """Where the body origin sits in H at the grasp, from the resting bounding box [lo, hi] (W axes,
+    relative to the origin) [m]. Palm down (x_H = -z_W, y_H = y_W, z_H = x_W): the palm plane
+    PALM_ABOVE_TOP above the top face, the box centred across the hand (y_H) and ALONG_FINGERS
+    out along them. Derived from the cube preset, which it reproduces exactly (0.05, 0, 0.082):
+    the cube's clearance was set so the fingertips close without touching the table, which any
+    object needs; the sphere (1 mm) relies on its curved underside, so it is not the rule. For the
+    mustard preset it gives x 0.068 (the preset: 0.059, hand-placed lower), z 0.082 (the same)."""
+    centre = 0.5 * (np.asarray(lo, float) + np.asarray(hi, float))
+    return (float(hi[2] + PALM_ABOVE_TOP), float(0.0 - centre[1]) + 0.0, float(ALONG_FINGERS - centre[0]))
+
+
+def object_config(spec: ObjectSpec) -> ObjectConfig:
+    """The spec's ObjectConfig, origin at OBJECT_XY (moved later so its bounding box is centred there)."""
+    v, mu, xyz = spec.values, spec.mu, [OBJECT_XY[0], OBJECT_XY[1], 0.0]
+    if spec.kind == "ycb":
+        return ObjectConfig(name=spec.name, shape="ycb", model=spec.name, mu=mu, xyz=xyz)
+    common = dict(name=spec.kind, shape=spec.kind, mass=v["mass"], mu=mu, xyz=xyz)
+    if spec.kind == "sphere":
+        return ObjectConfig(size=v["r"], **common)
+    if spec.kind == "box":
+        return ObjectConfig(box_size=[v["x"], v["y"], v["z"]], **common)
+    if spec.kind == "cylinder":
+        return ObjectConfig(size=v["r"], height=v["h"], **common)
+    raise ValueError(f"{spec.text!r}: no scene object for kind {spec.kind!r}")
+
+
+def object_grasp(spec: ObjectSpec, drake_models: str = ""):
+    """The preset's GraspSpec for the five keys, else an ObjectGrasp by the generic rule."""
+    if spec.kind == "preset":
+        return object_preset(*PRESETS[spec.name])
+    obj = object_config(spec)
+    lo, hi = resting_box(obj, drake_models)
+    centre = 0.5 * (lo + hi)
+    obj = dc.replace(obj, xyz=[OBJECT_XY[0] - float(centre[0]), OBJECT_XY[1] - float(centre[1]), 0.0])
+    return ObjectGrasp(obj, grasp_center_in_hand(lo, hi))
