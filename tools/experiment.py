@@ -339,7 +339,7 @@ def resolve_objects(keys: list[str], specs: list[str]) -> list[str]:
     """The --objects keys then the --object specs, as given and without repeats; every spec is
     parsed (ycb names checked against the drake_models folder) so a bad one fails before any trial."""
     objects = list(dict.fromkeys(keys + list(specs)))
-    available = _ycb_available() if any(o.startswith("ycb:") for o in objects) else None
+    available = _ycb_available() if any(o.partition(":")[0].strip() == "ycb" for o in objects) else None
     for o in objects:
         parse_object_spec(o, available)
     return objects
@@ -416,8 +416,9 @@ def summarise(rows: list[dict], objects: list[str], conditions: list[str]) -> di
 
 def print_table(summary: dict, objects: list[str]) -> None:
     conds = summary["conditions"]
+    width = max([14] + [len(o) + 1 for o in objects])  # a spec is printed whole
     print("lift success rate [Wilson 95% CI] (grasp success rate)")
-    print(f"{'object':14s}" + "".join(f"{c:>26s}" for c in conds))
+    print(f"{'object':{width}s}" + "".join(f"{c:>26s}" for c in conds))
     for o in objects:
         cells = []
         for c in conds:
@@ -429,7 +430,7 @@ def print_table(summary: dict, objects: list[str]) -> None:
             cells.append(
                 f"{row['lifted'] / row['n']:>6.0%} [{lo:.2f},{hi:.2f}] ({row['grasped'] / row['n']:.0%})".rjust(26)
             )
-        print(f"{o:14s}" + "".join(cells))
+        print(f"{o:{width}s}" + "".join(cells))
 
 
 def write_outputs(out: Path, rows: list[dict], summary: dict, objects: list[str]) -> None:
