@@ -36,10 +36,12 @@ def grasp_center_in_hand(lo: np.ndarray, hi: np.ndarray) -> tuple[float, float, 
     PALM_ABOVE_TOP above the top face, the box centred across the hand (y_H) and ALONG_FINGERS
     out along them. Derived from the cube preset, which it reproduces exactly (0.05, 0, 0.082):
     the cube's clearance was set so the fingertips close without touching the table, which any
-    object needs; the sphere (1 mm) relies on its curved underside, so it is not the rule. For the
-    mustard preset it gives x 0.068 (the preset: 0.059, hand-placed lower), z 0.082 (the same)."""
+    object needs. The sphere preset's (palm face 1 mm above, fingertips below the equator) suits
+    a body that narrows toward the table, not a flat-sided one. For the mustard preset the rule
+    gives x 0.068 (the preset: 0.059, placed lower by hand) and z 0.082 (the same)."""
     centre = 0.5 * (np.asarray(lo, float) + np.asarray(hi, float))
-    return (float(hi[2] + PALM_ABOVE_TOP), float(0.0 - centre[1]) + 0.0, float(ALONG_FINGERS - centre[0]))
+    across = float(-centre[1]) + 0.0  # + 0.0: 0.0, not -0.0, for a centred box
+    return (float(hi[2] + PALM_ABOVE_TOP), across, float(ALONG_FINGERS - centre[0]))
 
 
 def object_config(spec: ObjectSpec) -> ObjectConfig:
