@@ -202,6 +202,7 @@ def run_trial(
         "trace": {"t": times_a.tolist(), "height": heights_a.tolist(), "palm_distance": dist_a.tolist()},
         "operator_events": list(getattr(getattr(operator, "script", None), "events", [])),
         "operator_amplitude": getattr(getattr(operator, "script", None), "amplitude", None),
+        "operator_thumb_amplitude": getattr(getattr(operator, "script", None), "thumb_amplitude", None),
     }
 
 

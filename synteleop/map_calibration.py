@@ -6,8 +6,12 @@ Allegro makes them (config/map_calibration.yaml). For each Allegro joint the
 fit gives the line
 value = gain * human[source] + offset with the smallest squared error over the
 five pairs (least squares), from the same human joint as the published map (the
-anatomical correspondence). Abduction joints the published map holds constant
-stay constant.
+anatomical correspondence) when that glove channel is a reliable grasp signal:
+it closes (ends more flexed than it starts) in at least `min_closing_share` of
+the recorded movements. The glove's thumb IP closes in only 31 % of them and
+its thumb MCP in 74 %; an Allegro joint whose published source fails takes the
+best-fitting reliable joint of the same digit instead. Abduction joints the
+published map holds constant stay constant.
 
 The human side comes from the West & Hogan glove data (DOI
 10.5281/zenodo.14532969), so the map is calibrated to the hands that operate
@@ -50,15 +54,41 @@ def fit_rule(source: str | None, human: np.ndarray, allegro: np.ndarray, constan
     return JointRule(source=source, gain=float(gain), offset=float(offset)), rms
 
 
-def fit_map(human: dict, allegro: dict, published: dict[str, JointRule]) -> dict[str, tuple[JointRule, float]]:
-    """Rules and RMS errors for all 16 Allegro joints, each from its source in the published map (the
-    anatomical correspondence) with a refitted line; human/allegro: {grasp: (20,) / (16,)} [rad]."""
+def closing_share(movements: np.ndarray) -> dict[str, float]:
+    """Per human joint, the share of recorded movements (n, samples, 20) that end more flexed than they start."""
+    share = (movements[:, -1] > movements[:, 0]).mean(axis=0)
+    return {name: float(v) for name, v in zip(HUMAN_JOINT_NAMES, share, strict=True)}
+
+
+def digit_joints(source: str) -> tuple[str, ...]:
+    """The human joints of the digit `source` belongs to that close it: the thumb's four, a finger's flexions."""
+    digit = source.split("_")[0]
+    if digit == "thumb":
+        return tuple(n for n in HUMAN_JOINT_NAMES if n.startswith("thumb_"))
+    return tuple(f"{digit}_{j}" for j in ("mcp", "pip", "dip"))
+
+
+def fit_map(
+    human: dict, allegro: dict, published: dict[str, JointRule], share: dict[str, float], min_share: float
+) -> dict[str, tuple[JointRule, float]]:
+    """Rules and RMS errors for all 16 Allegro joints; human/allegro: {grasp: (20,) / (16,)} [rad].
+
+    Each joint keeps the published map's human source (the anatomical correspondence) when that glove
+    channel closes in at least `min_share` of the recorded movements (`share`); otherwise it takes the
+    best-fitting such channel of the same digit."""
     h = np.array([human[g] for g in GRASPS])
     a = np.array([allegro[g] for g in GRASPS])
-    return {
-        name: fit_rule(published[name].source, h, a[:, i], published[name].offset)
-        for i, name in enumerate(ALLEGRO_JOINT_NAMES)
-    }
+    out = {}
+    for i, name in enumerate(ALLEGRO_JOINT_NAMES):
+        source = published[name].source
+        if source is None or share[source] >= min_share:
+            out[name] = fit_rule(source, h, a[:, i], published[name].offset)
+            continue
+        reliable = [n for n in digit_joints(source) if share[n] >= min_share]
+        if not reliable:
+            raise ValueError(f"{name}: no glove channel of {source}'s digit closes in {min_share:.0%} of movements")
+        out[name] = min((fit_rule(n, h, a[:, i], 0.0) for n in reliable), key=lambda rule_rms: rule_rms[1])
+    return out
 
 
 @dataclasses.dataclass
@@ -75,6 +105,8 @@ class CalibrationConfig:
     """The paired canonical postures (config/map_calibration.yaml)."""
 
     nearest: int = 10
+    # A glove channel drives an Allegro joint only if it closes in at least this share of recorded movements.
+    min_closing_share: float = 0.85
     grasps: dict[str, GraspPair] = dataclasses.field(default_factory=dict)
 
     def validate(self) -> None:

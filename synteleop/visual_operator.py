@@ -18,10 +18,12 @@ The rules (the README has them in words):
    movement: flexion, thumb opposition; a person closing harder does not
    extend the joints that extend) and how fast change.
 3. While the page does not show a grasp (the thumb and a finger touching the
-   object), keep closing: after the movement has played out, the amplitude
-   grows at `close_rate` per second.
-4. Once a grasp is seen, squeeze: the amplitude grows by `squeeze` over
-   `squeeze_s`, then holds.
+   object), keep closing what does not touch yet: after the movement has
+   played out, the fingers' amplitude grows at `close_rate` per second until a
+   finger touches, and the thumb's (a second amplitude for the thumb's four
+   joints) until the thumb touches: "turn the thumb in".
+4. Once a grasp is seen, squeeze: both amplitudes grow by `squeeze` over
+   `squeeze_s`, then hold.
 5. While the arm rises, if the object is seen to move in the palm by more than
    `slip_m` since the grasp was squeezed, squeeze again (`slip_squeeze`).
 6. Every posture is clipped to the human joint ranges given (the glove data's
@@ -31,6 +33,11 @@ The rules (the README has them in words):
 import dataclasses
 
 import numpy as np
+
+from .joints import HUMAN_JOINT_NAMES
+
+# The human joints of the thumb; the operator closes the thumb and the fingers each until they touch.
+THUMB = np.array([n.startswith("thumb_") for n in HUMAN_JOINT_NAMES])
 
 
 @dataclasses.dataclass
@@ -75,8 +82,16 @@ class Seen:
     p_HO: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
     @property
+    def thumb(self) -> bool:
+        return "thumb" in self.digits
+
+    @property
+    def finger(self) -> bool:
+        return any(d in self.digits for d in ("index", "middle", "ring"))
+
+    @property
     def grasp(self) -> bool:
-        return "thumb" in self.digits and any(d in self.digits for d in ("index", "middle", "ring"))
+        return self.thumb and self.finger
 
 
 class VisualFeedbackOperator:
@@ -98,6 +113,7 @@ class VisualFeedbackOperator:
         self._start_t = None
         self.phase = 0.0
         self.amplitude = 1.0
+        self.thumb_amplitude = 1.0
         self._squeeze_left = 0.0
         self._slip_ref = None
         self.events: list[tuple[float, str]] = []
@@ -118,7 +134,7 @@ class VisualFeedbackOperator:
         (positive excursion: flexion, thumb opposition) scaled from the first sample by the amplitude; clipped."""
         first = self.movement[0]
         at = np.array([np.interp(self.phase, self._phases, self.movement[:, j]) for j in range(self.movement.shape[1])])
-        gain = np.where(self._closing, self.amplitude, 1.0)
+        gain = np.where(self._closing, np.where(THUMB, self.thumb_amplitude, self.amplitude), 1.0)
         return np.clip(first + gain * (at - first), self.lower, self.upper)
 
     def _perceive(self, t: float) -> None:
@@ -138,8 +154,10 @@ class VisualFeedbackOperator:
             self._slip_ref = None
             if self.phase < 1.0:
                 self.phase = min(1.0, self.phase + dt / c.grasp_s)
-            else:
-                self._grow(c.close_rate * dt)
+                return
+            # Played out and no grasp: close further the digits that do not touch yet.
+            step = c.close_rate * dt
+            self._grow(0.0 if seen.finger else step, 0.0 if seen.thumb else step)
             return
         if self._slip_ref is None:
             self._slip_ref = np.asarray(seen.p_HO, dtype=float)
@@ -151,7 +169,8 @@ class VisualFeedbackOperator:
             self.events.append((t, "slip seen: squeeze harder"))
         step = min(self._squeeze_left, c.squeeze / c.squeeze_s * dt)
         self._squeeze_left -= step
-        self._grow(step)
+        self._grow(step, step)
 
-    def _grow(self, delta: float) -> None:
-        self.amplitude = min(self.config.max_amplitude, self.amplitude + delta)
+    def _grow(self, fingers: float, thumb: float) -> None:
+        self.amplitude = min(self.config.max_amplitude, self.amplitude + fingers)
+        self.thumb_amplitude = min(self.config.max_amplitude, self.thumb_amplitude + thumb)

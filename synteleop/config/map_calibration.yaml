@@ -9,6 +9,7 @@
 # objects (README); the others are designed the same way: fingertips meeting
 # the thumb tip (pinch, tripod), the thumb pad against a curled index (lateral).
 nearest: 10
+min_closing_share: 0.85   # glove thumb IP closes in 31 % of the recorded movements, thumb MCP in 74 %
 grasps:
   open:
     allegro: {joint_12: 0.263}
