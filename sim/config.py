@@ -127,6 +127,8 @@ class LcmConfig:
     allegro_command_channel: str = "ALLEGRO_COMMAND"
     allegro_status_channel: str = "ALLEGRO_STATUS"
     object_state_channel: str = "OBJECT_STATE"
+    # Hand-object contacts (contact_summary_t, from sim.measures).
+    contact_summary_channel: str = "CONTACT_SUMMARY"
     # iiwa status period [s] (200 Hz like the FRI driver).
     iiwa_status_period: float = 0.005
     # Allegro status period [s] (~333 Hz like the Allegro CAN driver).
@@ -137,6 +139,8 @@ class LcmConfig:
     allegro_command_period: float = 0.003
     # OBJECT_STATE period [s].
     object_state_period: float = 0.01
+    # CONTACT_SUMMARY period [s].
+    contact_summary_period: float = 0.01
     # Without a valid command for this long, hold the last measured posture [s].
     watchdog_timeout: float = 0.5
 

@@ -367,3 +367,58 @@ def ObjectStateSender(plant, bodies: dict):
     system = Sender()
     system.set_name("object_state_sender")
     return system
+
+
+def ContactSummarySender(plant, hand_instance, bodies: dict):
+    """The plant's contact results -> contact_summary_t of the hand on each named free body.
+
+    Input `contact_results` (abstract ContactResults, from the plant); output
+    `contact_summary_t`, utime = sim time [us]. The contacts, digits, normal
+    forces [N] and the grasp verdict are sim.measures' (hand_contacts_in, grasped).
+    """
+    from pydrake.common.value import AbstractValue
+    from pydrake.systems.framework import LeafSystem
+
+    from . import measures
+
+    names = list(bodies)
+
+    class Sender(LeafSystem):
+        def __init__(self):
+            super().__init__()
+            self._results = self.DeclareAbstractInputPort(
+                "contact_results", plant.get_contact_results_output_port().Allocate()
+            )
+            self.DeclareAbstractOutputPort(
+                "contact_summary_t", lambda: AbstractValue.Make(contact_summary_message(0, {})), self._calc
+            )
+
+        def _calc(self, context, output):
+            results = self._results.Eval(context)
+            contacts = {n: measures.hand_contacts_in(plant, results, hand_instance, bodies[n]) for n in names}
+            output.set_value(contact_summary_message(int(round(context.get_time() * 1e6)), contacts))
+
+    system = Sender()
+    system.set_name("contact_summary_sender")
+    return system
+
+
+def contact_summary_message(utime: int, contacts: dict):
+    """contact_summary_t of {object name: sim.measures.HandContacts} at `utime` [us]."""
+    from synteleop_lcm import contact_summary_t
+
+    from .measures import DIGIT_NAMES, grasped
+
+    msg = contact_summary_t()
+    msg.utime = int(utime)
+    msg.digit_names = list(DIGIT_NAMES)
+    msg.num_objects = len(contacts)
+    msg.object = list(contacts)
+    values = list(contacts.values())
+    msg.num_digits = [len(c.digits) for c in values]
+    msg.digits = [" ".join(c.digits) for c in values]
+    msg.touching = [[d in c.digits for d in DIGIT_NAMES] for c in values]
+    msg.normal_force = [list(c.force_per_digit) for c in values]
+    msg.total_normal_force = [c.total_normal_force for c in values]
+    msg.grasped = [grasped(c) for c in values]
+    return msg

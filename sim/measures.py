@@ -55,10 +55,20 @@ class HandContacts:
     def total_normal_force(self) -> float:
         return float(sum(self.digit_force.values()))
 
+    @property
+    def force_per_digit(self) -> tuple[float, ...]:
+        """Normal force of each digit in DIGIT_NAMES order [N]; 0 for a digit not touching."""
+        return tuple(float(self.digit_force.get(d, 0.0)) for d in DIGIT_NAMES)
+
 
 def hand_contacts(plant, context, hand_instance, object_body) -> HandContacts:
     """Contacts between the hand's model instance and `object_body` now (point-pair contact results)."""
     results = plant.get_contact_results_output_port().Eval(context)
+    return hand_contacts_in(plant, results, hand_instance, object_body)
+
+
+def hand_contacts_in(plant, results, hand_instance, object_body) -> HandContacts:
+    """Contacts between the hand's model instance and `object_body` in a ContactResults value (point pairs)."""
     links: set[str] = set()
     force: dict[str, float] = {}
     for i in range(results.num_point_pair_contacts()):

@@ -39,11 +39,13 @@ lcm:
   allegro_command_channel: ALLEGRO_COMMAND
   allegro_status_channel: ALLEGRO_STATUS
   object_state_channel: OBJECT_STATE
+  contact_summary_channel: CONTACT_SUMMARY
   iiwa_status_period: 0.005
   allegro_status_period: 0.003
   iiwa_command_period: 0.005
   allegro_command_period: 0.003
   object_state_period: 0.01
+  contact_summary_period: 0.01
   watchdog_timeout: 0.5
 initial_arm:
   iiwa_joint_2: 0.6

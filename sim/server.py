@@ -5,8 +5,11 @@ Diagram (names as in the code):
   iiwa_command_receiver / allegro_command_receiver
       lcmt_*_command -> position (validated, clamped, watchdog)
       position -> desired_state [q_cmd, 0] -> controller (sim/controllers.py)
-  iiwa_status_sender / allegro_status_sender / object_state_sender
-      -> IIWA_STATUS (200 Hz), ALLEGRO_STATUS (~333 Hz), OBJECT_STATE (100 Hz)
+  iiwa_status_sender / allegro_status_sender / object_state_sender / contact_summary_sender
+      -> IIWA_STATUS (200 Hz), ALLEGRO_STATUS (~333 Hz), OBJECT_STATE (100 Hz),
+         CONTACT_SUMMARY (100 Hz; hand-object contacts from sim.measures)
+  with a Meshcat: the scene, its collision geometry (hidden), and the contact
+  display of sim/contact_display.py (force arrows, digit halos, force bar)
 
 Command sources (`command_source`):
   "lcm"    LcmSubscriberSystems on IIWA_COMMAND / ALLEGRO_COMMAND feed the
@@ -19,7 +22,7 @@ Command sources (`command_source`):
            log gives a bit-identical trajectory on every run (replay,
            experiments, tests).
 Status messages are published on `lcm` (if given) in both modes, at sim-time
-periods.
+periods; `status_message(channel)` evaluates one now (replays, golden logs).
 """
 
 from __future__ import annotations
@@ -30,11 +33,13 @@ import time
 
 import numpy as np
 
-from .config import SimConfig
+from .config import LcmConfig, SimConfig
+from .contact_display import add_contact_display
 from .controllers import add_controller, state_map
 from .lcm_interface import (
     AllegroCommandReceiver,
     AllegroStatusSender,
+    ContactSummarySender,
     IiwaCommandReceiver,
     IiwaStatusSender,
     ObjectStateSender,
@@ -52,6 +57,16 @@ from .scene import (
 log = logging.getLogger(__name__)
 
 COMMAND_SOURCES = ("lcm", "queue")
+
+
+def status_ports(lc: LcmConfig) -> dict[str, str]:
+    """Status channel (as configured) -> the name of the diagram output port carrying its message."""
+    return {
+        lc.iiwa_status_channel: "iiwa_status",
+        lc.allegro_status_channel: "allegro_status",
+        lc.object_state_channel: "object_state",
+        lc.contact_summary_channel: "contact_summary",
+    }
 
 
 def _instance_to_names(plant, instance, names) -> np.ndarray:
@@ -121,6 +136,13 @@ class SimulationServer:
         """X_WF of a plant frame."""
         frame = self.plant.GetFrameByName(frame_name) if model is None else self.plant.GetFrameByName(frame_name, model)
         return frame.CalcPoseInWorld(self.plant_context)
+
+    def status_message(self, channel: str):
+        """The message the simulation publishes on status `channel` (config.lcm names), evaluated now."""
+        port = status_ports(self.config.lcm).get(channel)
+        if port is None:
+            raise KeyError(f"not a status channel: {channel!r} (have {sorted(status_ports(self.config.lcm))})")
+        return self.diagram.GetOutputPort(port).Eval(self.context)
 
     def counters(self) -> dict[str, dict]:
         """Receiver counters (accepted/rejected/clamped/watchdog_timeouts/mode) per robot.
@@ -228,7 +250,7 @@ def build_simulation(
     from pydrake.systems.framework import DiagramBuilder
     from pydrake.systems.primitives import Demultiplexer, MatrixGain, Multiplexer
 
-    from synteleop_lcm import object_state_t
+    from synteleop_lcm import contact_summary_t, object_state_t
 
     if command_source not in COMMAND_SOURCES:
         raise ValueError(f"command_source {command_source!r} not in {COMMAND_SOURCES}")
@@ -295,9 +317,12 @@ def build_simulation(
         plant.get_body_spatial_velocities_output_port(),
         objects_tx.GetInputPort("body_spatial_velocities"),
     )
+    contacts_tx = builder.AddSystem(ContactSummarySender(plant, handles.hand, handles.object_bodies))
+    builder.Connect(plant.get_contact_results_output_port(), contacts_tx.GetInputPort("contact_results"))
     builder.ExportOutput(iiwa_tx.get_output_port(0), "iiwa_status")
     builder.ExportOutput(allegro_tx.get_output_port(0), "allegro_status")
     builder.ExportOutput(objects_tx.get_output_port(0), "object_state")
+    builder.ExportOutput(contacts_tx.get_output_port(0), "contact_summary")
 
     serializers = {}
     if command_source == "lcm":
@@ -321,6 +346,7 @@ def build_simulation(
             (lc.iiwa_status_channel, lcmt_iiwa_status, iiwa_tx, lc.iiwa_status_period),
             (lc.allegro_status_channel, lcmt_allegro_status, allegro_tx, lc.allegro_status_period),
             (lc.object_state_channel, object_state_t, objects_tx, lc.object_state_period),
+            (lc.contact_summary_channel, contact_summary_t, contacts_tx, lc.contact_summary_period),
         ):
             pub = builder.AddSystem(LcmPublisherSystem.Make(channel, msg_type, lcm, publish_period=publish_period))
             builder.Connect(tx.get_output_port(0), pub.get_input_port())
@@ -336,6 +362,7 @@ def build_simulation(
             meshcat,
             MeshcatVisualizerParams(role=Role.kProximity, prefix="collision", visible_by_default=False),
         )
+        add_contact_display(builder, handles, meshcat)
         log.info("Meshcat: %s", meshcat.web_url())
 
     diagram = builder.Build()

@@ -4,6 +4,7 @@ DO NOT MODIFY BY HAND!!!!
 lcm-gen 1.5.3
 """
 
+from .contact_summary_t import contact_summary_t as contact_summary_t
 from .hand_angles_t import hand_angles_t as hand_angles_t
 from .hand_landmarks_t import hand_landmarks_t as hand_landmarks_t
 from .object_state_t import object_state_t as object_state_t
