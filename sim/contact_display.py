@@ -93,7 +93,9 @@ def ContactStatusDisplay(plant, hand_instance, bodies: dict, meshcat):
     from pydrake.systems.framework import EventStatus, LeafSystem
 
     # The point of each digit's halo: (body index, point in the body frame [m]).
-    anchors = {d: (plant.GetBodyByName(link, hand_instance).index(), np.asarray(p)) for d, (link, p) in FINGERTIPS.items()}
+    anchors = {
+        d: (plant.GetBodyByName(link, hand_instance).index(), np.asarray(p)) for d, (link, p) in FINGERTIPS.items()
+    }
     anchors["palm"] = (plant.GetBodyByName("hand_root", hand_instance).index(), np.asarray(measures.PALM_CENTER_H))
     palm = anchors["palm"]
 
