@@ -1,16 +1,18 @@
 """What a person sees of the hand's contacts on the simulation's Meshcat page (only when Meshcat is on).
 
 - Contact forces: Drake's ContactVisualizer draws each point contact's force
-  as a green arrow at the contact point (path /contact_forces), at
-  FORCE_NEWTONS_PER_METER: the 0.98 N weight of a 0.1 kg object is a 2 cm
-  arrow, a 10 N squeeze 20 cm; forces under FORCE_THRESHOLD_N are not drawn.
+  as a green arrow at the contact point (path /drake/contact_forces), at
+  FORCE_NEWTONS_PER_METER: the 0.98 N weight of a 0.1 kg object is a 12 mm
+  arrow, the 10-15 N per contact of the golden cube grasp's squeeze 12-19 cm;
+  forces under FORCE_THRESHOLD_N are not drawn.
 - Contact status (ContactStatusDisplay): Meshcat draws no text, so the status
   line is drawn as markers. Each digit touching an object gets a translucent
   green halo (a sphere of HALO_RADIUS_M) around its fingertip, the palm
   around the palm centre (paths /contact_status/<digit>). A vertical bar
   beside the hand (/contact_status/total_force, BAR_OFFSET_W from the palm
   centre) is as long as the total normal force on the objects
-  (BAR_METERS_PER_NEWTON, at most BAR_MAX_M): green while sim.measures.grasped
+  (BAR_METERS_PER_NEWTON: 1 cm per 2 N, at most BAR_MAX_M; the golden cube
+  grasp squeezes with 22-34 N): green while sim.measures.grasped
   holds for an object, amber while digits touch but none is grasped, hidden
   when nothing touches. The contacts, digits and forces are sim.measures'.
   Cost: visibility and colour are sent when they change, poses only of the
@@ -29,7 +31,7 @@ from .scene import FINGERTIPS
 # Sim-time period of both displays [s] (a binary-exact 1/32 s, about the visualizer's 30 Hz).
 PUBLISH_PERIOD_S = 1.0 / 32.0
 # ContactVisualizer: arrow length scale [N/m], smallest force drawn [N], arrow radius [m].
-FORCE_NEWTONS_PER_METER = 50.0
+FORCE_NEWTONS_PER_METER = 80.0
 FORCE_THRESHOLD_N = 0.05
 FORCE_ARROW_RADIUS_M = 0.0015
 # Status markers: halo radius [m] (the Allegro fingertip is about 12 mm in radius).
@@ -37,8 +39,8 @@ HALO_RADIUS_M = 0.018
 HALO_RGBA = (0.1, 0.9, 0.2, 0.45)
 # Total-force bar: base offset from the palm centre in W [m], length per newton [m/N], max length [m], radius [m].
 BAR_OFFSET_W = (0.0, 0.15, 0.0)
-BAR_METERS_PER_NEWTON = 0.01
-BAR_MAX_M = 0.3
+BAR_METERS_PER_NEWTON = 0.005
+BAR_MAX_M = 0.25
 BAR_RADIUS_M = 0.005
 BAR_GRASPED_RGBA = (0.1, 0.8, 0.2, 0.9)
 BAR_TOUCHING_RGBA = (1.0, 0.65, 0.0, 0.9)

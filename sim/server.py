@@ -22,7 +22,8 @@ Command sources (`command_source`):
            log gives a bit-identical trajectory on every run (replay,
            experiments, tests).
 Status messages are published on `lcm` (if given) in both modes, at sim-time
-periods; `status_message(channel)` evaluates one now (replays, golden logs).
+periods; `status_ports(config.lcm)` names the diagram output port of each
+status channel (what replays and the golden recorder evaluate).
 """
 
 from __future__ import annotations
@@ -136,13 +137,6 @@ class SimulationServer:
         """X_WF of a plant frame."""
         frame = self.plant.GetFrameByName(frame_name) if model is None else self.plant.GetFrameByName(frame_name, model)
         return frame.CalcPoseInWorld(self.plant_context)
-
-    def status_message(self, channel: str):
-        """The message the simulation publishes on status `channel` (config.lcm names), evaluated now."""
-        port = status_ports(self.config.lcm).get(channel)
-        if port is None:
-            raise KeyError(f"not a status channel: {channel!r} (have {sorted(status_ports(self.config.lcm))})")
-        return self.diagram.GetOutputPort(port).Eval(self.context)
 
     def counters(self) -> dict[str, dict]:
         """Receiver counters (accepted/rejected/clamped/watchdog_timeouts/mode) per robot.

@@ -29,6 +29,8 @@ from collections import Counter
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 
+from synteleop.sim.config import LcmConfig
+
 SYNC = 0xEDA1DA01
 _HEADER = struct.Struct(">IqqII")
 _SYNC_BYTES = struct.pack(">I", SYNC)
@@ -144,8 +146,8 @@ def message_classes() -> dict[str, type]:
     return {cls.__name__: cls for cls in classes}
 
 
-SYNTELEOP_TYPES = ("hand_angles_t", "hand_landmarks_t", "object_state_t", "process_status_t", "synergy_state_t",
-                   "teleop_mode_t")  # fmt: skip
+SYNTELEOP_TYPES = ("contact_summary_t", "hand_angles_t", "hand_landmarks_t", "object_state_t", "process_status_t",
+                   "synergy_state_t", "teleop_mode_t")  # fmt: skip
 
 # The type each channel of the pipeline carries. Decoding uses it first: lcmt_iiwa_command and
 # lcmt_allegro_command have the same fingerprint (same fields), so the fingerprint alone cannot
@@ -160,6 +162,7 @@ CHANNEL_TYPES = {
     "IIWA_STATUS": "lcmt_iiwa_status",
     "ALLEGRO_STATUS": "lcmt_allegro_status",
     "OBJECT_STATE": "object_state_t",
+    LcmConfig.contact_summary_channel: "contact_summary_t",
     "SYNTELEOP_STATUS": "process_status_t",
 }
 

@@ -12,9 +12,9 @@ Two ways:
   wall clock; the replay sets it to the message's landmarks_utime (every other
   field is the process's). `--through sim` applies IIWA_COMMAND and
   ALLEGRO_COMMAND at their utime to `build_simulation(command_source="queue")`
-  and writes IIWA_STATUS, ALLEGRO_STATUS and OBJECT_STATE evaluated from the
-  diagram's status senders at the times the log recorded them (or, with
-  none recorded or with --status-period, on a fixed grid). `--through
+  and writes IIWA_STATUS, ALLEGRO_STATUS, OBJECT_STATE and CONTACT_SUMMARY
+  evaluated from the diagram's status senders at the times the log recorded
+  them (or, with none recorded or with --status-period, on a fixed grid). `--through
   pipeline` is both: landmarks -> retarget -> sim, IIWA_COMMAND from the log.
   The same log and package versions give byte-identical output files.
 - **realtime** (`--realtime [--speed S]`): real processes, as a user would run
@@ -31,6 +31,10 @@ output is shifted back by the same offset. The robot starts from the first
 recorded IIWA_STATUS/ALLEGRO_STATUS (position and velocity measured) when the
 log has one at or before its first command, else from the first commands;
 objects start where the scene puts them, or at the first OBJECT_STATE.
+
+`--compare` compares every output channel the recorded log has; one it does
+not have (a log older than CONTACT_SUMMARY) is printed and listed in the JSON
+as `not_compared`, never counted as a pass.
 
 A truncated tail, damaged bytes, unknown channels and messages that fail to
 decode are counted, reported and skipped; they never abort the replay.
@@ -58,6 +62,8 @@ from pathlib import Path
 
 import numpy as np
 
+from synteleop.sim.config import LcmConfig
+
 from .logio import Decoder, Event, ReadReport, read_log, write_log
 
 log = logging.getLogger("synteleop.replay")
@@ -67,8 +73,9 @@ LANDMARKS, MODE = "HAND_LANDMARKS", "TELEOP_MODE"
 ALLEGRO_COMMAND, IIWA_COMMAND = "ALLEGRO_COMMAND", "IIWA_COMMAND"
 HAND_ANGLES, SYNERGY_STATE = "HAND_ANGLES", "SYNERGY_STATE"
 IIWA_STATUS, ALLEGRO_STATUS, OBJECT_STATE = "IIWA_STATUS", "ALLEGRO_STATUS", "OBJECT_STATE"
+CONTACT_SUMMARY = LcmConfig.contact_summary_channel
 RETARGET_OUT = (ALLEGRO_COMMAND, HAND_ANGLES, SYNERGY_STATE)
-SIM_OUT = (IIWA_STATUS, ALLEGRO_STATUS, OBJECT_STATE)
+SIM_OUT = (IIWA_STATUS, ALLEGRO_STATUS, OBJECT_STATE, CONTACT_SUMMARY)
 STAGE_INPUTS = {
     "retarget": (LANDMARKS, MODE),
     "sim": (IIWA_COMMAND, ALLEGRO_COMMAND),
@@ -76,11 +83,12 @@ STAGE_INPUTS = {
 }
 STAGE_OUTPUTS = {"retarget": RETARGET_OUT, "sim": SIM_OUT, "pipeline": RETARGET_OUT + SIM_OUT}
 # A comparison with a log recorded on another machine allows, per field, this max |replayed - recorded| (in the
-# field's unit: rad, rad/s, N m, m). numpy's BLAS, libm and Drake pick CPU-specific code paths (FMA, AVX2,
+# field's unit: rad, rad/s, N m, m, N). numpy's BLAS, libm and Drake pick CPU-specific code paths (FMA, AVX2,
 # AVX-512), so the last bits differ between hosts, and a contact trial carries them along without growing them.
 # Measured on the golden logs: up to 3.2e-15 in the retarget streams (two Intel hosts); in the cube grasp's status
 # 4.9e-13 N m (iiwa torques, an AMD EPYC host against the Intel recording) and 4.8e-13 N m with this Intel host's
-# FMA/AVX2/AVX-512 paths masked. A real change is larger by far: a 1e-6 rad change of one Allegro joint target, or of
+# FMA/AVX2/AVX-512 paths masked; in its CONTACT_SUMMARY 2.7e-13 N (normal forces, same masked paths against native).
+# A real change is larger by far: a 1e-6 rad change of one Allegro joint target, or of
 # one map constant, is caught (tests/test_replay.py). On one host replays are byte-identical, tolerance 0.
 CROSS_HOST_TOLERANCE = {**dict.fromkeys(RETARGET_OUT, 1e-12), **dict.fromkeys(SIM_OUT, 1e-9)}
 # utimes below this are sim time [us]; above, wall-clock time (1e12 us = 11.6 days after the epoch).
@@ -272,6 +280,13 @@ def _initial_state(server, events, decoder, offset_us, commands):
     return source
 
 
+def status_output_ports(server) -> dict:
+    """Each SIM_OUT channel -> the diagram output port of `server` that carries its message."""
+    from synteleop.sim.server import status_ports
+
+    return {channel: server.diagram.GetOutputPort(port) for channel, port in status_ports(LcmConfig()).items()}
+
+
 def replay_sim(
     events: list[Event],
     decoder: Decoder,
@@ -305,7 +320,7 @@ def replay_sim(
     end_us += int(round(tail_s * 1e6))
     lc = config.lcm
     periods = {IIWA_STATUS: lc.iiwa_status_period, ALLEGRO_STATUS: lc.allegro_status_period,
-               OBJECT_STATE: lc.object_state_period}  # fmt: skip
+               OBJECT_STATE: lc.object_state_period, CONTACT_SUMMARY: lc.contact_summary_period}  # fmt: skip
     schedule: dict[int, list[str]] = {}
     for channel in SIM_OUT:
         times = recorded[channel]
@@ -316,9 +331,7 @@ def replay_sim(
         for t in sorted(set(times)):
             schedule.setdefault(t, []).append(channel)
 
-    ports = {IIWA_STATUS: server.diagram.GetOutputPort("iiwa_status"),
-             ALLEGRO_STATUS: server.diagram.GetOutputPort("allegro_status"),
-             OBJECT_STATE: server.diagram.GetOutputPort("object_state")}  # fmt: skip
+    ports = status_output_ports(server)
     out: list[Event] = []
     i = 0
     wall0 = time.perf_counter()
@@ -495,6 +508,17 @@ def compare_channel(expected: list, actual: list, channel: str, *, tolerance: fl
     return ChannelComparison(
         channel, len(expected), len(actual), matched, missing, extra, list(diffs.values()), max_error
     )
+
+
+def recorded_channels(recorded: list[Event], channels) -> tuple[list[str], list[str]]:
+    """(the `channels` the recording has, those it has not), each in the order given.
+
+    A log recorded before a channel existed (the golden logs before CONTACT_SUMMARY) can only be compared on
+    the others: the caller reports the absent ones as not compared, never as passed. A channel the recording
+    has is compared in full; one the replay then lacks or changes fails.
+    """
+    present = {e.channel for e in recorded}
+    return [c for c in channels if c in present], [c for c in channels if c not in present]
 
 
 # Fields stamped with the wall clock by the live processes (not reproduced by a replay).
@@ -712,9 +736,8 @@ def record_cube_grasp(path) -> dict:
 
     def on_sample(t, server):
         t_us = int(round(t * 1e6))
-        for channel, port in ((IIWA_STATUS, "iiwa_status"), (ALLEGRO_STATUS, "allegro_status"),
-                              (OBJECT_STATE, "object_state")):  # fmt: skip
-            status.append(Event(t_us, channel, server.diagram.GetOutputPort(port).Eval(server.context).encode()))
+        for channel, port in status_output_ports(server).items():
+            status.append(Event(t_us, channel, port.Eval(server.context).encode()))
 
     with tempfile.TemporaryDirectory() as tmp:
         raw = Path(tmp) / "trial.lcmlog"
@@ -846,7 +869,10 @@ def run(args: argparse.Namespace) -> int:
     code = 0
     if args.compare:
         recorded, _ = read_log(args.log)
-        channels = [c for c in STAGE_OUTPUTS[args.through] if any(e.channel == c for e in recorded)]
+        channels, not_recorded = recorded_channels(recorded, STAGE_OUTPUTS[args.through])
+        for channel in not_recorded:
+            print(f"{channel}: not in the recorded log, not compared")
+        summary["not_compared"] = not_recorded
         offset = result.info.get("sim", {}).get("offset_us", 0)
         if offset:
             # A live log: the simulation's status is compared by event time (its utime is the live sim clock).
