@@ -10,8 +10,9 @@
   green halo (a sphere of HALO_RADIUS_M) around its fingertip, the palm
   around the palm centre (paths /contact_status/<digit>). A vertical bar
   beside the hand (/contact_status/total_force, BAR_OFFSET_W from the palm
-  centre) is as long as the total normal force on the objects
-  (BAR_METERS_PER_NEWTON: 1 cm per 2 N, at most BAR_MAX_M; the golden cube
+  centre) grows with the square root of the total normal force on the
+  objects (BAR_METERS_AT_1_N: 4 cm at 1 N, 8 cm at 4 N, 20 cm at 25 N, at
+  most BAR_MAX_M; a light pinch presses with about 1 N, the golden cube
   grasp squeezes with 22-34 N): green while sim.measures.grasped
   holds for an object, amber while digits touch but none is grasped, hidden
   when nothing touches. The contacts, digits and forces are sim.measures'.
@@ -37,10 +38,11 @@ FORCE_ARROW_RADIUS_M = 0.0015
 # Status markers: halo radius [m] (the Allegro fingertip is about 12 mm in radius).
 HALO_RADIUS_M = 0.018
 HALO_RGBA = (0.1, 0.9, 0.2, 0.45)
-# Total-force bar: base offset from the palm centre in W [m], length per newton [m/N], max length [m], radius [m].
+# Total-force bar: base offset from the palm centre in W [m], length at 1 N [m] (it grows as sqrt(force / 1 N)),
+# max length [m], radius [m].
 BAR_OFFSET_W = (0.0, 0.15, 0.0)
-BAR_METERS_PER_NEWTON = 0.005
-BAR_MAX_M = 0.25
+BAR_METERS_AT_1_N = 0.04
+BAR_MAX_M = 0.3
 BAR_RADIUS_M = 0.005
 BAR_GRASPED_RGBA = (0.1, 0.8, 0.2, 0.9)
 BAR_TOUCHING_RGBA = (1.0, 0.65, 0.0, 0.9)
@@ -141,14 +143,15 @@ def ContactStatusDisplay(plant, hand_instance, bodies: dict, meshcat):
             return EventStatus.Succeeded()
 
         def _draw_bar(self, p_palm_W, status):
-            length = min(max(status.total_normal_force, 0.0) * BAR_METERS_PER_NEWTON, BAR_MAX_M)
+            length = min(BAR_METERS_AT_1_N * np.sqrt(max(status.total_normal_force, 0.0)), BAR_MAX_M)
             X = np.eye(4)
             X[2, 2] = max(length, 1e-4)
             X[:3, 3] = p_palm_W + np.asarray(BAR_OFFSET_W) + [0.0, 0.0, length / 2]
             meshcat.SetTransform(f"{STATUS_PATH}/total_force", np.asfortranarray(X))
             rgba = BAR_GRASPED_RGBA if status.grasped else BAR_TOUCHING_RGBA
             if rgba != self._bar_rgba:
-                meshcat.SetProperty(f"{STATUS_PATH}/total_force", "color", list(rgba))
+                # A new object keeps the path's transform and visibility; its colour is converted like the first's.
+                meshcat.SetObject(f"{STATUS_PATH}/total_force", Cylinder(BAR_RADIUS_M, 1.0), Rgba(*rgba))
                 self._bar_rgba = rgba
 
     system = Display()

@@ -6,10 +6,12 @@ classes for our types, nor for the Drake types on IIWA_* / ALLEGRO_*: this
 command compiles all of them (`synteleop.tools.lcmgen.build_jar`, needs a JDK)
 into one jar, cached at out/lcmtypes/synteleop_lcmtypes.jar and rebuilt when a
 .lcm file is newer, then starts lcm-spy with lcm.jar and that jar on the
-CLASSPATH.
+CLASSPATH. `--check` also checks that the type of every pipeline channel
+(tools/logio.CHANNEL_TYPES, CONTACT_SUMMARY's contact_summary_t among them)
+has its class in the jar.
 
     synteleop spy [--lcm-url URL]      # the lcm-spy window (needs a display)
-    synteleop spy --check              # build the jar and check every type's class is in it (headless)
+    synteleop spy --check              # build the jar, check every type's class and every channel's type (headless)
 """
 
 from __future__ import annotations
@@ -43,6 +45,13 @@ def expected_classes(files: list[Path] | None = None) -> list[str]:
         prefix = f"{package.group(1)}." if package else ""
         names += [prefix + s for s in re.findall(r"\bstruct\s+(\w+)", text)]
     return sorted(names)
+
+
+def channel_classes() -> dict[str, str]:
+    """Each pipeline channel (logio.CHANNEL_TYPES) -> the class `package.type` lcm-spy decodes it with."""
+    from synteleop.tools.logio import CHANNEL_TYPES
+
+    return {c: f"{'drake' if t.startswith('lcmt_') else lcmgen.PACKAGE}.{t}" for c, t in CHANNEL_TYPES.items()}
 
 
 def jar_is_stale(jar: Path, files: list[Path] | None = None) -> bool:
@@ -138,10 +147,14 @@ def run(args: argparse.Namespace) -> int:
         for name in classes:
             status = "MISSING" if name in missing else "not an LCM type" if name in not_lcm else "ok"
             print(f"  {name}: {status}")
-        if missing or not_lcm:
-            print(f"spy: check FAILED ({len(missing)} missing, {len(not_lcm)} not LCM types)", file=sys.stderr)
+        unknown = {c: n for c, n in channel_classes().items() if n not in classes}
+        for channel, name in channel_classes().items():
+            print(f"  channel {channel}: {name} {'MISSING' if channel in unknown else 'ok'}")
+        if missing or not_lcm or unknown:
+            print(f"spy: check FAILED ({len(missing)} missing, {len(not_lcm)} not LCM types, {len(unknown)} channels "
+                  "without a type)", file=sys.stderr)  # fmt: skip
             return 1
-        print(f"spy: check ok: all {len(classes)} classes present")
+        print(f"spy: check ok: all {len(classes)} classes present, every channel's type among them")
         return 0
     if not os.environ.get("DISPLAY") and not os.environ.get("WAYLAND_DISPLAY"):
         print(
