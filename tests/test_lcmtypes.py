@@ -58,7 +58,7 @@ def test_java_jar_for_lcm_spy_holds_every_type(tmp_path):
     jar = build_jar(tmp_path / "types.jar")
     names = set(zipfile.ZipFile(jar).namelist())
     expected = ["drake/lcmt_iiwa_command.class", "drake/lcmt_allegro_status.class"] + [
-        f"synteleop_lcm/{t}.class" for t in ("hand_landmarks_t", "object_state_t", "teleop_mode_t")
+        f"synteleop_lcm/{t}.class" for t in ("contact_summary_t", "hand_landmarks_t", "object_state_t", "teleop_mode_t")
     ]
     for cls in expected:
         assert cls in names, cls

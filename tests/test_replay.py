@@ -33,6 +33,13 @@ def assert_same_streams(expected, actual, channels, **kwargs):
     return comparisons
 
 
+def golden_sim_channels(recorded) -> list[str]:
+    """The SIM_OUT channels a golden log has; only CONTACT_SUMMARY may be missing (the goldens predate it)."""
+    present, absent = replay.recorded_channels(recorded, replay.SIM_OUT)
+    assert set(absent) <= {replay.CONTACT_SUMMARY}, absent
+    return present
+
+
 def test_golden_set_is_small():
     sizes = {p.name: p.stat().st_size for p in GOLDEN.glob("*.lcmlog")}
     assert {"postures.lcmlog", "cube_grasp.lcmlog"} <= set(sizes)
@@ -103,14 +110,20 @@ def test_sim_replay_of_the_cube_grasp_matches_the_recording_on_other_cpu_paths(d
     path = golden("cube_grasp.lcmlog")
     recorded, _ = logio.read_log(path)
     native = replay.replay_file(path, "sim", tmp_path / "native.lcmlog")
-    comparisons = assert_same_streams(recorded, native.events, replay.SIM_OUT, tolerances=replay.CROSS_HOST_TOLERANCE)
+    channels = golden_sim_channels(recorded)
+    comparisons = assert_same_streams(recorded, native.events, channels, tolerances=replay.CROSS_HOST_TOLERANCE)
     other = tmp_path / "other.lcmlog"
     argv = [sys.executable, "-m", "synteleop.cli", "replay", str(path), "--through", "sim", "--out", str(other),
             "--compare", "--cross-host", "--json"]  # fmt: skip
     run = subprocess.run(argv, env={**os.environ, **OTHER_CPU_PATHS}, capture_output=True, text=True, timeout=600)
     assert run.returncode == 0, run.stdout + run.stderr
-    compare = json.loads(run.stdout.strip().splitlines()[-1])["compare"]
-    assert set(compare) == set(replay.SIM_OUT) and all(c["ok"] for c in compare.values()), compare
+    summary = json.loads(run.stdout.strip().splitlines()[-1])
+    compare = summary["compare"]
+    assert set(compare) == set(channels) and all(c["ok"] for c in compare.values()), compare
+    # A channel the recording lacks is named as not compared, never listed as passed.
+    assert summary["not_compared"] == [c for c in replay.SIM_OUT if c not in channels]
+    for channel in summary["not_compared"]:
+        assert f"{channel}: not in the recorded log, not compared" in run.stdout
     # The tolerance was exercised: at least one of the two replays differs from the recording in its last bits
     # (here, on the recording's Intel host, the masked one: libm's FMA paths; on another host the native one).
     native_max = max(c.max_error for c in comparisons)
@@ -150,10 +163,103 @@ def test_pipeline_replay_of_the_cube_grasp_reproduces_everything(drake_models_di
     for out in outs:
         result = replay.replay_file(path, "pipeline", out)
         assert result.sim_time_s == pytest.approx(8.5)
-        channels = replay.RETARGET_OUT + replay.SIM_OUT
+        channels = list(replay.RETARGET_OUT) + golden_sim_channels(recorded)
         assert_same_streams(recorded, result.events, channels, tolerances=replay.CROSS_HOST_TOLERANCE)
     # On one host, twice the same bytes (tolerance 0).
     assert outs[0].read_bytes() == outs[1].read_bytes()
+
+
+def test_every_sim_status_channel_has_its_diagram_port(drake_models_dir):
+    """What replay_sim and the golden recorder sample: one diagram output port per SIM_OUT channel."""
+    from synteleop.sim.config import load_sim_config
+    from synteleop.sim.server import build_simulation
+    from synteleop_lcm import contact_summary_t
+
+    server = build_simulation(load_sim_config(replay.DEFAULT_SIM_CONFIG))
+    ports = replay.status_output_ports(server)
+    assert list(ports) == list(replay.SIM_OUT)
+    msg = ports[replay.CONTACT_SUMMARY].Eval(server.context)
+    assert isinstance(msg, contact_summary_t) and list(msg.object) == ["cube"]
+    assert logio.CHANNEL_TYPES[replay.CONTACT_SUMMARY] == "contact_summary_t"
+
+
+def test_compare_names_a_channel_the_recording_lacks(drake_models_dir, tmp_path, capsys):
+    """An old log without one of the stage's outputs: the others are compared, the missing one is reported as
+    not compared (printed and in the JSON), never as passed."""
+    from synteleop import cli
+
+    events, _ = logio.read_log(golden("postures.lcmlog"))
+    old = logio.write_log(tmp_path / "old.lcmlog", [e for e in events if e.channel != replay.SYNERGY_STATE])
+    assert cli.main(["replay", str(old), "--through", "retarget", "--compare", "--cross-host", "--json"]) == 0
+    printed = capsys.readouterr().out
+    summary = json.loads(printed.strip().splitlines()[-1])
+    assert summary["not_compared"] == [replay.SYNERGY_STATE]
+    assert set(summary["compare"]) == {replay.ALLEGRO_COMMAND, replay.HAND_ANGLES}
+    assert all(c["ok"] for c in summary["compare"].values()), summary
+    assert "SYNERGY_STATE: not in the recorded log, not compared" in printed
+
+
+def _contact_events(forces: list[float]) -> list:
+    """CONTACT_SUMMARY events, one per thumb force [N] (index 0.5 N), every 10 ms."""
+    from synteleop.sim.lcm_interface import contact_summary_message
+    from synteleop.sim.measures import HandContacts
+
+    events = []
+    for i, thumb in enumerate(forces):
+        contacts = {"cube": HandContacts(("link_15", "link_3"), {"index": 0.5, "thumb": thumb})}
+        events.append(
+            logio.Event(10_000 * i, replay.CONTACT_SUMMARY, contact_summary_message(10_000 * i, contacts).encode())
+        )
+    return events
+
+
+def test_a_changed_contact_summary_fails_the_comparison():
+    recorded = _contact_events([1.0, 1.2, 1.4, 1.6])
+    (same,) = replay.compare_events(recorded, _contact_events([1.0, 1.2, 1.4 + 1e-12, 1.6]), [replay.CONTACT_SUMMARY],
+                                    tolerances=replay.CROSS_HOST_TOLERANCE)  # fmt: skip
+    assert same.ok and same.matched == 4, same.describe()
+    (changed,) = replay.compare_events(recorded, _contact_events([1.0, 1.2, 1.4 + 1e-6, 1.6]), [replay.CONTACT_SUMMARY],
+                                       tolerances=replay.CROSS_HOST_TOLERANCE)  # fmt: skip
+    assert not changed.ok, changed.describe()
+    assert {d.field for d in changed.diffs} == {"normal_force", "total_normal_force"}, changed.describe()
+    assert changed.diffs[0].first_index == 2
+    (lost,) = replay.compare_events(recorded, [], [replay.CONTACT_SUMMARY])
+    assert not lost.ok and lost.missing == 4
+
+
+@pytest.mark.slow
+def test_a_log_with_contact_summary_is_compared_on_it(drake_models_dir, tmp_path, capsys):
+    """The golden cube grasp with CONTACT_SUMMARY added at its status times (what a re-recording writes): the
+    replay compares that channel too, a 1e-6 N change of one force fails, and the grasp is in it."""
+    from synteleop import cli
+
+    recorded, _ = logio.read_log(golden("cube_grasp.lcmlog"))
+    first = replay.replay_file(golden("cube_grasp.lcmlog"), "sim")
+    status_times = {e.timestamp for e in recorded if e.channel == replay.OBJECT_STATE}
+    contacts = [e for e in first.events if e.channel == replay.CONTACT_SUMMARY and e.timestamp in status_times]
+    assert len(contacts) == len(status_times)
+    new = logio.write_log(tmp_path / "new.lcmlog", replay.merge_events(recorded, contacts))
+    out = tmp_path / "out.lcmlog"
+    argv = ["replay", str(new), "--through", "sim", "--out", str(out), "--compare", "--cross-host", "--json"]
+    assert cli.main(argv) == 0
+    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert summary["not_compared"] == [] and set(summary["compare"]) == set(replay.SIM_OUT)
+    assert summary["compare"][replay.CONTACT_SUMMARY]["ok"], summary
+
+    decoder = logio.Decoder()
+    messages = [decoder.decode(e) for e in contacts]
+    last = messages[-1]
+    assert last.grasped[0] and "thumb" in last.digits[0] and last.total_normal_force[0] > 1.0, last.digits
+    assert not messages[0].grasped[0] and messages[0].num_digits[0] == 0
+
+    # One force of one message moved by 1e-6 N: the comparison catches it.
+    i = next(k for k, m in enumerate(messages) if m.total_normal_force[0] > 1.0)
+    messages[i].normal_force[0][3] += 1e-6
+    changed = [logio.Event(e.timestamp, e.channel, m.encode()) for e, m in zip(contacts, messages, strict=True)]
+    replayed, _ = logio.read_log(out)
+    (comparison,) = replay.compare_events(changed, replayed, [replay.CONTACT_SUMMARY],
+                                          tolerances=replay.CROSS_HOST_TOLERANCE)  # fmt: skip
+    assert not comparison.ok and [d.field for d in comparison.diffs] == ["normal_force"], comparison.describe()
 
 
 def _event_bytes(timestamp: int, channel: str, data: bytes, number: int = 0) -> bytes:

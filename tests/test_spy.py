@@ -64,6 +64,13 @@ def test_every_type_on_our_channels_has_a_class(types_jar):
     assert spy.javap_check(types_jar, classes) == []
 
 
+def test_every_pipeline_channel_has_its_type_among_the_classes():
+    channels = spy.channel_classes()
+    assert channels["CONTACT_SUMMARY"] == "synteleop_lcm.contact_summary_t"
+    assert channels["IIWA_STATUS"] == "drake.lcmt_iiwa_status"
+    assert set(channels.values()) <= set(spy.expected_classes())
+
+
 def test_jar_is_cached_and_rebuilt_when_a_type_changes(types_jar, tmp_path):
     out = subprocess.run(
         [sys.executable, "-m", "synteleop.cli", "spy", "--check", "--jar", str(types_jar)],
@@ -97,6 +104,8 @@ def _write_log(path: Path) -> dict[str, int]:
     import lcm
     from drake import lcmt_allegro_command, lcmt_iiwa_status
 
+    from synteleop.sim.lcm_interface import contact_summary_message
+    from synteleop.sim.measures import HandContacts
     from synteleop_lcm import hand_landmarks_t, process_status_t
 
     log = lcm.EventLog(str(path), "w", overwrite=True)
@@ -119,11 +128,13 @@ def _write_log(path: Path) -> dict[str, int]:
         for field in ("joint_velocity_estimated", "joint_torque_measured", "joint_torque_commanded"):
             setattr(iiwa, field, [0.0] * 7)
         iiwa.joint_torque_external = [0.0] * 7
+        contacts = contact_summary_message(t, {"cube": HandContacts(("link_15",), {"thumb": 0.01 * i})})
         for channel, msg in (
             ("SYNTELEOP_STATUS", status),
             ("HAND_LANDMARKS", landmarks),
             ("ALLEGRO_COMMAND", command),
             ("IIWA_STATUS", iiwa),
+            ("CONTACT_SUMMARY", contacts),
         ):
             log.write_event(t, channel, msg.encode())
             counts[channel] = counts.get(channel, 0) + 1
