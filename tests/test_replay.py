@@ -254,7 +254,9 @@ def test_a_log_with_contact_summary_is_compared_on_it(drake_models_dir, tmp_path
 
     # One force of one message moved by 1e-6 N: the comparison catches it.
     i = next(k for k, m in enumerate(messages) if m.total_normal_force[0] > 1.0)
-    messages[i].normal_force[0][3] += 1e-6
+    thumb = list(messages[i].normal_force[0])
+    thumb[3] += 1e-6
+    messages[i].normal_force = [thumb]
     changed = [logio.Event(e.timestamp, e.channel, m.encode()) for e, m in zip(contacts, messages, strict=True)]
     replayed, _ = logio.read_log(out)
     (comparison,) = replay.compare_events(changed, replayed, [replay.CONTACT_SUMMARY],
