@@ -69,17 +69,21 @@ def hand_contacts(plant, context, hand_instance, object_body) -> HandContacts:
 
 def hand_contacts_in(plant, results, hand_instance, object_body) -> HandContacts:
     """Contacts between the hand's model instance and `object_body` in a ContactResults value (point pairs)."""
+    target = object_body.index()
     links: set[str] = set()
     force: dict[str, float] = {}
     for i in range(results.num_point_pair_contacts()):
         info = results.point_pair_contact_info(i)
-        a, b = plant.get_body(info.bodyA_index()), plant.get_body(info.bodyB_index())
-        for mine, other in ((a, b), (b, a)):
-            if other.index() == object_body.index() and mine.model_instance() == hand_instance:
-                links.add(mine.name())
-                digit = DIGIT_OF_LINK.get(mine.name(), mine.name())
-                normal = abs(float(np.dot(info.contact_force(), info.point_pair().nhat_BA_W)))
-                force[digit] = force.get(digit, 0.0) + normal
+        a, b = info.bodyA_index(), info.bodyB_index()
+        if target not in (a, b):
+            continue
+        mine = plant.get_body(b if a == target else a)
+        if mine.model_instance() != hand_instance:
+            continue
+        links.add(mine.name())
+        digit = DIGIT_OF_LINK.get(mine.name(), mine.name())
+        normal = abs(float(np.dot(info.contact_force(), info.point_pair().nhat_BA_W)))
+        force[digit] = force.get(digit, 0.0) + normal
     return HandContacts(links=tuple(sorted(links)), digit_force=force)
 
 
