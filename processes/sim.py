@@ -6,7 +6,7 @@ simulation's receivers, counted and logged, and never reach the plant.
 HAND_LANDMARKS is read for the latency measurement only (undecodable ones are
 counted as HAND_LANDMARKS_rejected_decode).
 Channels out: IIWA_STATUS (200 Hz), ALLEGRO_STATUS (~333 Hz), OBJECT_STATE
-(100 Hz), SYNTELEOP_STATUS (heartbeat with the receivers' counters, the
+(100 Hz), CONTACT_SUMMARY (100 Hz, hand-object contacts), SYNTELEOP_STATUS (heartbeat with the receivers' counters, the
 command latency, and `<channel>_received` / `<channel>_received_bad`: every
 command that arrived and every bad one, counted on arrival).
 
