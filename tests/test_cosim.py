@@ -16,7 +16,7 @@ import pytest
 from .conftest import require_shared, wait_until
 
 # The simulation publishes in simulation time: utime steps of exactly its period (sim/scene.yaml), in us.
-SIM_PERIODS_US = {"IIWA_STATUS": 5000, "ALLEGRO_STATUS": 3000, "OBJECT_STATE": 10000}
+SIM_PERIODS_US = {"IIWA_STATUS": 5000, "ALLEGRO_STATUS": 3000, "OBJECT_STATE": 10000, "CONTACT_SUMMARY": 10000}
 
 
 def _port(lcm_url: str) -> int:
@@ -28,11 +28,19 @@ def _decode_log(path):
     import lcm
     from drake import lcmt_allegro_command, lcmt_allegro_status, lcmt_iiwa_command, lcmt_iiwa_status
 
-    from synteleop_lcm import hand_angles_t, hand_landmarks_t, object_state_t, process_status_t, synergy_state_t
+    from synteleop_lcm import (
+        contact_summary_t,
+        hand_angles_t,
+        hand_landmarks_t,
+        object_state_t,
+        process_status_t,
+        synergy_state_t,
+    )
 
     types = {"IIWA_COMMAND": lcmt_iiwa_command, "IIWA_STATUS": lcmt_iiwa_status, "ALLEGRO_COMMAND": lcmt_allegro_command,
              "ALLEGRO_STATUS": lcmt_allegro_status, "OBJECT_STATE": object_state_t, "HAND_LANDMARKS": hand_landmarks_t,
-             "HAND_ANGLES": hand_angles_t, "SYNERGY_STATE": synergy_state_t, "SYNTELEOP_STATUS": process_status_t}  # fmt: skip
+             "HAND_ANGLES": hand_angles_t, "SYNERGY_STATE": synergy_state_t, "SYNTELEOP_STATUS": process_status_t,
+             "CONTACT_SUMMARY": contact_summary_t}  # fmt: skip
     out = {}
     for event in lcm.EventLog(str(path), "r"):
         if event.channel in types:
@@ -81,6 +89,10 @@ def test_scripted_grasp_through_synteleop_up(tmp_path, lcm_url, drake_models_dir
         assert msg.num_joints == 16 and np.isfinite(msg.joint_position).all()
     for _, msg in messages["ALLEGRO_STATUS"]:
         assert np.isfinite(msg.joint_position_measured).all()
+    # The lifted cube was held: CONTACT_SUMMARY has it grasped (two digits or more) at some point.
+    contacts = [msg for _, msg in messages["CONTACT_SUMMARY"]]
+    assert all(list(msg.object) == ["cube"] for msg in contacts)
+    assert any(msg.grasped[0] and msg.num_digits[0] >= 2 for msg in contacts)
     # Latencies are measured (figures in `synteleop bench`); here: they exist and are causal.
     assert result["latency_ms"]["median"] >= 0.0
     # Every applied command is one the sim received; capture precedes publish, so its latency is the larger.
