@@ -12,11 +12,16 @@ states.
 The rules (the README has them in words):
 1. Keep the hand open (the movement's first sample) until the page shows the
    arm holding at the grasp.
-2. Play the recorded movement over `grasp_s`: its shape (every joint's path,
+2. Play the recorded movement, each part over `grasp_s`: its shape (every joint's path,
    hence its synergy content) is kept; only how far (`amplitude`, the scale of
    the excursion from the first sample of every joint that closes during the
    movement: flexion, thumb opposition; a person closing harder does not
-   extend the joints that extend) and how fast change.
+   extend the joints that extend) and how fast change. With `thumb_first`,
+   the thumb's part (its four joints) plays and closes first, and the
+   fingers' part follows once the thumb touches or can close no further: a
+   person grasping from above places the thumb on the near side before the
+   fingers hook over the far side, which keeps the fingers from pushing the
+   object out from under the palm.
 3. While the page does not show a grasp (the thumb and a finger touching the
    object), keep closing what does not touch yet: after the movement has
    played out, the fingers' amplitude grows at `close_rate` per second until a
@@ -46,6 +51,7 @@ class VisualFeedbackConfig:
 
     delay_s: float = 0.2
     grasp_s: float = 1.0
+    thumb_first: bool = True
     close_rate: float = 1.0
     max_amplitude: float = 3.0
     squeeze: float = 0.3
@@ -111,7 +117,8 @@ class VisualFeedbackOperator:
         self._seen: Seen | None = None
         self._t = None
         self._start_t = None
-        self.phase = 0.0
+        self.thumb_phase = 0.0
+        self.finger_phase = 0.0
         self.amplitude = 1.0
         self.thumb_amplitude = 1.0
         self._squeeze_left = 0.0
@@ -130,10 +137,12 @@ class VisualFeedbackOperator:
         return self.posture()
 
     def posture(self) -> np.ndarray:
-        """The current posture [rad]: the movement at its phase; the joints that close during the movement
-        (positive excursion: flexion, thumb opposition) scaled from the first sample by the amplitude; clipped."""
+        """The current posture [rad]: the movement at its phases (the thumb's and the fingers'); the joints
+        that close during the movement (positive excursion: flexion, thumb opposition) scaled from the first
+        sample by their amplitude; clipped to the human ranges."""
         first = self.movement[0]
-        at = np.array([np.interp(self.phase, self._phases, self.movement[:, j]) for j in range(self.movement.shape[1])])
+        phase = np.where(THUMB, self.thumb_phase, self.finger_phase)
+        at = np.array([np.interp(phase[j], self._phases, self.movement[:, j]) for j in range(self.movement.shape[1])])
         gain = np.where(self._closing, np.where(THUMB, self.thumb_amplitude, self.amplitude), 1.0)
         return np.clip(first + gain * (at - first), self.lower, self.upper)
 
@@ -152,12 +161,7 @@ class VisualFeedbackOperator:
             self.events.append((t, "start closing"))
         if not seen.grasp:
             self._slip_ref = None
-            if self.phase < 1.0:
-                self.phase = min(1.0, self.phase + dt / c.grasp_s)
-                return
-            # Played out and no grasp: close further the digits that do not touch yet.
-            step = c.close_rate * dt
-            self._grow(0.0 if seen.finger else step, 0.0 if seen.thumb else step)
+            self._close_what_does_not_touch(seen, dt)
             return
         if self._slip_ref is None:
             self._slip_ref = np.asarray(seen.p_HO, dtype=float)
@@ -170,6 +174,24 @@ class VisualFeedbackOperator:
         step = min(self._squeeze_left, c.squeeze / c.squeeze_s * dt)
         self._squeeze_left -= step
         self._grow(step, step)
+
+    def _close_what_does_not_touch(self, seen: Seen, dt: float) -> None:
+        """Rules 2-3: play the movement (the thumb's part first if thumb_first), then close further each of
+        the thumb and the fingers that is not seen touching."""
+        c, step = self.config, dt / self.config.grasp_s
+        if self.thumb_phase < 1.0:
+            self.thumb_phase = min(1.0, self.thumb_phase + step)
+            if c.thumb_first:
+                return
+        elif not seen.thumb:
+            self._grow(0.0, c.close_rate * dt)
+        thumb_ready = seen.thumb or self.thumb_amplitude >= c.max_amplitude or not c.thumb_first
+        if not thumb_ready:
+            return
+        if self.finger_phase < 1.0:
+            self.finger_phase = min(1.0, self.finger_phase + step)
+        elif not seen.finger:
+            self._grow(c.close_rate * dt, 0.0)
 
     def _grow(self, fingers: float, thumb: float) -> None:
         self.amplitude = min(self.config.max_amplitude, self.amplitude + fingers)

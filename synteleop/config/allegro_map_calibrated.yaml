@@ -11,9 +11,9 @@
 #   lateral: thumb_cmc_rotation 0.095, thumb_cmc_abduction 0.402, thumb_mcp 0.395, thumb_ip 0.076, index_mcp 0.913, index_pip 1.397, index_dip 0.388, index_abduction -0.039, middle_mcp 1.566, middle_pip 1.304, middle_dip 0.322, middle_abduction 0.013, ring_mcp 1.517, ring_pip 1.655, ring_dip 0.595, ring_abduction 0.055, little_mcp 1.257, little_pip 1.121, little_dip 0.212, little_abduction -0.122
 # Allegro side [rad] (joint_0..15):
 #   open: 0.00 0.00 0.00 0.00 0.00 0.00 0.00 0.00 0.00 0.00 0.00 0.00 0.26 0.00 0.00 0.00
-#   power: 0.00 1.27 1.33 1.19 0.00 1.27 1.33 1.19 0.00 1.27 1.33 1.19 0.92 1.16 0.96 1.50
-#   pinch: 0.00 0.90 0.80 0.60 0.00 0.50 0.50 0.30 0.00 0.40 0.40 0.30 1.10 0.90 0.60 0.70
-#   tripod: 0.00 0.90 0.80 0.60 0.00 0.90 0.80 0.60 0.00 0.50 0.50 0.30 1.10 0.90 0.70 0.70
+#   power: 0.00 1.27 1.33 1.19 0.00 1.27 1.33 1.19 0.00 1.27 1.33 1.19 0.70 1.16 0.90 1.70
+#   pinch: 0.00 0.90 0.80 0.60 0.00 0.50 0.50 0.30 0.00 0.40 0.40 0.30 0.90 0.90 0.60 0.70
+#   tripod: 0.00 0.90 0.80 0.60 0.00 0.90 0.80 0.60 0.00 0.50 0.50 0.30 0.90 0.90 0.70 0.70
 #   lateral: 0.00 1.40 1.50 1.10 0.00 1.40 1.50 1.10 0.00 1.40 1.50 1.10 0.40 0.30 0.70 0.50
 joints:
   joint_0: {source: null, gain: 0.0, offset: 0.3141592653589793}  # rms 0.000
@@ -28,7 +28,7 @@ joints:
   joint_9: {source: ring_mcp, gain: 0.9571985885286192, offset: -0.2098024083741502}  # rms 0.101
   joint_10: {source: ring_pip, gain: 0.9590059135456359, offset: -0.2803549808421186}  # rms 0.205
   joint_11: {source: ring_dip, gain: 2.06213426559227, offset: -0.02004273405118299}  # rms 0.074
-  joint_12: {source: thumb_cmc_abduction, gain: 2.1409586352198278, offset: -0.05719760305560141}  # rms 0.246
+  joint_12: {source: thumb_cmc_abduction, gain: 1.5330619699004668, offset: 0.04986937834434257}  # rms 0.183
   joint_13: {source: thumb_cmc_rotation, gain: 0.6063674388225379, offset: 0.2771042839457787}  # rms 0.135
-  joint_14: {source: thumb_cmc_abduction, gain: 2.6231152891841676, offset: -0.4050696769941995}  # rms 0.047
-  joint_15: {source: thumb_cmc_abduction, gain: 3.514601294005806, offset: -0.6559315129712278}  # rms 0.234
+  joint_14: {source: thumb_cmc_abduction, gain: 2.5217890455468828, offset: -0.3785546618779997}  # rms 0.039
+  joint_15: {source: thumb_cmc_abduction, gain: 3.8523554394634196, offset: -0.7443148966918929}  # rms 0.301

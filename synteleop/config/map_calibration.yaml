@@ -5,8 +5,9 @@
 # fitted to those recorded postures. allegro: the same grasp made by the
 # Allegro (joint_0..3 index abd/mcp/pip/dip, 4..7 middle, 8..11 ring, 12 thumb
 # rotation into opposition, 13 thumb abduction, 14 thumb mcp, 15 thumb ip).
-# The power posture is the scripted top grasp's, which lifts all five test
-# objects (README); the others are designed the same way: fingertips meeting
+# The power posture is the scripted top grasp's as it settles in contact (its
+# thumb rotation reaches 0.6-0.8 rad, not the commanded 0.92), which lifts all
+# five test objects (README); the others are designed the same way: fingertips meeting
 # the thumb tip (pinch, tripod), the thumb pad against a curled index (lateral).
 nearest: 10
 min_closing_share: 0.85   # glove thumb IP closes in 31 % of the recorded movements, thumb MCP in 74 %
@@ -19,21 +20,21 @@ grasps:
                       middle_dip: 0.6, ring_mcp: 0.95, ring_pip: 1.05, ring_dip: 0.6, little_mcp: 0.95,
                       little_pip: 1.05, little_dip: 0.6}
     allegro: {joint_1: 1.27, joint_2: 1.33, joint_3: 1.19, joint_5: 1.27, joint_6: 1.33, joint_7: 1.19,
-              joint_9: 1.27, joint_10: 1.33, joint_11: 1.19, joint_12: 0.92, joint_13: 1.16, joint_14: 0.96,
-              joint_15: 1.5}
+              joint_9: 1.27, joint_10: 1.33, joint_11: 1.19, joint_12: 0.7, joint_13: 1.16, joint_14: 0.9,
+              joint_15: 1.7}
   pinch:
     human_prototype: {thumb_cmc_rotation: -0.05, thumb_cmc_abduction: 0.8, thumb_mcp: 0.35, thumb_ip: 0.35,
                       index_mcp: 0.75, index_pip: 0.75, index_dip: 0.35, middle_mcp: 0.3, middle_pip: 0.4,
                       ring_mcp: 0.25, ring_pip: 0.35, little_mcp: 0.2, little_pip: 0.3}
     allegro: {joint_1: 0.9, joint_2: 0.8, joint_3: 0.6, joint_5: 0.5, joint_6: 0.5, joint_7: 0.3,
-              joint_9: 0.4, joint_10: 0.4, joint_11: 0.3, joint_12: 1.1, joint_13: 0.9, joint_14: 0.6,
+              joint_9: 0.4, joint_10: 0.4, joint_11: 0.3, joint_12: 0.9, joint_13: 0.9, joint_14: 0.6,
               joint_15: 0.7}
   tripod:
     human_prototype: {thumb_cmc_rotation: -0.05, thumb_cmc_abduction: 0.8, thumb_mcp: 0.35, thumb_ip: 0.35,
                       index_mcp: 0.75, index_pip: 0.75, index_dip: 0.35, middle_mcp: 0.75, middle_pip: 0.75,
                       middle_dip: 0.35, ring_mcp: 0.3, ring_pip: 0.4, little_mcp: 0.25, little_pip: 0.35}
     allegro: {joint_1: 0.9, joint_2: 0.8, joint_3: 0.6, joint_5: 0.9, joint_6: 0.8, joint_7: 0.6,
-              joint_9: 0.5, joint_10: 0.5, joint_11: 0.3, joint_12: 1.1, joint_13: 0.9, joint_14: 0.7,
+              joint_9: 0.5, joint_10: 0.5, joint_11: 0.3, joint_12: 0.9, joint_13: 0.9, joint_14: 0.7,
               joint_15: 0.7}
   lateral:
     human_prototype: {thumb_cmc_rotation: -0.4, thumb_cmc_abduction: 0.2, thumb_mcp: 0.3, thumb_ip: 0.3,

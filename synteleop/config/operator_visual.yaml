@@ -2,10 +2,11 @@
 # the same for every object. Times in seconds, lengths in metres; the rules are
 # in the module's docstring and the README ("The closed-loop operator").
 delay_s: 0.2          # visuomotor delay (Keele & Posner 1968: 190-260 ms)
-grasp_s: 1.0          # playing the recorded movement once
-close_rate: 1.0       # amplitude per second added while no grasp is seen
+grasp_s: 0.6          # playing each part (thumb, fingers) of the recorded movement
+close_rate: 2.0       # amplitude per second added while no grasp is seen
 max_amplitude: 3.0    # the most a person scales the recorded excursion (postures are clipped to human ranges anyway)
 squeeze: 0.3          # amplitude added once a grasp is seen
 squeeze_s: 0.3        # ... over this long
 slip_m: 0.005         # object motion in the palm seen as slip during the rise
 slip_squeeze: 0.2     # amplitude added per slip seen
+thumb_first: true     # the thumb's part of the movement first, then the fingers'
