@@ -12,6 +12,7 @@ which is why nothing here indexes the plant by number.
 from __future__ import annotations
 
 import dataclasses as dc
+import functools
 import logging
 
 import numpy as np
@@ -86,6 +87,52 @@ def _object_rest_height(obj: ObjectConfig) -> float:
             [[sx * 0.0455, y, sz * 0.0266] for sx in (-1, 1) for y in (0.09315, -0.06315) for sz in (-1, 1)]
         )
     return float(-(corners @ R.T)[:, 2].min())
+
+
+@functools.lru_cache(maxsize=16)
+def _bounding_box(shape: str, size: float, rpy_deg: tuple, drake_models: str) -> tuple[tuple, tuple]:
+    from pydrake.geometry import Role
+    from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
+    from pydrake.systems.framework import DiagramBuilder
+
+    obj = ObjectConfig(name="object", shape=shape, size=size, rpy_deg=list(rpy_deg), xyz=[0.0, 0.0, 0.0])
+    plant, scene_graph = AddMultibodyPlantSceneGraph(DiagramBuilder(), 0.0)
+    _, body, X_WO = add_object(plant, obj, SimConfig(drake_models=drake_models), 0.0)
+    plant.Finalize()
+    inspector = scene_graph.model_inspector()
+    points = [
+        _shape_points(inspector.GetShape(g), X_WO @ inspector.GetPoseInFrame(g))
+        for g in inspector.GetGeometries(plant.GetBodyFrameIdOrThrow(body.index()), Role.kIllustration)
+    ]
+    p = np.vstack(points)
+    lo, hi = p.min(axis=0), p.max(axis=0)
+    return tuple(float(v) for v in hi - lo), tuple(float(v) for v in 0.5 * (lo + hi) - X_WO.translation())
+
+
+def _shape_points(shape, X_WG) -> np.ndarray:
+    """Points in W [m] whose axis-aligned bounding box is that of the shape posed at X_WG."""
+    from pydrake.geometry import Box, Convex, Mesh, Sphere
+
+    if isinstance(shape, Sphere):
+        return X_WG.translation() + shape.radius() * np.vstack([np.eye(3), -np.eye(3)])
+    if isinstance(shape, Box):
+        half = 0.5 * np.array([shape.width(), shape.depth(), shape.height()])
+        local = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * half
+    elif isinstance(shape, Mesh | Convex):
+        hull = shape.GetConvexHull()
+        local = np.array([hull.vertex(i) for i in range(hull.num_vertices())])
+    else:
+        raise ValueError(f"no bounding box for a {type(shape).__name__} visual")
+    return X_WG.multiply(local.T).T
+
+
+def object_bounding_box(obj: ObjectConfig, config: SimConfig) -> tuple[tuple, tuple]:
+    """The object's visible (illustration) geometry's axis-aligned bounding box in W at its configured rpy.
+
+    Returns (extents along x_W, y_W, z_W [m], box centre minus the body origin in W [m]); cached
+    per shape, size and rpy (the mustard's mesh hull takes about a second).
+    """
+    return _bounding_box(obj.shape, float(obj.size), tuple(float(v) for v in obj.rpy_deg), config.drake_models)
 
 
 def add_object(plant, obj: ObjectConfig, config: SimConfig, table_top_z: float):
