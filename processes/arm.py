@@ -6,12 +6,19 @@ OBJECT_STATE (to draw the live robot and objects on the operator's page).
 
     synteleop arm                     # sliders for the grasp frame's pose on the operator's page
     synteleop arm --scripted          # the published trajectory, then exit 0
+    synteleop arm --scripted --approach side   # ... with the palm beside the object (top|side|auto)
 
 The operator's page (Drake Meshcat, URL printed at start, bound to localhost)
 shows the robot and objects as the simulation reports them, the sliders (x,
 y, z [m] and roll, pitch, yaw [rad] of the grasp frame G in W) and the IK
 target (a sphere: green when solved, red when IK failed; the last solution is
 then held, and the "IK status" button's label says so).
+
+The scripted approach is `trajectory.approach` (or --approach): top, side or
+auto (synteleop.arm_plan). Side and auto need the object's visible bounding
+box: unless `trajectory.object_size` is set, it is measured on the scene
+config's object of the name OBJECT_STATE reports (its first object with
+--aim-at-config).
 """
 
 import argparse
@@ -55,6 +62,10 @@ class ArmConfig:
     trajectory: TrajectoryConfig = dataclasses.field(default_factory=TrajectoryConfig)
     # Meshcat port of the operator's page (0 = any free port).
     meshcat_port: int = 0
+
+    def validate(self) -> None:
+        """Raise ValueError for a bad trajectory (approach, bounding box)."""
+        self.trajectory.validate()
 
 
 def iiwa_command(utime: int, q: np.ndarray) -> lcmt_iiwa_command:
@@ -209,6 +220,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--wait-timeout", type=float, default=120.0, help="scripted: wait this long for OBJECT_STATE [s]"
     )
     parser.add_argument("--prompt", help="a line of instructions for the operator, shown on the page and printed")
+    parser.add_argument(
+        "--approach", choices=["top", "side", "auto"], help="scripted: the arm's approach (overrides the config's)"
+    )
     add_common_arguments(parser)
 
 
@@ -226,13 +240,21 @@ def run(args: argparse.Namespace) -> int:
     rt = ProcessRuntime("arm", args.lcm_url, duration=args.duration)
     live = LiveState(rt)
     if args.scripted:
+        if args.approach:
+            config.trajectory.approach = args.approach
+        name = None
         if not args.aim_at_config:
             # Aim where the simulation says the object is (this also waits for the simulation).
-            xyz = _wait_for_object(rt, live, args.wait_timeout)
-            if xyz is None:
+            found = _wait_for_object(rt, live, args.wait_timeout)
+            if found is None:
                 return 0 if not rt.running else _no_object(args.wait_timeout)
+            name, xyz = found
             config.trajectory.object_xyz = [float(v) for v in xyz]
-        trajectory = ScriptedTrajectory(ik, config.trajectory)
+        try:
+            trajectory = ScriptedTrajectory(ik, with_object_box(config.trajectory, sim_config, name))
+        except (ArmIKError, ValueError) as exc:
+            log.error("arm: no scripted trajectory: %s", exc)
+            return 1
         page = None if headless else OperatorPage(sim_config, port=config.meshcat_port, sliders=False)
         if page is not None:
             print(f"arm: operator page at {page.meshcat.web_url()}", flush=True)
@@ -261,8 +283,27 @@ def _draw(rt: ProcessRuntime, page: OperatorPage, live: LiveState) -> None:
         rt.count("draw_errors", warn=f"cannot draw the live state: {exc}")
 
 
+def with_object_box(trajectory: TrajectoryConfig, sim_config, name: str | None) -> TrajectoryConfig:
+    """The trajectory with the visible bounding box of the scene's object `name` (None: the first),
+    when its approach needs one and it has none; raises SystemExit if the scene lacks the object."""
+    if trajectory.approach == "top" or trajectory.object_size:
+        return trajectory
+    from synteleop.sim.scene import object_bounding_box
+
+    objects = {o.name: o for o in sim_config.objects}
+    obj = objects.get(name) if name is not None else next(iter(objects.values()), None)
+    if obj is None:
+        missing = f"no object {name!r}" if name is not None else "no objects"
+        raise SystemExit(
+            f"arm: approach {trajectory.approach!r} needs the object's size, but the scene config has {missing} "
+            f"(objects: {sorted(objects)}); set trajectory.object_size"
+        )
+    size, offset = object_bounding_box(obj, sim_config)
+    return dataclasses.replace(trajectory, object_size=list(size), object_box_offset=list(offset))
+
+
 def _wait_for_object(rt: ProcessRuntime, live: LiveState, timeout_s: float):
-    """Centre [m] of the first object in OBJECT_STATE, or None after timeout_s (or a stop request)."""
+    """(name, centre [m]) of the first object in OBJECT_STATE, or None after timeout_s (or a stop request)."""
     rt.state = "waiting for OBJECT_STATE"
     deadline = time.monotonic() + timeout_s
     while rt.running and time.monotonic() < deadline:
@@ -271,7 +312,7 @@ def _wait_for_object(rt: ProcessRuntime, live: LiveState, timeout_s: float):
         if live.objects:
             name, (position, _) = next(iter(live.objects.items()))
             log.info("arm: aiming at %s at %s", name, np.round(position, 3).tolist())
-            return position
+            return name, position
     return None
 
 

@@ -182,20 +182,20 @@ class TrajectoryConfig:
     object_box_offset: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
 
     def validate(self) -> None:
-        """Raise ValueError for an unknown approach or a side/auto approach without a usable box."""
+        """Raise ValueError for an unknown approach or a malformed bounding box (an empty size is allowed)."""
         if self.approach not in APPROACHES:
             raise ValueError(f"approach must be one of {list(APPROACHES)}, got {self.approach!r}")
         if len(self.object_box_offset) != 3 or not np.isfinite(self.object_box_offset).all():
             raise ValueError(f"object_box_offset must be 3 finite values [m], got {self.object_box_offset}")
         size = np.asarray(self.object_size, dtype=float)
-        if self.approach != "top" and (size.shape != (3,) or not (np.isfinite(size) & (size > 0)).all()):
-            raise ValueError(
-                f"approach {self.approach!r} needs object_size: 3 positive extents [m], got {self.object_size}"
-            )
+        if size.size and (size.shape != (3,) or not (np.isfinite(size) & (size > 0)).all()):
+            raise ValueError(f"object_size must be empty or 3 positive extents [m], got {self.object_size}")
 
     def chosen_approach(self) -> str:
-        """The approach to fly, "top" or "side" ("auto" resolved by choose_approach); validates first."""
+        """The approach to fly, "top" or "side" ("auto" resolved by choose_approach); raises ValueError."""
         self.validate()
+        if self.approach != "top" and not self.object_size:
+            raise ValueError(f"approach {self.approach!r} needs object_size, the object's bounding box [m]")
         return choose_approach(self.object_size) if self.approach == "auto" else self.approach
 
     @property

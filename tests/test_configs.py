@@ -46,7 +46,11 @@ def _schemas() -> dict[str, type]:
 
 SCHEMAS = _schemas()
 # Values the generic rule below would make invalid for a schema's own validate().
-CHOICES = {("VectorRetargetConfig", "method"): "dexpilot"}
+CHOICES = {
+    ("VectorRetargetConfig", "method"): "dexpilot",
+    ("TrajectoryConfig", "approach"): "side",
+    ("TrajectoryConfig", "object_size"): [0.06, 0.07, 0.2],
+}
 
 
 def test_the_known_schemas_are_discovered():

@@ -2,7 +2,7 @@
 
     synteleop experiment [--objects ...] [--conditions all,1,2,3,4] [--trials N] [--seed S]
                          [--jobs J] [--out DIR] [--operator human|top_grasp|power_grasp|pinch_grasp]
-                         [--control-row] [--json]
+                         [--approach top|side|auto] [--control-row] [--json]
 
 Objects: sphere (r 0.04 m) and cube (0.055 m) with mu 0.2 and 0.8, the YCB
 mustard bottle (its model's friction), placed as in `sim-check` plus a seeded
@@ -23,7 +23,11 @@ the terminal and on the arm's Meshcat page, Enter to start each trial), runs
 trial's k and scene, lcm-logger) and records the lift (the grasp measure needs
 contact data from inside the simulation, so it is not reported there).
 `--control-row` adds the published controller (inverse dynamics,
-kp 20, kd 5, ki 1) with all DOF.
+kp 20, kd 5, ki 1) with all DOF. `--approach` is the arm's approach
+(synteleop.arm_plan): top (palm down, the default), side (palm beside the
+object, thumb up) or auto (side for objects whose visible bounding box is
+taller than 1.2x its narrowest horizontal extent, else top); each row
+records the approach flown ("auto:side" when auto chose side).
 
 Measures: grasp success = thumb and a finger touch the object when the arm
 starts to rise; lift success = the object ends > 0.1 m above its start and
@@ -72,6 +76,7 @@ class TrialSpec:
     retargeter: str = "direct"
     map_file: str = ""
     amplitude: float = 1.0
+    approach: str = "top"
 
 
 def wilson(successes: int, n: int, z: float = 1.959964) -> tuple[float, float]:
@@ -117,7 +122,7 @@ def run_one(spec: TrialSpec) -> dict:
     config.plant = dataclasses.replace(config.plant, time_step=spec.time_step)
     config.controller = dataclasses.replace(config.controller, type=spec.controller)
     config.objects = [obj]
-    trajectory = experiment_trajectory()
+    trajectory = _approach_trajectory(experiment_trajectory(), spec.approach, obj, config)
     close_at = trajectory.wait_s + trajectory.descend_s + trajectory.approach_s + 0.2
     noise_seed = int(rng.integers(2**31))
     movement_id = None
@@ -170,6 +175,7 @@ def run_one(spec: TrialSpec) -> dict:
         "map": spec.map_file or "published",
         "amplitude": spec.amplitude,
         "controller": spec.controller,
+        "approach": _approach_label(spec.approach, trajectory),
         "offset_x_m": float(offset[0]),
         "offset_y_m": float(offset[1]),
         "grasped": bool(result["grasped"]),
@@ -183,6 +189,22 @@ def run_one(spec: TrialSpec) -> dict:
         "error": error,
         "trace": {"t": result["trace"]["t"][::10], "height": result["trace"]["height"][::10]},
     }
+
+
+def _approach_trajectory(trajectory, approach: str, obj, sim_config):
+    """The trajectory with the approach and, for side/auto, the object's visible bounding box."""
+    if approach == "top":
+        return dataclasses.replace(trajectory, approach=approach)
+    from synteleop.sim.scene import object_bounding_box
+
+    size, offset = object_bounding_box(obj, sim_config)
+    return dataclasses.replace(trajectory, approach=approach, object_size=list(size), object_box_offset=list(offset))
+
+
+def _approach_label(approach: str, trajectory) -> str:
+    """The approach flown: top, side, or auto:top / auto:side (what auto chose)."""
+    chosen = trajectory.chosen_approach()
+    return f"auto:{chosen}" if approach == "auto" else chosen
 
 
 _SIMULATIONS: dict = {}
@@ -239,6 +261,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--control-row", action="store_true", help="add the published controller with all DOF")
     parser.add_argument(
+        "--approach", default="top", choices=["top", "side", "auto"],
+        help="arm approach: top (palm down), side (palm beside the object, thumb up), "
+        "auto (side for objects taller than 1.2x their narrowest width, else top)",
+    )  # fmt: skip
+    parser.add_argument(
         "--retargeter", default="direct", choices=["direct", "vector", "dexpilot"],
         help="direct: the published map (k = human synergies); vector/dexpilot: optimisation (k = Allegro synergies)",
     )  # fmt: skip
@@ -278,13 +305,18 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     if args.operator == "camera":
+        if args.approach != "top":
+            print("synteleop experiment: --approach is for simulated operators; camera trials fly the arm "
+                  "commander's configured approach (synteleop arm --approach)", file=sys.stderr)  # fmt: skip
+            return 2
         return _run_camera(args, objects, conditions, out)
     specs = [TrialSpec(o, c, i, args.seed, args.operator, "pd", args.time_step, args.offset, str(out), not args.no_logs,
-                       args.retargeter, args.map or "", args.amplitude)
+                       args.retargeter, args.map or "", args.amplitude, args.approach)
              for o in objects for c in conditions for i in range(args.trials)]  # fmt: skip
     if args.control_row:
         specs += [TrialSpec(o, CONTROL, i, args.seed, args.operator, "inverse_dynamics", args.time_step, args.offset,
-                            str(out), not args.no_logs, args.retargeter, args.map or "", args.amplitude) for o in objects for i in range(args.trials)]  # fmt: skip
+                            str(out), not args.no_logs, args.retargeter, args.map or "", args.amplitude, args.approach)
+                  for o in objects for i in range(args.trials)]  # fmt: skip
     start = time.perf_counter()
     rows = _run_all(specs, args.jobs, quiet=args.json)
     wall = time.perf_counter() - start
