@@ -41,12 +41,11 @@ APPROACHES = ("top", "side", "auto")
 # Side grasp: columns x_H = -y_W (palmar normal, towards the object), y_H = +z_W (thumb up), z_H = -x_W.
 R_WH_SIDE = np.array([[0.0, 0.0, -1.0], [-1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
 # The open Allegro hand's collision geometry in H [m] (sim/scene.py's model): the palm's front
-# face, the outer edge of the ring finger (the lowest point of the hand in the side grasp), the
-# distal edge of the palm (where the fingers' bases sit) and the palm's centre along the fingers.
+# face, the outer edge of the ring finger (the lowest point of the hand in the side grasp) and the
+# distal edge of the palm, where the fingers' bases sit (closed, they curl over z_H 0.095-0.145).
 PALM_FACE_X = 0.0111
 HAND_LOW_Y = -0.0714
 FINGER_BASE_Z = 0.095
-PALM_CENTER_Z = 0.0475
 SIDE_GAP = 0.003  # palm face to the object's bounding box at the side grasp [m]
 TABLE_MARGIN = 0.01  # lowest hand point above the object's support plane at the side grasp [m]
 TALL_RATIO = 1.2  # auto: side when height > TALL_RATIO * the narrowest horizontal extent
@@ -136,14 +135,13 @@ def side_center_in_hand(size) -> np.ndarray:
       y_H (up): the box centre level with the middle finger (y_H = 0), lowered for low
            objects so that the ring finger's outer edge stays TABLE_MARGIN above the box's
            bottom face, i.e. above the table;
-      z_H (along the fingers): the box's far face at the fingers' bases, so the fingers
-           wrap it and the thumb opposes its near face; wide boxes centre on the palm.
+      z_H (along the fingers): the box centre on the fingers' bases, so the closing fingers
+           wrap its far half (as the top presets' centres, z_H 0.082-0.105, sit).
     """
     extent_H = np.abs(R_WH_SIDE.T) @ np.asarray(size, dtype=float)
     x = PALM_FACE_X + SIDE_GAP + 0.5 * extent_H[0]
     y = min(0.0, 0.5 * extent_H[1] + HAND_LOW_Y - TABLE_MARGIN)
-    z = max(PALM_CENTER_Z, FINGER_BASE_Z - 0.5 * extent_H[2])
-    return np.array([x, y, z])
+    return np.array([x, y, FINGER_BASE_Z])
 
 
 def choose_approach(size) -> str:

@@ -149,7 +149,7 @@ def test_side_approach_reaches_the_grasp_beside_the_object(key, offset, drake_mo
     p_WH = p_WG - R_WH @ ik.p_HG
     center_H = R_WH.T @ (box_center - p_WH)
     np.testing.assert_allclose(center_H, side_center_in_hand(config.object_size), atol=3e-3)
-    assert center_H[0] > PALM_FACE_X and abs(center_H[1]) < 0.0565 and 0.0 < center_H[2] < FINGER_BASE_Z
+    assert center_H[0] > PALM_FACE_X and abs(center_H[1]) < 0.0565 and 0.0 < center_H[2] <= FINGER_BASE_Z + 3e-3
     on_palm = p_WH + R_WH @ [PALM_FACE_X, center_H[1], center_H[2]]
     to_object = box_center - on_palm
     assert normal @ to_object / np.linalg.norm(to_object) > 0.999
@@ -191,26 +191,17 @@ def test_side_approach_out_of_reach_is_a_clear_error(drake_models_dir):
 
 
 def test_side_center_in_hand_rule():
-    from synteleop.arm_plan import (
-        FINGER_BASE_Z,
-        HAND_LOW_Y,
-        PALM_CENTER_Z,
-        PALM_FACE_X,
-        SIDE_GAP,
-        TABLE_MARGIN,
-        side_center_in_hand,
-    )
+    from synteleop.arm_plan import FINGER_BASE_Z, HAND_LOW_Y, PALM_FACE_X, SIDE_GAP, TABLE_MARGIN, side_center_in_hand
 
-    # Tall bottle, 6 x 7 cm footprint: centred on the middle finger, near face SIDE_GAP from the palm
-    # (depth along the palmar normal -y_W: 0.07), far face at the finger bases (width along -x_W: 0.06).
+    # Tall bottle, 6 x 7 cm footprint: centred on the middle finger and on the finger bases, near face
+    # SIDE_GAP from the palm (depth along the palmar normal -y_W: 0.07).
     np.testing.assert_allclose(
-        side_center_in_hand([0.06, 0.07, 0.2]), [PALM_FACE_X + SIDE_GAP + 0.035, 0.0, FINGER_BASE_Z - 0.03]
+        side_center_in_hand([0.06, 0.07, 0.2]), [PALM_FACE_X + SIDE_GAP + 0.035, 0.0, FINGER_BASE_Z]
     )
     # Low box: lowered until the ring finger's outer edge is TABLE_MARGIN above its bottom face.
-    c = side_center_in_hand([0.05, 0.05, 0.05])
+    c = side_center_in_hand([0.05, 0.04, 0.05])
     assert c[1] - 0.025 + TABLE_MARGIN == pytest.approx(HAND_LOW_Y)
-    # Wide box: centred on the palm.
-    assert side_center_in_hand([0.3, 0.05, 0.2])[2] == pytest.approx(PALM_CENTER_Z)
+    assert c[0] == pytest.approx(PALM_FACE_X + SIDE_GAP + 0.02)
 
 
 def test_auto_chooses_side_for_tall_objects_only(drake_models_dir):
