@@ -85,7 +85,7 @@ def run_trial(
     from synteleop.processes.arm import iiwa_command
     from synteleop.processes.retarget import command_message, sample_from_message
     from synteleop.processes.tracker import landmarks_message
-    from synteleop.sim.check import PALM_CENTER_H
+    from synteleop.sim import measures
     from synteleop.sim.scene import ALLEGRO_JOINT_NAMES, joint_limits
     from synteleop.sim.server import build_simulation
     from synteleop.synthetic_operator import IMAGE_SIZE, SyntheticOperator, make_script
@@ -126,17 +126,21 @@ def run_trial(
     end = traj_cfg.duration + trial.tail_s
     frame_period = 1.0 / trial.operator_fps
     n_frames = int(np.floor(end / frame_period)) + 1
-    rendered = operator.frames([i * frame_period for i in range(n_frames)]) if hasattr(operator, "frames") else None
+    # A closed-loop operator's script watches the page (observe), so its frames are rendered one at a time.
+    watcher = getattr(getattr(operator, "script", None), "observe", None)
+    batch_frames = hasattr(operator, "frames") and watcher is None
+    rendered = operator.frames([i * frame_period for i in range(n_frames)]) if batch_frames else None
+    render = getattr(operator, "frame", operator)
     n_arm = int(np.floor(end / trial.arm_period_s)) + 1
 
     heights, palm_distance, times = [], [], []
     max_speed = 0.0
     next_frame, next_arm = 0, 0
     t_status = 0.0
-    grasp_contacts: dict = {}
+    grasp_contacts = None
     while t_status <= end + 1e-9:
-        if not grasp_contacts and t_status >= traj_cfg.rise_start:
-            grasp_contacts = hand_contacts(server, obj)
+        if grasp_contacts is None and t_status >= traj_cfg.rise_start:
+            grasp_contacts = object_contacts(server, obj)
         batch = []
         while next_arm < n_arm and next_arm * trial.arm_period_s <= t_status + 1e-9:
             t = next_arm * trial.arm_period_s
@@ -145,7 +149,7 @@ def run_trial(
         while next_frame < n_frames and next_frame * frame_period <= t_status + 1e-9:
             t = next_frame * frame_period
             utime = int(round(t * 1e6))
-            frame = rendered[next_frame] if rendered is not None else operator(t)
+            frame = rendered[next_frame] if rendered is not None else render(t)
             lm = landmarks_message(
                 next_frame, utime, world=frame.world if frame.tracking else None,
                 image=frame.image if frame.tracking else None, size=IMAGE_SIZE,
@@ -167,7 +171,9 @@ def run_trial(
         v = server.object_velocity(obj).translational()
         max_speed = max(max_speed, float(np.linalg.norm(v)))
         X_WH = server.frame_pose("hand_root")
-        palm = X_WH @ np.asarray(PALM_CENTER_H)
+        palm = measures.palm_center_W(X_WH)
+        if watcher is not None:
+            watcher(page_state(server, obj, X_WH, traj_cfg.phase(t_status), t_status))
         times.append(t_status)
         heights.append(float(p[2] - p_obj0[2]))
         palm_distance.append(float(np.linalg.norm(p - palm)))
@@ -182,10 +188,9 @@ def run_trial(
     wall = time.perf_counter() - wall0
     return {
         "object": obj,
-        # Held before the rise: touched by at least two digits (thumb, fingers, palm) when the arm starts rising.
-        "grasped": len(grasp_contacts.get("digits", [])) >= 2,
-        "contacts_at_rise": sorted(grasp_contacts.get("links", [])),
-        "lifted": bool(heights_a[-1] > 0.1 and (dist_a[rising] < 0.1).all()),
+        "grasped": grasp_contacts is not None and measures.grasped(grasp_contacts),
+        "contacts_at_rise": list(grasp_contacts.links) if grasp_contacts is not None else [],
+        "lifted": measures.lifted(heights_a[-1], dist_a[rising]),
         "lift_height_m": float(heights_a[-1]),
         "final_palm_distance_m": float(dist_a[-1]),
         "max_object_speed": max_speed,
@@ -195,34 +200,27 @@ def run_trial(
         "wall_time_s": wall,
         "realtime_factor": float(times_a[-1] / wall) if wall > 0 else None,
         "trace": {"t": times_a.tolist(), "height": heights_a.tolist(), "palm_distance": dist_a.tolist()},
+        "operator_events": list(getattr(getattr(operator, "script", None), "events", [])),
+        "operator_amplitude": getattr(getattr(operator, "script", None), "amplitude", None),
     }
 
 
-THUMB_LINKS = {"link_12", "link_13", "link_14", "link_15"}
-DIGITS = {**{f"link_{i}": d for d, r in (("index", range(0, 4)), ("middle", range(4, 8)), ("ring", range(8, 12)),
-                                         ("thumb", range(12, 16))) for i in r}, "hand_root": "palm"}  # fmt: skip
+def page_state(server, object_name: str, X_WH, arm_phase: str, t: float):
+    """What the operator page shows now (visual_operator.Seen): arm phase, digits touching, their drawn
+    normal force [N], the object's position in the hand frame [m]."""
+    from synteleop.sim.measures import object_in_hand
+
+    from .visual_operator import Seen
+
+    contacts = object_contacts(server, object_name)
+    p_HO = object_in_hand(X_WH, server.object_pose(object_name).translation())
+    return Seen(t=t, arm_phase=arm_phase, digits=contacts.digits, force_n=contacts.total_normal_force,
+                p_HO=tuple(float(v) for v in p_HO))  # fmt: skip
 
 
-def hand_contacts(server, object_name: str) -> dict:
-    """Hand links touching the object now: {"links": [...], "digits": [...], "thumb": bool, "finger": bool}.
+def object_contacts(server, object_name: str):
+    """The hand's contacts with one object of the server's scene now (sim.measures.HandContacts)."""
+    from synteleop.sim.measures import hand_contacts
 
-    Digits are index, middle, ring, thumb and the palm; a grasp holds the object between at least two.
-    """
-    plant = server.plant
-    results = plant.get_contact_results_output_port().Eval(server.plant_context)
     body = server.handles.object_bodies[object_name]
-    hand = server.handles.hand
-    links = set()
-    for i in range(results.num_point_pair_contacts()):
-        info = results.point_pair_contact_info(i)
-        a, b = plant.get_body(info.bodyA_index()), plant.get_body(info.bodyB_index())
-        for mine, other in ((a, b), (b, a)):
-            if other.index() == body.index() and mine.model_instance() == hand:
-                links.add(mine.name())
-    digits = sorted({DIGITS.get(link, link) for link in links})
-    return {
-        "links": sorted(links),
-        "digits": digits,
-        "thumb": bool(links & THUMB_LINKS),
-        "finger": bool(links - THUMB_LINKS),
-    }
+    return hand_contacts(server.plant, server.plant_context, server.handles.hand, body)
