@@ -288,7 +288,7 @@ def with_object_box(trajectory: TrajectoryConfig, sim_config, name: str | None) 
     when its approach needs one and it has none; raises SystemExit if the scene lacks the object."""
     if trajectory.approach == "top" or trajectory.object_size:
         return trajectory
-    from synteleop.sim.scene import object_bounding_box
+    from synteleop.sim.scene import visible_box
 
     objects = {o.name: o for o in sim_config.objects}
     obj = objects.get(name) if name is not None else next(iter(objects.values()), None)
@@ -298,8 +298,7 @@ def with_object_box(trajectory: TrajectoryConfig, sim_config, name: str | None) 
             f"arm: approach {trajectory.approach!r} needs the object's size, but the scene config has {missing} "
             f"(objects: {sorted(objects)}); set trajectory.object_size"
         )
-    size, offset = object_bounding_box(obj, sim_config)
-    return dataclasses.replace(trajectory, object_size=list(size), object_box_offset=list(offset))
+    return trajectory.with_object_box(*visible_box(obj, sim_config.drake_models))
 
 
 def _wait_for_object(rt: ProcessRuntime, live: LiveState, timeout_s: float):

@@ -97,52 +97,6 @@ def _object_rest_height(obj: ObjectConfig, drake_models: str = "") -> float:
     return float(-(corners @ R.T)[:, 2].min())
 
 
-@functools.lru_cache(maxsize=16)
-def _bounding_box(shape: str, size: float, rpy_deg: tuple, drake_models: str) -> tuple[tuple, tuple]:
-    from pydrake.geometry import Role
-    from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
-    from pydrake.systems.framework import DiagramBuilder
-
-    obj = ObjectConfig(name="object", shape=shape, size=size, rpy_deg=list(rpy_deg), xyz=[0.0, 0.0, 0.0])
-    plant, scene_graph = AddMultibodyPlantSceneGraph(DiagramBuilder(), 0.0)
-    _, body, X_WO = add_object(plant, obj, SimConfig(drake_models=drake_models), 0.0)
-    plant.Finalize()
-    inspector = scene_graph.model_inspector()
-    points = [
-        _shape_points(inspector.GetShape(g), X_WO @ inspector.GetPoseInFrame(g))
-        for g in inspector.GetGeometries(plant.GetBodyFrameIdOrThrow(body.index()), Role.kIllustration)
-    ]
-    p = np.vstack(points)
-    lo, hi = p.min(axis=0), p.max(axis=0)
-    return tuple(float(v) for v in hi - lo), tuple(float(v) for v in 0.5 * (lo + hi) - X_WO.translation())
-
-
-def _shape_points(shape, X_WG) -> np.ndarray:
-    """Points in W [m] whose axis-aligned bounding box is that of the shape posed at X_WG."""
-    from pydrake.geometry import Box, Convex, Mesh, Sphere
-
-    if isinstance(shape, Sphere):
-        return X_WG.translation() + shape.radius() * np.vstack([np.eye(3), -np.eye(3)])
-    if isinstance(shape, Box):
-        half = 0.5 * np.array([shape.width(), shape.depth(), shape.height()])
-        local = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * half
-    elif isinstance(shape, Mesh | Convex):
-        hull = shape.GetConvexHull()
-        local = np.array([hull.vertex(i) for i in range(hull.num_vertices())])
-    else:
-        raise ValueError(f"no bounding box for a {type(shape).__name__} visual")
-    return X_WG.multiply(local.T).T
-
-
-def object_bounding_box(obj: ObjectConfig, config: SimConfig) -> tuple[tuple, tuple]:
-    """The object's visible (illustration) geometry's axis-aligned bounding box in W at its configured rpy.
-
-    Returns (extents along x_W, y_W, z_W [m], box centre minus the body origin in W [m]); cached
-    per shape, size and rpy (the mustard's mesh hull takes about a second).
-    """
-    return _bounding_box(obj.shape, float(obj.size), tuple(float(v) for v in obj.rpy_deg), config.drake_models)
-
-
 def add_object(plant, obj: ObjectConfig, config: SimConfig, table_top_z: float):
     """Add one free object; returns (model instance, body, X_WO initial pose)."""
     from pydrake.math import RigidTransform, RollPitchYaw
@@ -267,13 +221,20 @@ def resting_box(obj: ObjectConfig, drake_models: str = "") -> tuple[np.ndarray, 
     return np.array(lo), np.array(hi)
 
 
+def visible_box(obj: ObjectConfig, drake_models: str = "") -> tuple[np.ndarray, np.ndarray]:
+    """Like resting_box, of the object's visual (illustration) geometry: the box a camera would see
+    (the mustard's includes its cap; the primitives' are resting_box's without the collision inset)."""
+    lo, hi = _resting_box(_geometry_key(obj), drake_models, visual=True)
+    return np.array(lo), np.array(hi)
+
+
 def _geometry_key(obj: ObjectConfig) -> tuple:
     return (obj.shape, obj.size, tuple(obj.box_size), obj.height, obj.model, obj.collision_inset,
             obj.corner_radius, tuple(obj.rpy_deg))  # fmt: skip
 
 
 @functools.lru_cache(maxsize=64)
-def _resting_box(key: tuple, drake_models: str) -> tuple[tuple, tuple]:
+def _resting_box(key: tuple, drake_models: str, visual: bool = False) -> tuple[tuple, tuple]:
     from pydrake.math import RollPitchYaw, RotationMatrix
     from pydrake.multibody.plant import AddMultibodyPlantSceneGraph, MultibodyPlant
     from pydrake.systems.framework import DiagramBuilder
@@ -287,7 +248,13 @@ def _resting_box(key: tuple, drake_models: str) -> tuple[tuple, tuple]:
     R_WB = RotationMatrix(RollPitchYaw(np.radians(list(rpy)))).matrix()
     hi = np.full(3, -np.inf)
     lo = np.full(3, np.inf)
-    for geometry_id in plant.GetCollisionGeometriesForBody(body):
+    if visual:
+        from pydrake.geometry import Role
+
+        geometries = inspector.GetGeometries(plant.GetBodyFrameIdOrThrow(body.index()), Role.kIllustration)
+    else:
+        geometries = plant.GetCollisionGeometriesForBody(body)
+    for geometry_id in geometries:
         X_BG = inspector.GetPoseInFrame(geometry_id)
         shape_ = inspector.GetShape(geometry_id)
         R_WG = R_WB @ X_BG.rotation().matrix()

@@ -19,8 +19,9 @@ Approaches (`TrajectoryConfig.approach`):
         so thumb down would drive it into the table), fingers z_H = -x_W
         (towards the robot). Of the sides the arm could come from, this one
         reaches every preset within +-1 cm with the widest joint-limit
-        margin (about 0.4 rad; from -y_W about 0.1 rad; from the robot's
-        side, -x_W, the IK fails within 5 cm above the pre-grasp).
+        margin along the path (0.40-0.44 rad; from -y_W 0.09-0.14 rad;
+        from the robot's side, -x_W, the IK fails at the grasp or within
+        2 cm above the pre-grasp).
         Path: the start is start_height above the pre-grasp, G descends
         beside the object to the pre-grasp (pre_grasp_height back along the
         palmar normal, at the grasp height), approaches horizontally, holds,
@@ -30,7 +31,7 @@ Approaches (`TrajectoryConfig.approach`):
   auto  `choose_approach`: side for tall objects, top for the others.
 """
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -175,7 +176,7 @@ class TrajectoryConfig:
     knot_spacing: float = 0.02  # IK knots along the path [m]
     object_xyz: list[float] = field(default_factory=lambda: [0.55, 0.0, 0.04])  # object centre in W [m]
     # The object's visible bounding box (side and auto only): extents along x_W, y_W, z_W [m] and
-    # its centre minus object_xyz in W [m] (sim.scene.object_bounding_box).
+    # its centre minus object_xyz in W [m] (with_object_box of sim.scene.visible_box).
     object_size: list[float] = field(default_factory=list)
     object_box_offset: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
 
@@ -188,6 +189,11 @@ class TrajectoryConfig:
         size = np.asarray(self.object_size, dtype=float)
         if size.size and (size.shape != (3,) or not (np.isfinite(size) & (size > 0)).all()):
             raise ValueError(f"object_size must be empty or 3 positive extents [m], got {self.object_size}")
+
+    def with_object_box(self, lo, hi) -> "TrajectoryConfig":
+        """This config with the object's bounding box [lo, hi] [m] (W axes, relative to object_xyz)."""
+        lo, hi = np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)
+        return replace(self, object_size=(hi - lo).tolist(), object_box_offset=(0.5 * (lo + hi)).tolist())
 
     def chosen_approach(self) -> str:
         """The approach to fly, "top" or "side" ("auto" resolved by choose_approach); raises ValueError."""

@@ -106,7 +106,7 @@ def _robot_table_distance(handles, context, q_arm) -> float:
 def _side_trajectory(key: str, offset, ik_cache={}):  # noqa: B006 - one IK per preset
     from synteleop.arm_plan import ArmIK, ScriptedTrajectory
     from synteleop.sim.check import object_preset
-    from synteleop.sim.scene import object_bounding_box
+    from synteleop.sim.scene import visible_box
     from synteleop.tools.experiment import OBJECTS, experiment_trajectory
 
     shape, mu = OBJECTS[key]
@@ -114,13 +114,11 @@ def _side_trajectory(key: str, offset, ik_cache={}):  # noqa: B006 - one IK per 
     handles, context, p_WO, config = _scene(shape)
     if key not in ik_cache:
         ik_cache[key] = ArmIK(_control_plant(), preset.center_in_hand)
-    size, box_offset = object_bounding_box(preset.object, config)
     xyz = p_WO + [offset[0], offset[1], 0.0]
-    trajectory_config = dataclasses.replace(
-        experiment_trajectory(), approach="side", object_xyz=list(xyz), object_size=list(size),
-        object_box_offset=list(box_offset),
-    )  # fmt: skip
-    return ScriptedTrajectory(ik_cache[key], trajectory_config), ik_cache[key], handles, context, xyz + box_offset
+    trajectory_config = dataclasses.replace(experiment_trajectory(), approach="side", object_xyz=list(xyz))
+    trajectory_config = trajectory_config.with_object_box(*visible_box(preset.object))
+    box_center = xyz + trajectory_config.object_box_offset
+    return ScriptedTrajectory(ik_cache[key], trajectory_config), ik_cache[key], handles, context, box_center
 
 
 @pytest.mark.parametrize("offset", OFFSETS, ids=lambda o: f"{o[0]:+.2f},{o[1]:+.2f}")
@@ -207,24 +205,33 @@ def test_side_center_in_hand_rule():
 def test_auto_chooses_side_for_tall_objects_only(drake_models_dir):
     from synteleop.arm_plan import TrajectoryConfig, choose_approach
     from synteleop.sim.check import object_preset
-    from synteleop.sim.config import ObjectConfig, load_sim_config
-    from synteleop.sim.scene import object_bounding_box
+    from synteleop.sim.config import ObjectConfig
+    from synteleop.sim.scene import visible_box
 
-    config = load_sim_config()
-    sizes = {name: object_bounding_box(object_preset(name, 0.8).object, config)[0] for name in ("sphere", "cube")}
-    np.testing.assert_allclose(sizes["sphere"], [0.08] * 3, atol=1e-12)
+    def size(obj):
+        lo, hi = visible_box(obj)
+        return hi - lo
+
+    sizes = {name: size(object_preset(name, 0.8).object) for name in ("sphere", "cube")}
+    np.testing.assert_allclose(sizes["sphere"], [0.08] * 3, atol=1e-12)  # the visual, not the inset collision
     np.testing.assert_allclose(sizes["cube"], [0.055] * 3, atol=1e-12)
-    lying, box_offset = object_bounding_box(object_preset("mustard", -1.0).object, config)
-    # The YCB mesh lying on its side: thickness along x_W, length along y_W, width up.
+    mustard = object_preset("mustard", -1.0).object
+    lying = size(mustard)
+    # The YCB mesh lying on its side: thickness along x_W, length along y_W (cap included), width up.
     np.testing.assert_allclose(lying, [0.058, 0.191, 0.096], atol=2e-3)
-    assert np.abs(box_offset).max() < 2e-3
-    standing, _ = object_bounding_box(ObjectConfig(name="m", shape="mustard", rpy_deg=[90.0, 0.0, 0.0]), config)
+    assert np.abs(sum(visible_box(mustard))).max() < 4e-3  # box centred on the body origin
+    standing = size(ObjectConfig(name="m", shape="mustard", rpy_deg=[90.0, 0.0, 0.0]))
     np.testing.assert_allclose(standing, [0.096, 0.058, 0.191], atol=2e-3)  # standing (rolled 90 deg)
-    chosen = [choose_approach(s) for s in (sizes["sphere"], sizes["cube"], lying, standing)]
-    assert chosen == ["top", "top", "side", "side"]
+    can = size(ObjectConfig(name="c", shape="cylinder", size=0.03, height=0.12, mass=0.1))
+    np.testing.assert_allclose(can, [0.06, 0.06, 0.12], atol=1e-12)
+    chosen = [choose_approach(s) for s in (sizes["sphere"], sizes["cube"], lying, standing, can)]
+    assert chosen == ["top", "top", "side", "side", "side"]
     assert choose_approach([0.1, 0.2, 0.03]) == "top"
     assert TrajectoryConfig(approach="auto", object_size=list(lying)).chosen_approach() == "side"
     assert TrajectoryConfig(approach="auto", object_size=list(sizes["cube"])).chosen_approach() == "top"
+    boxed = TrajectoryConfig().with_object_box([-0.01, -0.02, -0.03], [0.03, 0.02, 0.05])
+    np.testing.assert_allclose(boxed.object_size, [0.04, 0.04, 0.08])
+    np.testing.assert_allclose(boxed.object_box_offset, [0.01, 0.0, 0.01])
 
 
 def test_approach_is_validated(tmp_path):

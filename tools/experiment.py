@@ -213,12 +213,12 @@ def run_one(spec: TrialSpec) -> dict:
 
 def _approach_trajectory(trajectory, approach: str, obj, sim_config):
     """The trajectory with the approach and, for side/auto, the object's visible bounding box."""
+    trajectory = dataclasses.replace(trajectory, approach=approach)
     if approach == "top":
-        return dataclasses.replace(trajectory, approach=approach)
-    from synteleop.sim.scene import object_bounding_box
+        return trajectory
+    from synteleop.sim.scene import visible_box
 
-    size, offset = object_bounding_box(obj, sim_config)
-    return dataclasses.replace(trajectory, approach=approach, object_size=list(size), object_box_offset=list(offset))
+    return trajectory.with_object_box(*visible_box(obj, sim_config.drake_models))
 
 
 def _approach_label(approach: str, trajectory) -> str:
