@@ -251,7 +251,7 @@ def run(args: argparse.Namespace) -> int:
             name, xyz = found
             config.trajectory.object_xyz = [float(v) for v in xyz]
         try:
-            trajectory = ScriptedTrajectory(ik, with_object_box(config.trajectory, sim_config, name))
+            trajectory = ScriptedTrajectory(ik, with_scene_object_box(config.trajectory, sim_config, name))
         except (ArmIKError, ValueError) as exc:
             log.error("arm: no scripted trajectory: %s", exc)
             return 1
@@ -283,7 +283,7 @@ def _draw(rt: ProcessRuntime, page: OperatorPage, live: LiveState) -> None:
         rt.count("draw_errors", warn=f"cannot draw the live state: {exc}")
 
 
-def with_object_box(trajectory: TrajectoryConfig, sim_config, name: str | None) -> TrajectoryConfig:
+def with_scene_object_box(trajectory: TrajectoryConfig, sim_config, name: str | None) -> TrajectoryConfig:
     """The trajectory with the visible bounding box of the scene's object `name` (None: the first),
     when its approach needs one and it has none; raises SystemExit if the scene lacks the object."""
     if trajectory.approach == "top" or trajectory.object_size:

@@ -255,18 +255,18 @@ def test_approach_is_validated(tmp_path):
 
 def test_arm_commander_measures_the_scene_object(drake_models_dir):
     from synteleop.arm_plan import TrajectoryConfig
-    from synteleop.processes.arm import add_arguments, with_object_box
+    from synteleop.processes.arm import add_arguments, with_scene_object_box
     from synteleop.sim.check import object_preset
     from synteleop.sim.config import load_sim_config
 
     sim_config = load_sim_config()
     sim_config.objects = [object_preset("cube", 0.8).object]
-    side = with_object_box(TrajectoryConfig(approach="side"), sim_config, "cube")
+    side = with_scene_object_box(TrajectoryConfig(approach="side"), sim_config, "cube")
     np.testing.assert_allclose(side.object_size, [0.055] * 3, atol=1e-12)
-    assert with_object_box(TrajectoryConfig(approach="auto"), sim_config, None).chosen_approach() == "top"
-    assert with_object_box(TrajectoryConfig(), sim_config, "cube").object_size == []
+    assert with_scene_object_box(TrajectoryConfig(approach="auto"), sim_config, None).chosen_approach() == "top"
+    assert with_scene_object_box(TrajectoryConfig(), sim_config, "cube").object_size == []
     with pytest.raises(SystemExit, match="no object 'mug'"):
-        with_object_box(TrajectoryConfig(approach="side"), sim_config, "mug")
+        with_scene_object_box(TrajectoryConfig(approach="side"), sim_config, "mug")
     import argparse
 
     parser = argparse.ArgumentParser()

@@ -378,12 +378,14 @@ def run(args: argparse.Namespace) -> int:
             return 2
         return _run_camera(args, objects, conditions, out)
     specs = [TrialSpec(o, c, i, args.seed, args.operator, "pd", args.time_step, args.offset, str(out), not args.no_logs,
-                       args.retargeter, args.map or "", args.amplitude, args.feedback, args.operator_config or "", args.approach)
+                       args.retargeter, args.map or "", args.amplitude, args.feedback, args.operator_config or "",
+                       args.approach)
              for o in objects for c in conditions for i in range(args.trials)]  # fmt: skip
     if args.control_row:
         specs += [TrialSpec(o, CONTROL, i, args.seed, args.operator, "inverse_dynamics", args.time_step, args.offset,
                             str(out), not args.no_logs, args.retargeter, args.map or "", args.amplitude, args.feedback,
-                            args.operator_config or "", args.approach) for o in objects for i in range(args.trials)]  # fmt: skip
+                            args.operator_config or "", args.approach)
+                  for o in objects for i in range(args.trials)]  # fmt: skip
     start = time.perf_counter()
     rows = _run_all(specs, args.jobs, quiet=args.json)
     wall = time.perf_counter() - start
