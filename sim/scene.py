@@ -221,13 +221,20 @@ def resting_box(obj: ObjectConfig, drake_models: str = "") -> tuple[np.ndarray, 
     return np.array(lo), np.array(hi)
 
 
+def visible_box(obj: ObjectConfig, drake_models: str = "") -> tuple[np.ndarray, np.ndarray]:
+    """Like resting_box, of the object's visual (illustration) geometry: the box a camera would see
+    (the mustard's includes its cap; the primitives' are resting_box's without the collision inset)."""
+    lo, hi = _resting_box(_geometry_key(obj), drake_models, visual=True)
+    return np.array(lo), np.array(hi)
+
+
 def _geometry_key(obj: ObjectConfig) -> tuple:
     return (obj.shape, obj.size, tuple(obj.box_size), obj.height, obj.model, obj.collision_inset,
             obj.corner_radius, tuple(obj.rpy_deg))  # fmt: skip
 
 
 @functools.lru_cache(maxsize=64)
-def _resting_box(key: tuple, drake_models: str) -> tuple[tuple, tuple]:
+def _resting_box(key: tuple, drake_models: str, visual: bool = False) -> tuple[tuple, tuple]:
     from pydrake.math import RollPitchYaw, RotationMatrix
     from pydrake.multibody.plant import AddMultibodyPlantSceneGraph, MultibodyPlant
     from pydrake.systems.framework import DiagramBuilder
@@ -241,7 +248,13 @@ def _resting_box(key: tuple, drake_models: str) -> tuple[tuple, tuple]:
     R_WB = RotationMatrix(RollPitchYaw(np.radians(list(rpy)))).matrix()
     hi = np.full(3, -np.inf)
     lo = np.full(3, np.inf)
-    for geometry_id in plant.GetCollisionGeometriesForBody(body):
+    if visual:
+        from pydrake.geometry import Role
+
+        geometries = inspector.GetGeometries(plant.GetBodyFrameIdOrThrow(body.index()), Role.kIllustration)
+    else:
+        geometries = plant.GetCollisionGeometriesForBody(body)
+    for geometry_id in geometries:
         X_BG = inspector.GetPoseInFrame(geometry_id)
         shape_ = inspector.GetShape(geometry_id)
         R_WG = R_WB @ X_BG.rotation().matrix()
