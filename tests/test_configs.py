@@ -45,11 +45,15 @@ def _schemas() -> dict[str, type]:
 
 
 SCHEMAS = _schemas()
+from synteleop.map_calibration import GRASPS, GraspPair  # noqa: E402 (after the discovery that imports it)
 # Values the generic rule below would make invalid for a schema's own validate().
 CHOICES = {
     ("VectorRetargetConfig", "method"): "dexpilot",
     ("TrajectoryConfig", "approach"): "side",
     ("TrajectoryConfig", "object_size"): [0.06, 0.07, 0.2],
+    ("CalibrationConfig", "grasps"): {
+        g: GraspPair(human_prototype={"index_mcp": 0.5}, allegro={"joint_1": 0.5}) for g in GRASPS
+    },
 }
 
 
@@ -144,7 +148,9 @@ def test_wrong_types_and_missing_files_are_config_errors(tmp_path):
 
 
 def test_a_schema_validate_runs_after_loading():
+    from synteleop.map_calibration import CalibrationConfig
     from synteleop.vector_retarget import VectorRetargetConfig
+    from synteleop.visual_operator import VisualFeedbackConfig
 
     with pytest.raises(ConfigError, match="method must be one of"):
         load_config(VectorRetargetConfig, text="method: nearest")
@@ -160,7 +166,9 @@ def _load_shipped(relative: Path):
     from synteleop.allegro_map import AllegroLimits, AllegroMap, load_map_rules
     from synteleop.sim.config import load_sim_config
     from synteleop.tools import procman
+    from synteleop.map_calibration import CalibrationConfig
     from synteleop.vector_retarget import VectorRetargetConfig
+    from synteleop.visual_operator import VisualFeedbackConfig
 
     path, parts = REPO / relative, relative.parts
     if parts == ("procman.yaml",):
@@ -171,6 +179,10 @@ def _load_shipped(relative: Path):
         return AllegroMap(load_map_rules(path), AllegroLimits(np.full(16, -10.0), np.full(16, 10.0)))
     if parts[:2] == ("synteleop", "config") and path.name.startswith("retarget_"):
         return load_config(VectorRetargetConfig, path)
+    if parts == ("synteleop", "config", "map_calibration.yaml"):
+        return load_config(CalibrationConfig, path)
+    if parts == ("synteleop", "config", "operator_visual.yaml"):
+        return load_config(VisualFeedbackConfig, path)
     raise AssertionError(f"{relative}: no loader registered for this shipped YAML (add it to tests/test_configs.py)")
 
 

@@ -5,7 +5,8 @@ import pytest
 
 from synteleop.allegro_map import NAMED_MAPS, load_map_rules
 from synteleop.config import load_config, packaged
-from synteleop.map_calibration import GRASPS, CalibrationConfig, canonical_human, fit_map, fit_rule
+from synteleop.joints import HUMAN_JOINT_NAMES
+from synteleop.map_calibration import GRASPS, CalibrationConfig, canonical_human, closing_share, fit_map, fit_rule
 
 
 def test_fit_rule_recovers_an_exact_line_and_reports_its_error():
@@ -32,12 +33,28 @@ def test_canonical_human_postures_are_medians_of_the_nearest_recorded_ends():
     assert np.array_equal(out["open"], np.median(moves[:, 0], axis=0))
 
 
-def test_fit_map_keeps_the_published_sources():
+def test_fit_map_keeps_reliable_published_sources_and_replaces_unreliable_ones():
     config = load_config(CalibrationConfig, packaged("map_calibration.yaml"))
     published = load_map_rules("published")
     human = {g: np.linspace(0.1, 1.0, 20) * (i + 1) for i, g in enumerate(GRASPS)}
-    fitted = fit_map(human, config.allegro_postures(), published)
+    reliable = dict.fromkeys(HUMAN_JOINT_NAMES, 1.0)
+    fitted = fit_map(human, config.allegro_postures(), published, reliable, 0.85)
     assert {n: r.source for n, (r, _) in fitted.items()} == {n: r.source for n, r in published.items()}
+    unreliable = {**reliable, "thumb_ip": 0.31, "thumb_mcp": 0.74}
+    fitted = fit_map(human, config.allegro_postures(), published, unreliable, 0.85)
+    assert fitted["joint_15"][0].source in ("thumb_cmc_rotation", "thumb_cmc_abduction")
+    assert fitted["joint_14"][0].source in ("thumb_cmc_rotation", "thumb_cmc_abduction")
+    assert fitted["joint_2"][0].source == "index_pip"
+    with pytest.raises(ValueError, match="no glove channel"):
+        fit_map(human, config.allegro_postures(), published, {**unreliable, "thumb_cmc_rotation": 0.0,
+                                                              "thumb_cmc_abduction": 0.0}, 0.85)  # fmt: skip
+
+
+def test_closing_share_counts_movements_that_end_more_flexed():
+    moves = np.zeros((4, 2, 20))
+    moves[:3, 1, 0] = 0.1  # 3 of 4 movements close joint 0
+    share = closing_share(moves)
+    assert share[HUMAN_JOINT_NAMES[0]] == 0.75 and share[HUMAN_JOINT_NAMES[1]] == 0.0
 
 
 def test_the_shipped_calibrated_map_loads_by_name_and_differs_from_the_published():
