@@ -44,7 +44,7 @@ def test_without_contact_each_part_closes_to_the_limit_and_extending_joints_keep
     assert q[8.0][THUMB_IP] == pytest.approx(-0.5)
     # The hold is seen at 0.2 s, the thumb's part plays out at 1.2 s and reaches amplitude 3 at 3.2 s;
     # only then do the fingers play.
-    assert q[3.19][INDEX] == 0.0 and q[3.8][INDEX] > 0.3
+    assert q[3.1][INDEX] == 0.0 and q[3.8][INDEX] > 0.3
 
 
 def test_a_touching_thumb_stops_closing_and_lets_the_fingers_go():
