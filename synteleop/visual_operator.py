@@ -11,7 +11,8 @@ states.
 
 The rules (the README has them in words):
 1. Keep the hand open (the movement's first sample) until the page shows the
-   arm holding at the grasp.
+   arm holding at the grasp (or, with `start_phase: approach`, making its last
+   approach to it).
 2. Play the recorded movement, each part over `grasp_s`: its shape (every joint's path,
    hence its synergy content) is kept; only how far (`amplitude`, the scale of
    the excursion from the first sample of every joint that closes during the
@@ -41,6 +42,7 @@ import numpy as np
 
 from .joints import HUMAN_JOINT_NAMES
 
+ARM_PHASES = ("wait", "descend", "approach", "hold", "rise", "done")
 # The human joints of the thumb; the operator closes the thumb and the fingers each until they touch.
 THUMB = np.array([n.startswith("thumb_") for n in HUMAN_JOINT_NAMES])
 
@@ -50,6 +52,8 @@ class VisualFeedbackConfig:
     """Parameters of the closed-loop operator, the same for every object. Times [s], lengths [m]."""
 
     delay_s: float = 0.2
+    # The arm phase the page must show before the hand starts closing: "approach" (the last 6 cm down) or "hold".
+    start_phase: str = "hold"
     grasp_s: float = 1.0
     thumb_first: bool = True
     close_rate: float = 1.0
@@ -63,6 +67,8 @@ class VisualFeedbackConfig:
         for name in ("delay_s", "grasp_s", "squeeze_s"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        if self.start_phase not in ("approach", "hold"):
+            raise ValueError(f"start_phase must be 'approach' or 'hold', got {self.start_phase!r}")
         if self.delay_s < 0.2:
             raise ValueError(f"delay_s must be at least a human visuomotor delay (0.2 s), got {self.delay_s}")
         if not self.max_amplitude >= 1.0:
@@ -155,7 +161,7 @@ class VisualFeedbackOperator:
         if seen is None:
             return
         if self._start_t is None:
-            if seen.arm_phase not in ("hold", "rise", "done"):
+            if ARM_PHASES.index(seen.arm_phase) < ARM_PHASES.index(c.start_phase):
                 return
             self._start_t = t
             self.events.append((t, "start closing"))
