@@ -73,6 +73,7 @@ def run_trial(
     operator=None,
     meshcat=None,
     server=None,
+    log_status: bool = False,
 ) -> dict:
     """Run one trial; returns a summary (object heights, grasp/lift verdicts, rejected landmarks, timings).
 
@@ -81,6 +82,8 @@ def run_trial(
     `on_sample(t, server)` is called every status period (for traces); `meshcat` draws the run.
     `server`: a queue-mode simulation of `sim_config` already reset (SimulationServer.reset) to
     reuse instead of building one; the run is the same as with a new build.
+    `log_status`: also write the simulation's status channels (IIWA_STATUS, ALLEGRO_STATUS, OBJECT_STATE,
+    CONTACT_SUMMARY, as configured) to the log every status period, as lcm-logger records them live.
     """
     from synteleop.processes.arm import iiwa_command
     from synteleop.processes.retarget import command_message, sample_from_message
@@ -177,6 +180,8 @@ def run_trial(
         times.append(t_status)
         heights.append(float(p[2] - p_obj0[2]))
         palm_distance.append(float(np.linalg.norm(p - palm)))
+        if writer and log_status:
+            _write_status(writer, server, t_status)
         if on_sample is not None:
             on_sample(t_status, server)
         t_status = round(t_status + status_period_s, 9)
@@ -204,6 +209,15 @@ def run_trial(
         "operator_amplitude": getattr(getattr(operator, "script", None), "amplitude", None),
         "operator_thumb_amplitude": getattr(getattr(operator, "script", None), "thumb_amplitude", None),
     }
+
+
+def _write_status(writer: LogWriter, server, t: float) -> None:
+    """The simulation's status messages at sim time t [s], stamped with t."""
+    from synteleop.sim.server import status_ports
+
+    utime = int(round(t * 1e6))
+    for channel, port in status_ports(server.config.lcm).items():
+        writer.write(channel, server.diagram.GetOutputPort(port).Eval(server.context).encode(), utime)
 
 
 def page_state(server, object_name: str, X_WH, arm_phase: str, t: float):

@@ -177,7 +177,7 @@ def run_one(spec: TrialSpec) -> dict:
     start = time.perf_counter()
     try:
         server = _simulation(spec, config, preset.object, offset)
-        result = run_trial(config, trial, log_path=log_path, operator=operator, server=server)
+        result = run_trial(config, trial, log_path=log_path, operator=operator, server=server, log_status=True)
         error = ""
     except Exception as exc:  # noqa: BLE001 - a failed trial is a result, not a crash of the sweep
         result = {"grasped": False, "lifted": False, "lift_height_m": float("nan"), "max_object_speed": float("nan"),
