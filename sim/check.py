@@ -31,6 +31,7 @@ import time
 import numpy as np
 
 from .config import ObjectConfig, SimConfig, load_sim_config
+from . import measures
 from .measures import PALM_CENTER_H
 from .scene import ALLEGRO_JOINT_NAMES, IIWA_JOINT_NAMES
 
@@ -271,8 +272,9 @@ def run_check(
         "object": object_name,
         "mu": mu,
         "controller": controller,
-        "grasped": bool(held["palm_distance_m"] < 0.1 and len(held["hand_contacts"]) >= 2),
-        "lifted": bool(lift > 0.1 and end["palm_distance_m"] < 0.1),
+        "grasped": bool(held["palm_distance_m"] < measures.HOLD_MAX_PALM_DISTANCE_M
+                        and measures.grasped(held["contacts"])),
+        "lifted": measures.lifted(lift, [end["palm_distance_m"]]),
         "lift_height_m": round(float(lift), 4),
         "max_object_speed": round(max_speed, 4),
         "sim_time_s": round(server.time, 4),
@@ -297,17 +299,7 @@ def _measure(server, object_name, palm_point, p_WO0) -> dict:
     ctx = server.plant_context
     p_WO = server.object_pose(object_name).translation()
     p_WP = (server.frame_pose("hand_root") @ palm_point).translation()
-    body = server.handles.object_bodies[object_name]
-    hand_bodies = {int(plant.get_body(i).index()) for i in plant.GetBodyIndices(server.handles.hand)}
-    contacts = plant.get_contact_results_output_port().Eval(ctx)
-    touching = set()
-    for i in range(contacts.num_point_pair_contacts()):
-        info = contacts.point_pair_contact_info(i)
-        a, b = int(info.bodyA_index()), int(info.bodyB_index())
-        if body.index() in (info.bodyA_index(), info.bodyB_index()):
-            other = b if a == int(body.index()) else a
-            if other in hand_bodies:
-                touching.add(plant.get_body(info.bodyA_index() if other == a else info.bodyB_index()).name())
+    contacts = measures.hand_contacts(plant, ctx, server.handles.hand, server.handles.object_bodies[object_name])
     status = server.diagram.GetOutputPort("allegro_status").Eval(server.context)
     q_cmd = np.array(status.joint_position_commanded)
     q = np.array(status.joint_position_measured)
@@ -316,7 +308,8 @@ def _measure(server, object_name, palm_point, p_WO0) -> dict:
     return {
         "object_z": float(p_WO[2]),
         "palm_distance_m": float(np.linalg.norm(p_WO - p_WP)),
-        "hand_contacts": sorted(touching),
+        "hand_contacts": list(contacts.links),
+        "contacts": contacts,
         "finger_tracking_error_rad": round(float(np.abs(q_cmd - q)[fingers].mean()), 4),
         "finger_torque_Nm": round(float(np.abs(tau)[fingers].mean()), 4),
         "object_moved_m": float(np.linalg.norm(p_WO - p_WO0)),
