@@ -57,6 +57,11 @@ def test_reduced_sweep_writes_consistent_results(tmp_path, capsys, drake_models_
     for r in rows:
         channels = {e.channel for e in lcm.EventLog(r["log"], "r")}
         assert {"HAND_LANDMARKS", "ALLEGRO_COMMAND", "IIWA_COMMAND"} <= channels
+        # The trial logs carry the simulation's status, the contact summary included, as a live log does.
+        assert {"IIWA_STATUS", "ALLEGRO_STATUS", "OBJECT_STATE", "CONTACT_SUMMARY"} <= channels
+    # The default operator closes the loop: it ends at or beyond the recorded amplitude.
+    assert {r["feedback"] for r in rows} == {"visual"}
+    assert all(float(r["operator_amplitude"]) >= 1.0 for r in rows)
 
 
 @pytest.mark.slow

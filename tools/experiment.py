@@ -194,6 +194,7 @@ def run_one(spec: TrialSpec) -> dict:
         "amplitude": spec.amplitude,
         "feedback": spec.feedback if spec.operator == "human" else "none",
         "operator_amplitude": result.get("operator_amplitude"),
+        "operator_thumb_amplitude": result.get("operator_thumb_amplitude"),
         "controller": spec.controller,
         "approach": _approach_label(spec.approach, trajectory),
         "offset_x_m": float(offset[0]),
