@@ -30,8 +30,8 @@ import time
 
 import numpy as np
 
-from .config import ObjectConfig, SimConfig, load_sim_config
 from . import measures
+from .config import ObjectConfig, SimConfig, load_sim_config
 from .measures import PALM_CENTER_H
 from .scene import ALLEGRO_JOINT_NAMES, IIWA_JOINT_NAMES
 
@@ -272,8 +272,9 @@ def run_check(
         "object": object_name,
         "mu": mu,
         "controller": controller,
-        "grasped": bool(held["palm_distance_m"] < measures.HOLD_MAX_PALM_DISTANCE_M
-                        and measures.grasped(held["contacts"])),
+        "grasped": bool(
+            held["palm_distance_m"] < measures.HOLD_MAX_PALM_DISTANCE_M and measures.grasped(held["contacts"])
+        ),
         "lifted": measures.lifted(lift, [end["palm_distance_m"]]),
         "lift_height_m": round(float(lift), 4),
         "max_object_speed": round(max_speed, 4),

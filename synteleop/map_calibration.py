@@ -30,6 +30,8 @@ from .allegro_map import ALLEGRO_JOINT_NAMES, JointRule
 from .joints import HUMAN_JOINT_NAMES, JOINT_INDEX
 
 GRASPS = ("open", "power", "pinch", "tripod", "lateral")
+
+
 def canonical_human(movements: np.ndarray, prototypes: dict[str, np.ndarray], nearest: int = 10) -> dict:
     """Human canonical postures (20,) [rad] from re-zeroed movements (n, samples, 20); see the module doc."""
     starts, ends = movements[:, 0], movements[:, -1]

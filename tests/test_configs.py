@@ -46,11 +46,13 @@ def _schemas() -> dict[str, type]:
 
 SCHEMAS = _schemas()
 from synteleop.map_calibration import GRASPS, GraspPair  # noqa: E402 (after the discovery that imports it)
+
 # Values the generic rule below would make invalid for a schema's own validate().
 CHOICES = {
     ("VectorRetargetConfig", "method"): "dexpilot",
     ("TrajectoryConfig", "approach"): "side",
     ("TrajectoryConfig", "object_size"): [0.06, 0.07, 0.2],
+    ("VisualFeedbackConfig", "start_phase"): "approach",
     ("CalibrationConfig", "grasps"): {
         g: GraspPair(human_prototype={"index_mcp": 0.5}, allegro={"joint_1": 0.5}) for g in GRASPS
     },
@@ -148,9 +150,7 @@ def test_wrong_types_and_missing_files_are_config_errors(tmp_path):
 
 
 def test_a_schema_validate_runs_after_loading():
-    from synteleop.map_calibration import CalibrationConfig
     from synteleop.vector_retarget import VectorRetargetConfig
-    from synteleop.visual_operator import VisualFeedbackConfig
 
     with pytest.raises(ConfigError, match="method must be one of"):
         load_config(VectorRetargetConfig, text="method: nearest")
@@ -164,9 +164,9 @@ def _shipped_yaml() -> list[Path]:
 def _load_shipped(relative: Path):
     """Load one shipped YAML with the loader its folder and name say; an unknown kind fails the test."""
     from synteleop.allegro_map import AllegroLimits, AllegroMap, load_map_rules
+    from synteleop.map_calibration import CalibrationConfig
     from synteleop.sim.config import load_sim_config
     from synteleop.tools import procman
-    from synteleop.map_calibration import CalibrationConfig
     from synteleop.vector_retarget import VectorRetargetConfig
     from synteleop.visual_operator import VisualFeedbackConfig
 

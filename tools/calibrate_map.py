@@ -49,7 +49,9 @@ def run(args: argparse.Namespace) -> int:
     out.write_text(_yaml(fitted, human, allegro, config.nearest))
     print(f"wrote {out}")
     for name, (rule, rms) in fitted.items():
-        print(f"  {name:9s} <- {str(rule.source):20s} gain {rule.gain:7.3f} offset {rule.offset:7.3f} rms {rms:.3f} rad")
+        print(
+            f"  {name:9s} <- {str(rule.source):20s} gain {rule.gain:7.3f} offset {rule.offset:7.3f} rms {rms:.3f} rad"
+        )
     if args.plot:
         _plot(Path(args.plot), fitted, moves, human, allegro)
         print(f"wrote {args.plot}")
