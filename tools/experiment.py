@@ -3,7 +3,11 @@
     synteleop experiment [--objects KEYS] [--object SPEC ...] [--conditions all,1,2,3,4] [--trials N]
                          [--seed S] [--jobs J] [--out DIR]
                          [--operator human|top_grasp|power_grasp|pinch_grasp] [--approach top|side|auto]
-                         [--control-row] [--json]
+                         [--feedback visual|none] [--map calibrated|published|FILE] [--control-row] [--json]
+
+Defaults are the best combination of the ablation (README): the closed-loop
+operator (`--feedback visual`), the calibrated map, the top approach. The
+published protocol is `--feedback none --map published --approach top`.
 
 Objects: sphere (r 0.04 m) and cube (0.055 m) with mu 0.2 and 0.8, the YCB
 mustard bottle (its model's friction), placed as in `sim-check` plus a seeded
@@ -317,7 +321,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--control-row", action="store_true", help="add the published controller with all DOF")
     parser.add_argument(
         "--approach", default="top", choices=["top", "side", "auto"],
-        help="arm approach: top (palm down), side (palm beside the object, thumb up), "
+        help="arm approach: top (palm down, the default), side (palm beside the object, thumb up), "
         "auto (side for objects taller than 1.2x their narrowest width, else top)",
     )  # fmt: skip
     parser.add_argument(
@@ -339,8 +343,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--operator-config", help=f"--feedback visual: the operator's parameters (default config/{OPERATOR_CONFIG})"
     )
     parser.add_argument(
-        "--map", help="direct retargeter: a map YAML (default: the published map, config/allegro_map.yaml)"
-    )
+        "--map", default="calibrated",
+        help="direct retargeter: calibrated (the default, config/allegro_map_calibrated.yaml), published "
+             "(config/allegro_map.yaml, the published protocol's), or a map YAML",
+    )  # fmt: skip
     parser.add_argument(
         "--time-step", type=float, default=0.002, help="plant step [s] (2 ms: all sim-check objects lift)"
     )
@@ -536,7 +542,7 @@ def write_outputs(out: Path, rows: list[dict], summary: dict, objects: list[str]
 def _setup_label(rows: list[dict]) -> str:
     """Operator, retargeter, map and amplitude of the trials (what the plots compare)."""
     first = rows[0] if rows else {}
-    label = f"operator {first.get('operator', '?')}, retargeter {first.get('retargeter', '?')}"
+    label = f"operator {first.get('operator', '?')}, feedback {first.get('feedback', 'none')}, retargeter {first.get('retargeter', '?')}"
     if first.get("retargeter") == "direct":
         label += f", map {Path(str(first.get('map', 'published'))).stem}"
     if first.get("amplitude", 1.0) != 1.0:
