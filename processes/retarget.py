@@ -81,7 +81,7 @@ def synergy_message(utime: int, landmarks_utime: int, core: RetargetCore, out: S
     msg.num_coefficients = len(coeffs)
     msg.coefficients = coeffs
     msg.residual = float(out.residual) if np.isfinite(out.residual) else 0.0
-    msg.basis_id = core.basis.basis_id
+    msg.basis_id = core.basis_id
     return msg
 
 
@@ -193,7 +193,7 @@ def run(args: argparse.Namespace) -> int:
     rt.state = "waiting"
     process = RetargetProcess(rt, core)
     log.info("retarget: %s, k=%d (%s), basis %s, listening on %s", config.retargeter, config.k, config.projection,
-             core.basis.basis_id, LANDMARKS)  # fmt: skip
+             core.basis_id, LANDMARKS)  # fmt: skip
     try:
         process.spin()
     finally:

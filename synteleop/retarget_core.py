@@ -10,6 +10,11 @@ landmarks are unusable (NaN/inf, degenerate palm or bone) is handled as a lost
 frame and counted in `landmarks_rejected`. Pause holds the last
 command. Mode changes (k, projection, map) take effect at the next sample.
 Deterministic: the same inputs give bit-identical outputs.
+
+Synergy space "allegro" (direct retargeter only) moves the projection after
+the map: the 16 Allegro targets q are replaced by mean + V_k V_k^T (q - mean)
+of an Allegro basis (synteleop/task_synergies.py), clamped to the joint
+limits; the human angles are used unprojected.
 """
 
 import dataclasses
@@ -18,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .allegro_map import AllegroLimits, AllegroMap, load_map_rules
+from .allegro_map import ALLEGRO_JOINT_NAMES, AllegroLimits, AllegroMap, load_map_rules
 from .filters import OneEuroFilter, rate_limit
 from .hand_angles import InvalidLandmarksError, landmarks_to_angles
 from .landmarks import image_to_metric
@@ -30,6 +35,8 @@ log = logging.getLogger("synteleop.retarget")
 # "direct": the published angle-for-angle map; "vector" / "dexpilot": fingertip-vector
 # optimisation (synteleop/vector_retarget.py), with its own YAML config.
 RETARGETERS = ("direct", "vector", "dexpilot")
+# Where the direct retargeter's k synergies act: on the 20 human angles, or on the 16 Allegro targets.
+SYNERGY_SPACES = ("human", "allegro")
 
 
 @dataclass
@@ -63,6 +70,11 @@ class RetargetConfig:
     retargeter: str = "direct"
     # YAML of the vector/dexpilot retargeter; "" = the packaged config/retarget_<name>.yaml.
     vector_config_file: str = ""
+    # Direct retargeter: "human" = k synergies of the human basis before the map; "allegro" = k synergies
+    # of `allegro_basis` after the map (always about the basis' mean; `projection` is then unused).
+    synergy_space: str = "human"
+    # Allegro basis JSON (synteleop synergies fit-logs), required for synergy_space "allegro".
+    allegro_basis: str = ""
 
 
 @dataclass(frozen=True)
@@ -100,6 +112,7 @@ class RetargetCore:
             raise ValueError("landmarks must be 'world' or 'image'")
         if config.open_posture not in POSTURES:
             raise ValueError(f"open_posture must be one of {sorted(POSTURES)}")
+        self.allegro_basis = _load_allegro_space(config)
         self._chains = None
         self._vector = None
         self.set_map(config.map_file or None)
@@ -114,9 +127,20 @@ class RetargetCore:
         self.landmarks_rejected = 0
 
     # Mode changes -------------------------------------------------------------------------
+    @property
+    def basis_id(self) -> str:
+        """Id of the basis whose coefficients `step` reports for the direct retargeter."""
+        return (self.allegro_basis or self.basis).basis_id
+
     def set_projection(self, k: int, mode: str) -> None:
-        """k synergies: of the human basis for "direct", of the Allegro basis for the vector retargeters."""
-        self.projector = SynergyProjector(self.basis, int(k), mode)
+        """k synergies: of the human basis for "direct" (of the Allegro basis in synergy space "allegro",
+        about its mean whatever `mode`), of the vector retargeter's Allegro basis for the vector ones."""
+        if self.allegro_basis is not None:
+            if mode not in PROJECTION_MODES:
+                raise ValueError(f"mode must be one of {PROJECTION_MODES}, got {mode!r}")
+            self.projector = SynergyProjector(self.allegro_basis, int(k), "centred")
+        else:
+            self.projector = SynergyProjector(self.basis, int(k), mode)
         if self._vector is not None:
             self._build_vector(self.config.retargeter)
 
@@ -127,6 +151,8 @@ class RetargetCore:
     def set_retargeter(self, name: str) -> None:
         if name not in RETARGETERS:
             raise ValueError(f"retargeter {name!r} is not available; use one of {RETARGETERS}")
+        if name != "direct" and self.allegro_basis is not None:
+            raise ValueError(f"synergy space 'allegro' is for the direct retargeter; {name!r} has its own basis")
         self.config = dataclasses.replace(self.config, retargeter=name)
         if name == "direct":
             self._vector = None
@@ -163,6 +189,10 @@ class RetargetCore:
                 self.landmarks_rejected += 1
                 return self._lost(t, dt)
             projected = angles
+        elif self.allegro_basis is not None:
+            projected = angles
+            mapped = self.allegro_map(angles)
+            target = np.clip(self.projector.reconstruct(mapped), self.limits.lower, self.limits.upper)
         else:
             projected = self.projector.reconstruct(angles)
             target = self.allegro_map(projected)
@@ -179,6 +209,9 @@ class RetargetCore:
             c = self._vector.coefficients
             coefficients = np.zeros(0) if c is None else np.asarray(c, dtype=float)
             residual = 0.0
+        elif self.allegro_basis is not None:
+            coefficients = self.projector.coefficients(mapped)
+            residual = float(np.linalg.norm(mapped - target))
         else:
             coefficients = self.projector.coefficients(angles)
             residual = float(np.linalg.norm(angles - projected))
@@ -208,3 +241,21 @@ class RetargetCore:
             return landmarks_to_angles(points, sample.handedness or "right")
         except InvalidLandmarksError:
             return None
+
+
+def _load_allegro_space(config: RetargetConfig) -> SynergyBasis | None:
+    """The Allegro basis of synergy space "allegro" (checked: 16 joints, >= k synergies), else None."""
+    if config.synergy_space not in SYNERGY_SPACES:
+        raise ValueError(f"synergy_space must be one of {SYNERGY_SPACES}, got {config.synergy_space!r}")
+    if config.synergy_space == "human":
+        return None
+    if config.retargeter != "direct":
+        raise ValueError(f"synergy space 'allegro' is for the direct retargeter, not {config.retargeter!r}")
+    if not config.allegro_basis:
+        raise ValueError("synergy space 'allegro' needs allegro_basis (a basis JSON)")
+    basis = SynergyBasis.load(config.allegro_basis)
+    if basis.joint_names != ALLEGRO_JOINT_NAMES:
+        raise ValueError(f"{config.allegro_basis}: joints {basis.joint_names[:3]}..., need joint_0..joint_15")
+    if basis.V.shape[1] < config.k:
+        raise ValueError(f"{config.allegro_basis}: {basis.V.shape[1]} synergies, k = {config.k}")
+    return basis

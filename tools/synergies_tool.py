@@ -4,6 +4,20 @@
                             [--center-per-subject] [--no-center] [--name N] [--out basis.json]
                             [--plot vaf.png] [--json]
     synteleop synergies convention [PATH]
+    synteleop synergies fit-logs LOG... [--results results.json] [--hold-out OBJ[,OBJ]]
+                                 [--conditions all] [--origin open|mean|zero] [--name N] [--out FILE]
+
+`fit-logs` fits task synergies in the Allegro's joint space
+(synteleop/task_synergies.py) from `synteleop experiment` trial logs: each
+lifted trial's grasp posture is its last ALLEGRO_COMMAND at or before the
+rise start of the experiment trajectory (rise_start, 7.3 s: the hand has
+closed and held for 3 s, the arm has not moved yet, so the posture is the
+one that went on to lift). Success comes from the results.json beside the
+logs (in the logs' folder or its parent, or --results); trials that did not
+lift, raised, are of a held-out object or of another condition (default:
+all DOF only, whose postures are not confined to the human synergies) are
+left out, and the counts per object are printed. The basis file (same
+format as the other bases) records the logs, the command, the date and n.
 
 `fit` prints the VAF per synergy (with --json one JSON object with keys vaf,
 cumulative_vaf, num_samples, num_joints), and writes the basis and a
@@ -15,6 +29,7 @@ command stored in its provenance (DEFAULT_BASIS_ARGS below).
 from __future__ import annotations
 
 import argparse
+import datetime
 import hashlib
 import json
 import sys
@@ -25,6 +40,7 @@ import numpy as np
 from synteleop import joints, shared
 from synteleop.arrays_io import load_table, stack_subjects
 from synteleop.synergies import SynergyBasis, fit_synergies
+from synteleop.task_synergies import ORIGINS, fit_task_synergies, posture_at, select_trials
 
 DEFAULT_BASIS_PATH = Path(__file__).resolve().parent.parent / "synteleop" / "data" / "default_synergies.json"
 DEFAULT_BASIS_SOURCE = "X_R2G_bySubject.mat"
@@ -56,6 +72,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     fit.add_argument("--out", help="write the basis (JSON)")
     fit.add_argument("--plot", help="write a VAF and loadings plot (PNG)")
     fit.add_argument("--json", action="store_true", help="print one JSON object")
+    logs = sub.add_parser("fit-logs", help="fit Allegro task synergies from the successful trials of experiment logs")
+    logs.add_argument("logs", nargs="+", metavar="LOG", help="trial logs (.lcmlog) written by synteleop experiment")
+    logs.add_argument("--results", help="the experiment's results.json (default: beside the logs)")
+    logs.add_argument("--hold-out", default="", metavar="OBJ[,OBJ]", help="objects left out of the fit")
+    logs.add_argument("--conditions", default="all", help="comma-separated trial conditions to fit (default: all)")
+    logs.add_argument(
+        "--origin", default="open", choices=ORIGINS,
+        help="point the subspace passes through: open (the open-hand command, default), mean (the mean grasp) "
+             "or zero (see synteleop/task_synergies.py)",
+    )  # fmt: skip
+    logs.add_argument("--name", default="allegro_task_synergies", help="name recorded in the basis provenance")
+    logs.add_argument("--out", help="write the basis (JSON)")
     conv = sub.add_parser("convention", help="print the correlations behind the West & Hogan sign conversion")
     conv.add_argument("path", nargs="?", help="X_R2G_bySubject.mat (default: from the shared folder)")
 
@@ -64,6 +92,8 @@ def run(args: argparse.Namespace) -> int:
     try:
         if args.action == "fit":
             return _fit(args)
+        if args.action == "fit-logs":
+            return _fit_logs(args)
         return _convention(args)
     except (FileNotFoundError, ValueError) as exc:
         print(f"synteleop synergies: error: {exc}", file=sys.stderr)
@@ -192,3 +222,114 @@ def plot_basis(basis: SynergyBasis, path: str | Path, k: int = 4) -> None:
 def default_basis_command(shared_file: Path) -> list[str]:
     """The exact argument list that regenerates the default basis from `shared_file`."""
     return ["fit", str(shared_file), *DEFAULT_BASIS_ARGS]
+
+
+# fit-logs -----------------------------------------------------------------------------------------
+
+
+def allegro_commands(log: str | Path) -> tuple[np.ndarray, np.ndarray]:
+    """(utimes [s] (m,), targets (m, 16) [rad], joint_0..joint_15) of a log's ALLEGRO_COMMAND messages."""
+    from synteleop.tools.logio import Decoder, iter_events
+
+    decoder = Decoder()
+    times, targets = [], []
+    for event in iter_events(log):
+        if event.channel == "ALLEGRO_COMMAND":
+            msg = decoder.decode(event)
+            if msg is not None and msg.num_joints == 16:
+                times.append(msg.utime * 1e-6)
+                targets.append(msg.joint_position)
+    if not times:
+        raise ValueError(f"{log}: no ALLEGRO_COMMAND messages")
+    order = np.argsort(times, kind="stable")
+    return np.asarray(times)[order], np.asarray(targets, dtype=float)[order]
+
+
+def results_for(logs: list[Path], results: str | None) -> Path:
+    """The results.json to read: --results, else the one in the first log's folder or its parent."""
+    if results:
+        return Path(results)
+    for folder in (logs[0].parent, logs[0].parent.parent):
+        if (folder / "results.json").is_file():
+            return folder / "results.json"
+    raise FileNotFoundError(f"no results.json beside {logs[0]} (in its folder or the parent); pass --results")
+
+
+def trial_rows(logs: list[Path], results: Path) -> list[dict]:
+    """The results rows of the given logs (matched by file name), each with its "path"."""
+    by_name = {Path(r["log"]).name: r for r in json.loads(results.read_text())["trials"] if r.get("log")}
+    missing = [p.name for p in logs if p.name not in by_name]
+    if missing:
+        raise ValueError(f"{len(missing)} logs have no row in {results}, e.g. {missing[0]}")
+    return [dict(by_name[p.name], path=str(p)) for p in logs]
+
+
+def _fit_logs(args: argparse.Namespace) -> int:
+    from synteleop.allegro_map import ALLEGRO_JOINT_NAMES
+    from synteleop.tools.experiment import experiment_trajectory
+
+    logs = [Path(p) for p in args.logs]
+    for p in logs:
+        if not p.is_file():
+            raise FileNotFoundError(f"no such log: {p}")
+    results = results_for(logs, args.results)
+    hold_out = [o.strip() for o in args.hold_out.split(",") if o.strip()]
+    conditions = [c.strip() for c in args.conditions.split(",") if c.strip()]
+    used, counts = select_trials(trial_rows(logs, results), hold_out=hold_out, conditions=conditions)
+    if len(used) < 2:
+        raise ValueError(f"{len(used)} lifted trials to fit (need >= 2); per object: {counts}")
+    t_grasp = experiment_trajectory().rise_start
+    commands = [allegro_commands(r["path"]) for r in used]
+    postures = np.array([posture_at(t, q, t_grasp) for t, q in commands]).reshape(-1, len(ALLEGRO_JOINT_NAMES))
+    origin = _origin(args.origin, [q[0] for _, q in commands])
+    provenance = {
+        "name": args.name,
+        "source": "synteleop experiment trial logs: the ALLEGRO_COMMAND at the rise start of each lifted trial",
+        "command": "synteleop synergies fit-logs " + " ".join(_fit_logs_words(args)),
+        "date_utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "n": len(used),
+        "grasp_time_s": t_grasp,
+        "origin": args.origin,
+        "conditions": conditions,
+        "hold_out": hold_out,
+        "results": str(results),
+        "results_sha256": hashlib.sha256(results.read_bytes()).hexdigest(),
+        "per_object": counts,
+        "logs": [{"log": Path(r["path"]).name, "object": r["object"], "condition": r["condition"],
+                  "trial": r["trial"]} for r in used],  # fmt: skip
+        "fit": "synteleop.task_synergies.fit_task_synergies",
+    }
+    basis = fit_task_synergies(postures, ALLEGRO_JOINT_NAMES, origin, provenance=provenance)
+    print(f"grasp posture: last ALLEGRO_COMMAND at or before t = {t_grasp:g} s (rise start); origin {args.origin}")
+    print(f"{'object':16s} {'trials':>6s} {'lifted':>6s} {'used':>5s}")
+    for obj, c in counts.items():
+        print(f"{obj:16s} {c['trials']:6d} {c['lifted']:6d} {c['used']:5d}")
+    print(f"held out: {', '.join(hold_out) or 'none'}; {basis.num_samples} grasps x {basis.num_joints} joints")
+    for i, (v, c) in enumerate(zip(basis.vaf[:6], basis.cumulative_vaf[:6], strict=True), start=1):
+        print(f"  synergy {i:2d}: VAF {v:6.3f}  cumulative {c:6.3f}")
+    if args.out:
+        basis.save(args.out)
+        print(f"wrote {args.out} ({basis.basis_id})")
+    return 0
+
+
+def _origin(kind: str, open_commands: list[np.ndarray]) -> np.ndarray | None:
+    """The fit's origin (16,) [rad]: the logs' first command (the open hand, the same in every log), the
+    zero posture, or None (the mean grasp)."""
+    if kind == "mean":
+        return None
+    if kind == "zero":
+        return np.zeros(16)
+    spread = float(np.ptp(np.array(open_commands), axis=0).max())
+    if spread > 1e-6:
+        raise ValueError(f"the logs' open-hand commands differ by up to {spread:.3g} rad (different maps?)")
+    return np.asarray(open_commands[0], dtype=float)
+
+
+def _fit_logs_words(args: argparse.Namespace) -> list[str]:
+    words = [str(p) for p in args.logs]
+    for flag in ("results", "hold_out", "conditions", "origin", "name", "out"):
+        value = getattr(args, flag)
+        if value:
+            words += [f"--{flag.replace('_', '-')}", str(value)]
+    return words
