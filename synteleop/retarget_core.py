@@ -112,7 +112,7 @@ class RetargetCore:
             raise ValueError("landmarks must be 'world' or 'image'")
         if config.open_posture not in POSTURES:
             raise ValueError(f"open_posture must be one of {sorted(POSTURES)}")
-        self.allegro_basis = _load_allegro_space(config)
+        self.allegro_basis = load_allegro_space(config)
         self._chains = None
         self._vector = None
         self.set_map(config.map_file or None)
@@ -243,7 +243,7 @@ class RetargetCore:
             return None
 
 
-def _load_allegro_space(config: RetargetConfig) -> SynergyBasis | None:
+def load_allegro_space(config: RetargetConfig) -> SynergyBasis | None:
     """The Allegro basis of synergy space "allegro" (checked: 16 joints, >= k synergies), else None."""
     if config.synergy_space not in SYNERGY_SPACES:
         raise ValueError(f"synergy_space must be one of {SYNERGY_SPACES}, got {config.synergy_space!r}")
@@ -253,7 +253,10 @@ def _load_allegro_space(config: RetargetConfig) -> SynergyBasis | None:
         raise ValueError(f"synergy space 'allegro' is for the direct retargeter, not {config.retargeter!r}")
     if not config.allegro_basis:
         raise ValueError("synergy space 'allegro' needs allegro_basis (a basis JSON)")
-    basis = SynergyBasis.load(config.allegro_basis)
+    try:
+        basis = SynergyBasis.load(config.allegro_basis)
+    except KeyError as exc:
+        raise ValueError(f"{config.allegro_basis}: not a synergy basis (no {exc})") from None
     if basis.joint_names != ALLEGRO_JOINT_NAMES:
         raise ValueError(f"{config.allegro_basis}: joints {basis.joint_names[:3]}..., need joint_0..joint_15")
     if basis.V.shape[1] < config.k:

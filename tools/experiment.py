@@ -85,6 +85,8 @@ class TrialSpec:
     feedback: str = "none"
     operator_config: str = ""
     approach: str = "top"
+    synergy_space: str = "human"
+    allegro_basis: str = ""
 
 
 def wilson(successes: int, n: int, z: float = 1.959964) -> tuple[float, float]:
@@ -164,7 +166,8 @@ def run_one(spec: TrialSpec) -> dict:
         close_at_s=close_at,
         trajectory=trajectory,
         retarget=RetargetConfig(
-            k=CONDITIONS[spec.condition.split("_")[0]], retargeter=spec.retargeter, map_file=spec.map_file
+            k=CONDITIONS[spec.condition.split("_")[0]], retargeter=spec.retargeter, map_file=spec.map_file,
+            synergy_space=spec.synergy_space, allegro_basis=spec.allegro_basis,
         ),
         p_HG=list(preset.center_in_hand),
         seed=noise_seed,
@@ -341,6 +344,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--map", help="direct retargeter: a map YAML (default: the published map, config/allegro_map.yaml)"
     )
     parser.add_argument(
+        "--synergy-space", default="human", metavar="human|allegro",
+        help="direct retargeter: k synergies of the 20 human angles (human, default) or of the 16 Allegro "
+             "targets after the map (allegro, the --basis of synteleop synergies fit-logs)",
+    )  # fmt: skip
+    parser.add_argument("--basis", help="--synergy-space allegro: the Allegro basis JSON")
+    parser.add_argument(
         "--time-step", type=float, default=0.002, help="plant step [s] (2 ms: all sim-check objects lift)"
     )
     parser.add_argument("--offset", type=float, default=0.01, help="largest random object offset in x and y [m]")
@@ -366,7 +375,8 @@ def run(args: argparse.Namespace) -> int:
         return 2
     try:
         objects = resolve_objects(keys, args.object)
-    except (ObjectSpecError, RuntimeError) as exc:
+        basis_file = check_synergy_space(args.synergy_space, args.basis, args.retargeter, conditions)
+    except (ObjectSpecError, RuntimeError, ValueError, FileNotFoundError) as exc:
         print(f"synteleop experiment: {exc}", file=sys.stderr)
         return 2
     out = Path(args.out)
@@ -379,12 +389,12 @@ def run(args: argparse.Namespace) -> int:
         return _run_camera(args, objects, conditions, out)
     specs = [TrialSpec(o, c, i, args.seed, args.operator, "pd", args.time_step, args.offset, str(out), not args.no_logs,
                        args.retargeter, args.map or "", args.amplitude, args.feedback, args.operator_config or "",
-                       args.approach)
+                       args.approach, args.synergy_space, basis_file)
              for o in objects for c in conditions for i in range(args.trials)]  # fmt: skip
     if args.control_row:
         specs += [TrialSpec(o, CONTROL, i, args.seed, args.operator, "inverse_dynamics", args.time_step, args.offset,
                             str(out), not args.no_logs, args.retargeter, args.map or "", args.amplitude, args.feedback,
-                            args.operator_config or "", args.approach)
+                            args.operator_config or "", args.approach, args.synergy_space, basis_file)
                   for o in objects for i in range(args.trials)]  # fmt: skip
     start = time.perf_counter()
     rows = _run_all(specs, args.jobs, quiet=args.json)
@@ -410,6 +420,25 @@ def run(args: argparse.Namespace) -> int:
         print(json.dumps({"lift_rate": summary["lift_rate"], "grasp_rate": summary["grasp_rate"], "wall_time_s": wall,
                           "errors": len(failed), "landmarks_rejected": summary["landmarks_rejected"]}))  # fmt: skip
     return 1 if failed else 0
+
+
+def check_synergy_space(space: str, basis: str | None, retargeter: str, conditions: list[str]) -> str:
+    """The Allegro basis file (absolute path; "" for the human space), checked before any trial:
+    space human|allegro, a readable 16-joint basis with enough synergies, the direct retargeter."""
+    from synteleop.retarget_core import RetargetConfig, load_allegro_space
+
+    if space == "human":
+        if basis:
+            raise ValueError("--basis is for --synergy-space allegro")
+        return ""
+    k = max(CONDITIONS[c] for c in conditions)
+    if space == "allegro" and not basis:
+        raise ValueError("--synergy-space allegro needs --basis FILE (synteleop synergies fit-logs --out FILE)")
+    path = str(Path(basis).resolve()) if basis else ""
+    if path and not Path(path).is_file():
+        raise FileNotFoundError(f"--basis: no such file: {basis}")
+    load_allegro_space(RetargetConfig(k=k, retargeter=retargeter, synergy_space=space, allegro_basis=path))
+    return path
 
 
 def resolve_objects(keys: list[str], specs: list[str]) -> list[str]:
