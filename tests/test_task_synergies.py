@@ -217,9 +217,13 @@ def test_allegro_space_with_one_synergy_lands_on_the_line(limits, tmp_path):
 def test_allegro_space_clamps_to_the_joint_limits(limits, tmp_path):
     far = _basis(limits.upper + 1.0, np.eye(16)[:, :1])
     core = _core(limits, tmp_path, far, 1)
-    cmds = np.array([o.command for o in map(core.step, _samples())])
+    outs = [core.step(s) for s in _samples()]
+    cmds = np.array([o.command for o in outs])
     assert np.all(cmds <= limits.upper) and np.all(cmds >= limits.lower)
     np.testing.assert_allclose(cmds[-1, 1:], limits.upper[1:], atol=1e-6)
+    mapped = core.allegro_map(POSTURES["power"])
+    target = np.clip(core.projector.reconstruct(mapped), limits.lower, limits.upper)
+    assert outs[-1].residual == pytest.approx(np.linalg.norm(mapped - target))
 
 
 def test_synergy_state_names_the_allegro_basis(limits, tmp_path):
