@@ -83,6 +83,23 @@ def test_basis_file_round_trips_and_the_vector_retargeter_loads_it(tmp_path):
         np.testing.assert_array_equal(loaded.mean, basis.mean)
 
 
+def test_the_vector_retargeter_searches_a_fitted_basis(tmp_path, drake_models_dir):
+    import dataclasses
+
+    from synteleop.vector_retarget import VectorRetargeter, load_retarget_config, read_allegro_chains
+
+    X, _, o = _plane_postures(origin=np.full(16, 0.3))
+    path = tmp_path / "b.json"
+    basis = fit_task_synergies(X, ALLEGRO_JOINT_NAMES, o)
+    basis.save(path)
+    chains = read_allegro_chains()
+    config = dataclasses.replace(load_retarget_config(None, "vector"), synergies=2, basis_file=str(path))
+    retargeter = VectorRetargeter(config, chains.lower, chains.upper, chains=chains)
+    q = retargeter(forward_kinematics(POSTURES["power"]))
+    expected = np.clip(basis.mean + basis.V[:, :2] @ retargeter.coefficients, chains.lower, chains.upper)
+    np.testing.assert_allclose(q, expected, atol=1e-9)
+
+
 # Trial selection -----------------------------------------------------------------------------------------
 
 
