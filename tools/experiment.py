@@ -166,8 +166,11 @@ def run_one(spec: TrialSpec) -> dict:
         close_at_s=close_at,
         trajectory=trajectory,
         retarget=RetargetConfig(
-            k=CONDITIONS[spec.condition.split("_")[0]], retargeter=spec.retargeter, map_file=spec.map_file,
-            synergy_space=spec.synergy_space, allegro_basis=spec.allegro_basis,
+            k=CONDITIONS[spec.condition.split("_")[0]],
+            retargeter=spec.retargeter,
+            map_file=spec.map_file,
+            synergy_space=spec.synergy_space,
+            allegro_basis=spec.allegro_basis,
         ),
         p_HG=list(preset.center_in_hand),
         seed=noise_seed,

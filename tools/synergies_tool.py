@@ -286,7 +286,7 @@ def _fit_logs(args: argparse.Namespace) -> int:
         "name": args.name,
         "source": "synteleop experiment trial logs: the ALLEGRO_COMMAND at the rise start of each lifted trial",
         "command": "synteleop synergies fit-logs " + " ".join(_fit_logs_words(args)),
-        "date_utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "date_utc": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
         "n": len(used),
         "grasp_time_s": t_grasp,
         "origin": args.origin,
@@ -295,8 +295,7 @@ def _fit_logs(args: argparse.Namespace) -> int:
         "results": str(results),
         "results_sha256": hashlib.sha256(results.read_bytes()).hexdigest(),
         "per_object": counts,
-        "logs": [{"log": Path(r["path"]).name, "object": r["object"], "condition": r["condition"],
-                  "trial": r["trial"]} for r in used],  # fmt: skip
+        "logs": [{"log": Path(r["path"]).name, **{k: r[k] for k in ("object", "condition", "trial")}} for r in used],
         "fit": "synteleop.task_synergies.fit_task_synergies",
     }
     basis = fit_task_synergies(postures, ALLEGRO_JOINT_NAMES, origin, provenance=provenance)
