@@ -1,7 +1,17 @@
 # The two set-up commands of a fresh machine are `make demo` and `make test`;
 # both create .venv and install the project when needed.
-PYTHON ?= python3.11
-VENV   ?= .venv
+# The supported Pythons (pyproject's requires-python), in order of preference. `make test` uses
+# the first this machine runs, in .venv; `make test PYTHON=python3.12` picks one (a name on
+# PATH, a pyenv version, or a path) and, if it is not that default, uses .venv-<version>.
+SUPPORTED_PYTHONS := python3.11 python3.12
+DEFAULT_PYTHON := $(shell .ci/find-python $(SUPPORTED_PYTHONS))
+PYTHON ?= $(DEFAULT_PYTHON)
+PYTHON_EXE := $(shell .ci/find-python $(PYTHON))
+ifeq ($(PYTHON_EXE),)
+$(error no Python found for PYTHON=$(PYTHON); supported: $(SUPPORTED_PYTHONS))
+endif
+PYTHON_VERSION := $(shell $(PYTHON_EXE) -c 'import sys; print("%d.%d" % sys.version_info[:2])')
+VENV   ?= $(if $(filter $(PYTHON_EXE),$(DEFAULT_PYTHON)),.venv,.venv-$(PYTHON_VERSION))
 PY     := $(VENV)/bin/python
 SHARED ?= ../shared
 STAMP  := $(VENV)/.installed
@@ -18,7 +28,9 @@ BENCH_STAMP := $(BENCH_VENV)/.installed
 .PHONY: install demo test lint format clean bench bench-venv mutation
 
 $(STAMP): pyproject.toml
-	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	@if [ -x $(PY) ] && [ "$$($(PY) -c 'import sys; print("%d.%d" % sys.version_info[:2])')" != $(PYTHON_VERSION) ]; then \
+		echo "$(VENV) holds another Python than $(PYTHON_VERSION): rebuilding it"; rm -rf $(VENV); fi
+	test -x $(PY) || $(PYTHON_EXE) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet -e '.[dev]'
 	$(PY) -m pip install --quiet --no-deps $$($(PY) -c "import tomllib; print(' '.join(tomllib.load(open('pyproject.toml','rb'))['tool']['synteleop']['install-no-deps']))")
@@ -37,7 +49,7 @@ test: $(STAMP)
 # The full benchmark, with the dex-retargeting peer row, in a venv of its own
 # (torch and dex-retargeting stay out of .venv and its `pip check`).
 $(BENCH_STAMP): pyproject.toml
-	test -x $(BENCH_VENV)/bin/python || $(PYTHON) -m venv $(BENCH_VENV)
+	test -x $(BENCH_VENV)/bin/python || $(PYTHON_EXE) -m venv $(BENCH_VENV)
 	$(BENCH_VENV)/bin/python -m pip install --quiet --upgrade pip
 	$(BENCH_VENV)/bin/python -m pip install --quiet -e '.[bench]'
 	$(BENCH_VENV)/bin/python -m pip install --quiet --no-deps $$($(BENCH_VENV)/bin/python -c "import tomllib; t = tomllib.load(open('pyproject.toml','rb'))['tool']['synteleop']; print(' '.join(t['install-no-deps'] + t['bench-no-deps']))")

@@ -21,7 +21,9 @@ import yaml
 from synteleop.config import ConfigError, load_config
 
 REPO = Path(__file__).resolve().parent.parent
-NOT_SHIPPED = {".git", ".ci", ".venv", ".venv-bench", "out", "build", "mutants"}
+NOT_SHIPPED = {".git", ".ci", "out", "build", "mutants"}
+# Virtual environments: .venv, .venv-3.12 (another Python), .venv-bench, ...
+VENV_PREFIX = ".venv"
 # procman.yaml is a format of its own with its own line-numbered loader (tested below and in
 # test_procman.py): its Config is the loaded result, not a YAML schema. lcmgen has no config.
 NOT_SCHEMA_MODULES = ("synteleop.tools.procman", "synteleop.tools.lcmgen")
@@ -158,7 +160,9 @@ def test_a_schema_validate_runs_after_loading():
 
 def _shipped_yaml() -> list[Path]:
     relative = (p.relative_to(REPO) for p in REPO.rglob("*.yaml"))
-    return sorted(p for p in relative if not NOT_SHIPPED & set(p.parts))
+    return sorted(
+        p for p in relative if not NOT_SHIPPED & set(p.parts) and not any(x.startswith(VENV_PREFIX) for x in p.parts)
+    )
 
 
 def _load_shipped(relative: Path):

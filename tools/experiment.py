@@ -33,8 +33,9 @@ the real video; `top_grasp`, `power_grasp`, `pinch_grasp` are scripted
 baselines; `camera` guides a live person through the same trials (a prompt in
 the terminal and on the arm's Meshcat page, Enter to start each trial), runs
 `synteleop up --script trial` per trial (real tracker on the camera, the
-trial's k and scene, lcm-logger) and records the lift (the grasp measure needs
-contact data from inside the simulation, so it is not reported there).
+trial's k and scene, lcm-logger), then measures the grasp, the lift and the
+height trace from the trial's log (OBJECT_STATE, CONTACT_SUMMARY, IIWA_STATUS:
+synteleop.tools.trial_log, the same definitions as the simulated trials).
 `--control-row` adds the published controller (inverse dynamics,
 kp 20, kd 5, ki 1) with all DOF. `--approach` is the arm's approach
 (synteleop.arm_plan): top (palm down, the default), side (palm beside the
@@ -42,8 +43,8 @@ object, thumb up) or auto (side for objects whose visible bounding box is
 taller than 1.2x its narrowest horizontal extent, else top); each row
 records the approach flown ("auto:side" when auto chose side).
 
-Measures: grasp success = thumb and a finger touch the object when the arm
-starts to rise; lift success = the object ends > 0.1 m above its start and
+Measures (synteleop.sim.measures): grasp success = at least two digits (the
+palm counts) touch the object when the arm starts to rise; lift success = the object ends > 0.1 m above its start and
 stays within 0.1 m of the palm during the whole rise. Outputs in --out:
 results.csv / results.json (one row per trial), summary.md (rates with Wilson
 95 % intervals), heatmap.png, reconstruction.png, traces.png, logs/*.lcmlog.
@@ -91,6 +92,10 @@ class TrialSpec:
     approach: str = "top"
     synergy_space: str = "human"
     allegro_basis: str = ""
+
+
+# Result rows keep every TRACE_STRIDE-th sample of a trial's height trace (10 Hz of the 100 Hz status).
+TRACE_STRIDE = 10
 
 
 def wilson(successes: int, n: int, z: float = 1.959964) -> tuple[float, float]:
@@ -218,8 +223,14 @@ def run_one(spec: TrialSpec) -> dict:
         "wall_time_s": time.perf_counter() - start,
         "log": str(log_path) if log_path else "",
         "error": error,
-        "trace": {"t": result["trace"]["t"][::10], "height": result["trace"]["height"][::10]},
+        "final_palm_distance_m": float(result.get("final_palm_distance_m", float("nan"))),
+        "trace": row_trace(result["trace"]),
     }
+
+
+def row_trace(trace: dict) -> dict:
+    """A result row's height trace: every TRACE_STRIDE-th sample of a trial's (t [s], height [m])."""
+    return {"t": trace["t"][::TRACE_STRIDE], "height": trace["height"][::TRACE_STRIDE]}
 
 
 def _approach_trajectory(trajectory, approach: str, obj, sim_config):
@@ -521,7 +532,7 @@ def summarise(rows: list[dict], objects: list[str], conditions: list[str]) -> di
             if not sel:
                 continue
             n, nl = len(sel), sum(r["lifted"] for r in sel)
-            # A live (camera) trial measures the lift only: its grasp is None and not counted.
+            # A live (camera) trial whose log has no contact summary has grasp None: not counted.
             ng = sum(bool(r["grasped"]) for r in sel)
             lift[o][c], grasp[o][c] = nl / n, (ng / n if all(r["grasped"] is not None for r in sel) else None)
             table.append({"object": o, "condition": c, "n": n, "grasped": ng, "lifted": nl,
@@ -684,18 +695,43 @@ def _run_camera(args, objects: list[str], conditions: list[str], out: Path) -> i
         start = time.perf_counter()
         code = subprocess.call(argv)
         sim = json.loads(summary_file.read_text()) if summary_file.exists() else {}
-        verdict = next(iter(sim.get("objects", {}).values()), {})
-        rows.append({"object": o, "condition": c, "trial": i, "operator": "camera", "movement": "", "controller": "pd",
-                     "offset_x_m": float(offset[0]), "offset_y_m": float(offset[1]), "grasped": None,
-                     "lifted": bool(verdict.get("lifted", False)), "lift_height_m": float(verdict.get("rise_m", float("nan"))),
-                     "max_object_speed": float("nan"), "sim_time_s": float(sim.get("sim_time_s", 0.0)),
-                     "wall_time_s": time.perf_counter() - start, "log": str(out / "logs" / name) + ".lcmlog*",
-                     "error": "" if code == 0 else f"synteleop up exited {code}", "trace": {"t": [], "height": []}})  # fmt: skip
-        print(f"-> {'LIFTED' if rows[-1]['lifted'] else 'not lifted'} (rose {rows[-1]['lift_height_m']:.3f} m)")
+        row = {"object": o, "condition": c, "trial": i, "operator": "camera", "movement": "", "controller": "pd",
+               "offset_x_m": float(offset[0]), "offset_y_m": float(offset[1]), "max_object_speed": float("nan"),
+               "sim_time_s": float(sim.get("sim_time_s", 0.0)), "wall_time_s": time.perf_counter() - start,
+               "log": str(out / "logs" / name) + ".lcmlog*", "error": "" if code == 0 else f"synteleop up exited {code}"}  # fmt: skip
+        row.update(camera_verdict(out / "logs" / f"{name}.lcmlog", scene, sim))
+        rows.append(row)
+        grasp = {True: "grasped", False: "not grasped", None: "grasp not measured"}[rows[-1]["grasped"]]
+        print(
+            f"-> {'LIFTED' if rows[-1]['lifted'] else 'not lifted'} (rose {rows[-1]['lift_height_m']:.3f} m; {grasp})"
+        )
     summary = summarise(rows, objects, conditions)
     write_outputs(out, rows, summary, objects)
     print_table(summary, objects)
     return 0
+
+
+def camera_verdict(log_stem: Path, scene: Path, sim_summary: dict) -> dict:
+    """A live trial's grasped, lifted, lift height and height trace, measured from its log with the
+    experiment's definitions (tools.trial_log); the simulation's end-of-run summary (lift only, from
+    the final palm distance) when the log cannot give them, with the reason in `verdict`."""
+    from synteleop.processes.arm import ArmConfig
+    from synteleop.sim.config import load_sim_config
+
+    from .trial_log import TrialLogError, log_files, measure
+
+    files = log_files(log_stem)
+    try:
+        if not files:
+            raise TrialLogError(f"no log {log_stem} or {log_stem}.NN")
+        measured = measure(files, load_sim_config(str(scene)), ArmConfig().trajectory.rise_start)
+        keys = ("grasped", "lifted", "lift_height_m", "final_palm_distance_m")
+        return {**{k: measured[k] for k in keys}, "trace": row_trace(measured["trace"]), "verdict": "log"}
+    except (TrialLogError, OSError) as exc:
+        found = next(iter(sim_summary.get("objects", {}).values()), {})
+        return {"grasped": None, "lifted": bool(found.get("lifted", False)),
+                "lift_height_m": float(found.get("rise_m", float("nan"))), "trace": {"t": [], "height": []},
+                "verdict": f"simulation summary ({exc})"}  # fmt: skip
 
 
 def _fit_jitter(source: str) -> int:

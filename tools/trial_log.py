@@ -1,0 +1,143 @@
+"""The experiment's verdicts from a recorded trial log, for trials the experiment did not step itself.
+
+A live (camera) trial runs as processes (`synteleop up --script trial`); its
+log holds what the simulation published. From it this module measures what
+`synteleop.deterministic.run_trial` measures while it steps, with the same
+definitions (`synteleop.sim.measures`):
+
+- the object's height above its first OBJECT_STATE sample, per sample [m];
+- the palm centre, by forward kinematics of the IIWA_STATUS joint positions
+  on the robot-only plant, and its distance to the object [m];
+- the rise starts `TrajectoryConfig.rise_start` seconds after the first
+  IIWA_COMMAND (the scripted arm publishes trajectory(0) first);
+- grasped: the CONTACT_SUMMARY verdict for the object at the first sample at
+  or after the rise start (None when the log has no contact summary);
+- lifted: `measures.lifted` on the final rise and the distances through the rise.
+
+Times are the log's event times (the logger's receive clock), in seconds from
+the first OBJECT_STATE event.
+"""
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+
+from .logio import Decoder, read_log
+
+
+class TrialLogError(ValueError):
+    """A log that cannot give the verdict (a needed channel is missing); the message names it."""
+
+
+@dataclasses.dataclass
+class _Streams:
+    """Decoded messages per channel, each a list of (event time [s], message)."""
+
+    objects: list
+    contacts: list
+    status: list
+    commands: list
+
+
+def _streams(paths, lcm) -> _Streams:
+    """The four streams, on the channels of the scene's LcmConfig `lcm`."""
+    decoder, streams = Decoder(), _Streams([], [], [], [])
+    wanted = {lcm.object_state_channel: streams.objects, lcm.contact_summary_channel: streams.contacts,
+              lcm.iiwa_status_channel: streams.status, lcm.iiwa_command_channel: streams.commands}  # fmt: skip
+    for path in paths:
+        events, _report = read_log(path)
+        for event in events:
+            target = wanted.get(event.channel)
+            msg = decoder.decode(event) if target is not None else None
+            if msg is not None:
+                target.append((event.timestamp * 1e-6, msg))
+    for target in wanted.values():
+        target.sort(key=lambda item: item[0])
+    return streams
+
+
+def _require(streams: _Streams, lcm, object_name: str | None) -> str:
+    """The object measured (the first in the object state when None); raises TrialLogError for a missing channel."""
+    for channel, items in ((lcm.object_state_channel, streams.objects), (lcm.iiwa_status_channel, streams.status),
+                           (lcm.iiwa_command_channel, streams.commands)):  # fmt: skip
+        if not items:
+            raise TrialLogError(f"the log has no {channel} messages")
+    names = list(streams.objects[0][1].name)
+    if object_name is None:
+        return names[0]
+    if object_name not in names:
+        raise TrialLogError(f"no object {object_name!r} in {lcm.object_state_channel} (objects: {names})")
+    return object_name
+
+
+def _latest(items: list, t: float):
+    """The newest message at or before t [s] (the first one before any)."""
+    times = [time for time, _ in items]
+    return items[max(0, int(np.searchsorted(times, t, side="right")) - 1)][1]
+
+
+def measure(paths, sim_config, rise_start_s: float, object_name: str | None = None, hand_pose=None) -> dict:
+    """Verdicts of one trial log (its files `paths`, e.g. lcm-logger's NAME.00, NAME.01) of a run of the
+    scene `sim_config` (its robot and channels); rise_start_s [s] is when the rise starts after the arm's
+    first command. hand_pose(q_iiwa) -> X_WH overrides the scene's forward kinematics (robot_hand_pose).
+    """
+    from synteleop.sim import measures
+
+    streams = _streams(paths, sim_config.lcm)
+    name = _require(streams, sim_config.lcm, object_name)
+    hand_pose = hand_pose or robot_hand_pose(sim_config)
+    t_rise = streams.commands[0][0] + rise_start_s
+    t0 = streams.objects[0][0]
+    times, heights, distances = [], [], []
+    z0 = None
+    for t, msg in streams.objects:
+        p = np.asarray(msg.position[list(msg.name).index(name)], dtype=float)
+        z0 = p[2] if z0 is None else z0
+        X_WH = hand_pose(np.asarray(_latest(streams.status, t).joint_position_measured, dtype=float))
+        times.append(t)
+        heights.append(float(p[2] - z0))
+        distances.append(float(np.linalg.norm(p - measures.palm_center_W(X_WH))))
+    times_a, dist_a = np.array(times), np.array(distances)
+    return {
+        "object": name,
+        "grasped": _grasped_at(streams.contacts, name, t_rise),
+        "lifted": measures.lifted(heights[-1], dist_a[times_a >= t_rise]),
+        "lift_height_m": heights[-1],
+        "final_palm_distance_m": distances[-1],
+        "rise_start_s": t_rise - t0,
+        "trace": {"t": (times_a - t0).tolist(), "height": heights, "palm_distance": distances},
+    }
+
+
+def _grasped_at(contacts: list, name: str, t_rise: float) -> bool | None:
+    """The contact summary's grasp verdict for `name` at the first sample at or after t_rise [s]."""
+    after = [msg for t, msg in contacts if t >= t_rise]
+    if not after:
+        return None
+    msg = after[0]
+    names = list(msg.object)
+    return bool(msg.grasped[names.index(name)]) if name in names else False
+
+
+def log_files(stem: str | Path) -> list[Path]:
+    """lcm-logger -i's files for a log name: STEM.00, STEM.01, ... (or STEM itself), sorted."""
+    stem = Path(stem)
+    found = sorted(stem.parent.glob(stem.name + ".[0-9][0-9]"))
+    return found or ([stem] if stem.exists() else [])
+
+
+def robot_hand_pose(sim_config):
+    """hand_pose(q_iiwa) -> X_WH on the robot-only plant of a scene config (the hand's joints at rest)."""
+    from pydrake.math import RigidTransform, RotationMatrix
+
+    from synteleop.arm_plan import ArmIK
+    from synteleop.sim.controllers import make_control_plant
+
+    ik = ArmIK(make_control_plant(sim_config))
+
+    def hand_pose(q_iiwa):
+        R, p = ik.pose_of(q_iiwa)
+        return RigidTransform(RotationMatrix(R), p)
+
+    return hand_pose
