@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
 import pytest
@@ -117,29 +118,42 @@ def test_watchdog_holds_measured_posture_without_jump(config):
     assert server.counters()["allegro"]["mode"] == "commanded"
 
 
-def test_status_rates_and_object_state_over_lcm(config):
-    """LCM mode on an in-process memq:// bus: commands in, statuses out at driver rates."""
+def test_status_rates_and_object_state_over_lcm(config, lcm_url):
+    """LCM mode: commands in, statuses out at driver rates, read by another client between steps.
+
+    The listener is a client of its own (lcm-python on the test's host-local URL), never a Python
+    callback on the simulation's DrakeLcm: the diagram's LcmInterfaceSystem handles that bus inside
+    Simulator.AdvanceTo, which pydrake runs without the GIL, and a Python handler called there crashes
+    the interpreter (seen on Python 3.12: a segfault allocating the message's bytes).
+    """
+    import lcm as lcm_py
     from pydrake.lcm import DrakeLcm
 
     from synteleop.sim.server import build_simulation
     from synteleop_lcm import object_state_t
 
-    lcm = DrakeLcm("memq://")
     received = {"IIWA_STATUS": [], "ALLEGRO_STATUS": [], "OBJECT_STATE": []}
     decoders = {
         "IIWA_STATUS": lcmt_iiwa_status,
         "ALLEGRO_STATUS": lcmt_allegro_status,
         "OBJECT_STATE": object_state_t,
     }
+    client = lcm_py.LCM(lcm_url)
     for channel, decoder in decoders.items():
-        lcm.Subscribe(channel, lambda data, c=channel, d=decoder: received[c].append(d.decode(data)))
-    server = build_simulation(config, lcm=lcm, command_source="lcm")
+        sub = client.subscribe(channel, lambda _c, data, c=channel, d=decoder: received[c].append(d.decode(data)))
+        sub.set_queue_capacity(1000)
+    server = build_simulation(config, lcm=DrakeLcm(lcm_url), command_source="lcm")
     q_hand = np.full(16, 0.1)
     q_hand[12] = 0.5
-    lcm.Publish("ALLEGRO_COMMAND", _allegro(5, q_hand).encode())
-    lcm.Publish("IIWA_COMMAND", _iiwa(5, server.robot_state()[:7]).encode())
-    server.simulator.AdvanceTo(0.3)
-    lcm.HandleSubscriptions(0)
+    client.publish("ALLEGRO_COMMAND", _allegro(5, q_hand).encode())
+    client.publish("IIWA_COMMAND", _iiwa(5, server.robot_state()[:7]).encode())
+    for step in range(1, 31):
+        server.simulator.AdvanceTo(round(0.01 * step, 9))
+        while client.handle_timeout(0) > 0:
+            pass
+    deadline = time.monotonic() + 1.0
+    while len(received["IIWA_STATUS"]) < 61 and time.monotonic() < deadline:
+        client.handle_timeout(50)
     assert server.counters()["allegro"]["accepted"] == 1
     assert server.counters()["iiwa"]["accepted"] == 1
     n_iiwa, n_allegro, n_obj = (len(received[c]) for c in decoders)
