@@ -1,18 +1,25 @@
 """Arm pose commander: Meshcat sliders or the scripted trajectory -> IK -> IIWA_COMMAND.
 
 Channels out: IIWA_COMMAND (drake lcmt_iiwa_command, iiwa_joint_1..7 [rad]),
-SYNTELEOP_STATUS (heartbeat). Channels in: IIWA_STATUS, ALLEGRO_STATUS,
-OBJECT_STATE (to draw the live robot and objects on the operator's page).
+TELEOP_MODE (the page's mode buttons), SYNTELEOP_STATUS (heartbeat). Channels
+in: IIWA_STATUS, ALLEGRO_STATUS, OBJECT_STATE (to draw the live robot and
+objects on the operator's page); HAND_LANDMARKS, SYNERGY_STATE,
+TELEOP_MODE_APPLIED, CONTACT_SUMMARY, SYNTELEOP_STATUS (the page's status rows).
 
     synteleop arm                     # sliders for the grasp frame's pose on the operator's page
     synteleop arm --scripted          # the published trajectory, then exit 0
     synteleop arm --scripted --approach side   # ... with the palm beside the object (top|side|auto)
 
-The operator's page (Drake Meshcat, URL printed at start, bound to localhost)
-shows the robot and objects as the simulation reports them, the sliders (x,
-y, z [m] and roll, pitch, yaw [rad] of the grasp frame G in W) and the IK
-target (a sphere: green when solved, red when IK failed; the last solution is
-then held, and the "IK status" button's label says so).
+The operator's page (Drake Meshcat, URL printed at start, bound to localhost;
+processes/page_server.py serves it with the controls panel open) shows the
+robot and objects as the simulation reports them from `camera_position`
+looking at `camera_target`, the sliders (x, y, z [m] and roll, pitch, yaw
+[rad] of the grasp frame G in W), the IK target (a sphere: green when solved,
+red when IK failed; the last solution is then held, and the "IK status" row
+says so), the mode buttons (k, projection, retargeter, map, pause; each with
+a key) and the status rows (tracking, applied mode, real-time factor,
+latency, contacts): processes/operator_panel.py. The scripted mode's page has
+the status rows but no mode buttons (the experiment sets the mode).
 
 The scripted approach is `trajectory.approach` (or --approach): top, side or
 auto (synteleop.arm_plan). Side and auto need the object's visible bounding
@@ -41,7 +48,11 @@ from synteleop.arm_plan import (
 from synteleop.config import load_config
 from synteleop_lcm import object_state_t
 
-from .runtime import ProcessRuntime, add_common_arguments, now_utime, setup_logging
+from .operator_panel import ModeButtons, PanelChannels, StatusPanel, StatusSources, status_rows
+from .page_server import PageServer
+from .retarget import LANDMARKS, SYNERGY
+from .runtime import STATUS_CHANNEL, ProcessRuntime, add_common_arguments, now_utime, setup_logging
+from .teleop_mode import MODE, MODE_APPLIED
 
 COMMAND, IIWA_STATUS, ALLEGRO_STATUS, OBJECT_STATE = "IIWA_COMMAND", "IIWA_STATUS", "ALLEGRO_STATUS", "OBJECT_STATE"
 log = logging.getLogger("synteleop.arm")
@@ -62,6 +73,13 @@ class ArmConfig:
     trajectory: TrajectoryConfig = dataclasses.field(default_factory=TrajectoryConfig)
     # Meshcat port of the operator's page (0 = any free port).
     meshcat_port: int = 0
+    # Port of the page with its controls panel open (processes/page_server.py; 0 = any free port).
+    page_port: int = 0
+    # Where the page's camera starts, and the point it looks at, in W [m]: the table and the hand.
+    camera_position: list[float] = dataclasses.field(default_factory=lambda: [1.2, -0.72, 0.72])
+    camera_target: list[float] = dataclasses.field(default_factory=lambda: [0.5, 0.0, 0.25])
+    # Shortest time between two rewrites of the status rows [s].
+    status_period: float = 0.25
 
     def validate(self) -> None:
         """Raise ValueError for a bad trajectory (approach, bounding box)."""
@@ -84,16 +102,20 @@ class OperatorPage:
     SLIDERS = (("x", -0.2, 0.9, 0.005), ("y", -0.7, 0.7, 0.005), ("z", 0.0, 1.0, 0.005),
                ("roll", -np.pi, np.pi, 0.01), ("pitch", -np.pi, np.pi, 0.01), ("yaw", -np.pi, np.pi, 0.01))  # fmt: skip
 
-    def __init__(self, sim_config, *, port: int = 0, sliders: bool = True, initial_pose=None):
+    def __init__(self, sim_config, *, config: ArmConfig | None = None, sliders: bool = True, initial_pose=None):
         from pydrake.geometry import Meshcat, MeshcatParams, MeshcatVisualizer, MeshcatVisualizerParams
         from pydrake.systems.framework import DiagramBuilder
 
         from synteleop.sim.scene import add_scene
 
+        config = config or ArmConfig()
         params = MeshcatParams()
         params.host = "localhost"
-        params.port = port or None
+        params.port = config.meshcat_port or None
         self.meshcat = Meshcat(params)
+        self.meshcat.SetCameraPose(np.asarray(config.camera_position, float), np.asarray(config.camera_target, float))
+        self.server = PageServer(self.meshcat, config.page_port)
+        self.url = self.server.url
         builder = DiagramBuilder()
         # The simulation's own scene, used only to draw: its state is set from the status channels.
         handles = add_scene(builder, sim_config)
@@ -103,24 +125,34 @@ class OperatorPage:
         self.diagram = builder.Build()
         self.context = self.diagram.CreateDefaultContext()
         self.plant_context = self.plant.GetMyMutableContextFromRoot(self.context)
-        self.ik_button = None
+        self.ik_ok: bool | None = None
+        self.mode_buttons = None
         if sliders:
             pose = initial_pose if initial_pose is not None else np.zeros(6)
             for (name, lo, hi, step), value in zip(self.SLIDERS, pose, strict=True):
                 self.meshcat.AddSlider(name, lo, hi, step, float(value))
-            self.set_ik_status(True)
+            self.mode_buttons = ModeButtons(self.meshcat)
+            self.ik_ok = True
+        self.status = StatusPanel(self.meshcat, config.status_period)
         self.diagram.ForcedPublish(self.context)
 
     def slider_pose(self) -> np.ndarray:
         return np.array([self.meshcat.GetSliderValue(name) for name, *_ in self.SLIDERS])
 
     def set_ik_status(self, ok: bool) -> None:
-        label = "IK status: solved" if ok else "IK status: FAILED - holding last solution"
-        if label != self.ik_button:
-            if self.ik_button is not None:
-                self.meshcat.DeleteButton(self.ik_button)
-            self.meshcat.AddButton(label)
-            self.ik_button = label
+        """The IK row's state (shown with the status rows; a change is shown at once)."""
+        changed, self.ik_ok = ok != self.ik_ok, ok
+        if changed and self.status.shown:
+            self.show_status(self.status.shown[:-1], force=True)
+
+    def show_status(self, rows: list[str], force: bool = False) -> None:
+        """The status rows, with the IK row last in slider mode."""
+        if self.ik_ok is not None:
+            rows = [*rows, "IK status: solved" if self.ik_ok else "IK status: FAILED - holding last solution"]
+        self.status.show(rows, time.monotonic(), force=force)
+
+    def close(self) -> None:
+        self.server.close()
 
     def draw_target(self, p_WG: np.ndarray, ok: bool) -> None:
         from pydrake.geometry import Rgba, Sphere
@@ -255,14 +287,19 @@ def run(args: argparse.Namespace) -> int:
         except (ArmIKError, ValueError) as exc:
             log.error("arm: no scripted trajectory: %s", exc)
             return 1
-        page = None if headless else OperatorPage(sim_config, port=config.meshcat_port, sliders=False)
+        page = None if headless else OperatorPage(sim_config, config=config, sliders=False)
         if page is not None:
-            print(f"arm: operator page at {page.meshcat.web_url()}", flush=True)
+            _print_url(page)
             if args.prompt:
                 page.meshcat.AddButton(args.prompt)
         if args.prompt:
             print(f"arm: {args.prompt}", flush=True)
-        return _run_scripted(rt, trajectory, config, live, page)
+        panel = None if page is None else StatusSources(rt, panel_channels(sim_config))
+        try:
+            return _run_scripted(rt, trajectory, config, live, page, panel)
+        finally:
+            if page is not None:
+                page.close()
     if headless:
         raise SystemExit("arm: the slider mode needs the Meshcat page; use --scripted for a headless run")
     q = np.array(DEFAULT_SEED)
@@ -270,17 +307,41 @@ def run(args: argparse.Namespace) -> int:
     from pydrake.math import RollPitchYaw, RotationMatrix
 
     rpy = RollPitchYaw(RotationMatrix(R_WH_PALM_DOWN)).vector()
-    page = OperatorPage(sim_config, port=config.meshcat_port, sliders=True, initial_pose=np.concatenate([p, rpy]))
-    print(f"arm: operator page at {page.meshcat.web_url()}", flush=True)
-    return _run_sliders(rt, ik, q, config, live, page)
+    page = OperatorPage(sim_config, config=config, sliders=True, initial_pose=np.concatenate([p, rpy]))
+    _print_url(page)
+    panel = StatusSources(rt, panel_channels(sim_config))
+    try:
+        return _run_sliders(rt, ik, q, config, live, page, panel)
+    finally:
+        page.close()
 
 
-def _draw(rt: ProcessRuntime, page: OperatorPage, live: LiveState) -> None:
-    """Redraw the page; a state that cannot be drawn is counted and skipped, never fatal."""
+def panel_channels(sim_config) -> PanelChannels:
+    """The status rows' channels, from where each is defined (the services' modules, the scene's LcmConfig)."""
+    return PanelChannels(landmarks=LANDMARKS, synergy=SYNERGY, mode=MODE, mode_applied=MODE_APPLIED,
+                         contacts=sim_config.lcm.contact_summary_channel, iiwa_status=IIWA_STATUS,
+                         process_status=STATUS_CHANNEL)  # fmt: skip
+
+
+def _print_url(page: OperatorPage) -> None:
+    print(f"arm: operator page at {page.url}", flush=True)
+    if page.server.patched:
+        print(f"arm: (Drake's own Meshcat page, controls collapsed: {page.meshcat.web_url()})", flush=True)
+
+
+def _draw(rt: ProcessRuntime, page: OperatorPage, live: LiveState, panel: StatusSources | None = None) -> None:
+    """Redraw the page, its status rows and (slider mode) send its mode requests; a state that cannot be drawn
+    is counted and skipped, never fatal."""
     try:
         page.draw(live.iiwa_q, live.hand_q, live.objects)
+        if panel is not None:
+            page.show_status(status_rows(panel, time.monotonic()))
     except Exception as exc:  # noqa: BLE001 - the page must not take the arm down
         rt.count("draw_errors", warn=f"cannot draw the live state: {exc}")
+    if page.mode_buttons is not None:
+        for request in page.mode_buttons.poll(now_utime()):
+            rt.lcm.publish(MODE, request.encode())
+            rt.count("mode_requests")
 
 
 def with_scene_object_box(trajectory: TrajectoryConfig, sim_config, name: str | None) -> TrajectoryConfig:
@@ -320,7 +381,7 @@ def _no_object(timeout_s: float) -> int:
     return 1
 
 
-def _run_scripted(rt, trajectory: ScriptedTrajectory, config: ArmConfig, live: LiveState, page) -> int:
+def _run_scripted(rt, trajectory: ScriptedTrajectory, config: ArmConfig, live: LiveState, page, panel=None) -> int:
     rt.state = "scripted"
     start = time.monotonic()
     next_draw = 0.0
@@ -333,7 +394,7 @@ def _run_scripted(rt, trajectory: ScriptedTrajectory, config: ArmConfig, live: L
         rt.count("commands")
         rt.heartbeat()
         if page is not None and t >= next_draw:
-            _draw(rt, page, live)
+            _draw(rt, page, live, panel)
             next_draw = t + config.draw_period
         step += 1
         rt.spin_until(start + step * config.period)
@@ -343,7 +404,7 @@ def _run_scripted(rt, trajectory: ScriptedTrajectory, config: ArmConfig, live: L
     return 0
 
 
-def _run_sliders(rt, ik: ArmIK, q: np.ndarray, config: ArmConfig, live: LiveState, page: OperatorPage) -> int:
+def _run_sliders(rt, ik: ArmIK, q: np.ndarray, config: ArmConfig, live: LiveState, page: OperatorPage, panel) -> int:
     from pydrake.math import RollPitchYaw
 
     rt.state = "sliders"
@@ -369,7 +430,7 @@ def _run_sliders(rt, ik: ArmIK, q: np.ndarray, config: ArmConfig, live: LiveStat
         rt.heartbeat()
         now = time.monotonic()
         if now >= next_draw:
-            _draw(rt, page, live)
+            _draw(rt, page, live, panel)
             next_draw = now + config.draw_period
         rt.spin_until(now + config.period)
     return 0

@@ -3,8 +3,10 @@
 Channels in: HAND_LANDMARKS (hand_landmarks_t), TELEOP_MODE (teleop_mode_t).
 Channels out: ALLEGRO_COMMAND (drake lcmt_allegro_command, 16 targets in
 joint_0..joint_15 order [rad], one per landmarks message), HAND_ANGLES
-(hand_angles_t), SYNERGY_STATE (synergy_state_t), SYNTELEOP_STATUS (heartbeat
-with counters).
+(hand_angles_t), SYNERGY_STATE (synergy_state_t), TELEOP_MODE_APPLIED
+(teleop_mode_t with every field set: the mode in use, after every TELEOP_MODE
+and once a second; processes/teleop_mode.py), SYNTELEOP_STATUS (heartbeat with
+counters).
 
 The command's utime is the utime of the landmarks message it answers, so a
 replayed landmarks log gives the same command stream, and the simulation can
@@ -16,6 +18,7 @@ synteleop.retarget_core.RetargetCore.
 
 import argparse
 import logging
+import time
 
 import numpy as np
 from drake import lcmt_allegro_command
@@ -28,8 +31,9 @@ from synteleop.synergies import PROJECTION_MODES, SynergyBasis, default_basis
 from synteleop_lcm import hand_angles_t, hand_landmarks_t, synergy_state_t, teleop_mode_t
 
 from .runtime import ProcessRuntime, add_common_arguments, now_utime, setup_logging
+from .teleop_mode import MODE, MODE_APPLIED, applied_message
 
-LANDMARKS, MODE = "HAND_LANDMARKS", "TELEOP_MODE"
+LANDMARKS = "HAND_LANDMARKS"
 COMMAND, ANGLES, SYNERGY = "ALLEGRO_COMMAND", "HAND_ANGLES", "SYNERGY_STATE"
 HANDEDNESS = {hand_landmarks_t.RIGHT: "right", hand_landmarks_t.LEFT: "left"}
 log = logging.getLogger("synteleop.retarget")
@@ -88,8 +92,19 @@ def synergy_message(utime: int, landmarks_utime: int, core: RetargetCore, out: S
 class RetargetProcess:
     """Moves messages in and out of a RetargetCore."""
 
-    def __init__(self, rt: ProcessRuntime, core: RetargetCore, *, publish_extras: bool = True):
+    def __init__(
+        self,
+        rt: ProcessRuntime,
+        core: RetargetCore,
+        *,
+        publish_extras: bool = True,
+        announce_period: float | None = None,
+    ):
+        """announce_period: publish TELEOP_MODE_APPLIED after every TELEOP_MODE and every this many
+        seconds [s]; None (replays, tests) never."""
         self.rt, self.core, self.publish_extras = rt, core, publish_extras
+        self.announce_period = announce_period
+        self._next_announce = 0.0
         self._pending: hand_landmarks_t | None = None
         rt.lcm.subscribe(LANDMARKS, self._on_landmarks)
         rt.lcm.subscribe(MODE, self._on_mode)
@@ -109,10 +124,21 @@ class RetargetProcess:
         try:
             apply_mode(self.core, msg)
             self.rt.count("mode_changes")
-            log.info("mode: k=%d %s, map %s, paused=%s", self.core.projector.k, self.core.projector.mode,
-                     self.core.config.map_file or "published", self.core.paused)  # fmt: skip
+            log.info("mode: k=%d %s, %s, map %s, paused=%s", self.core.projector.k, self.core.projector.mode,
+                     self.core.config.retargeter, self.core.map_variant, self.core.paused)  # fmt: skip
         except Exception as exc:  # noqa: BLE001 - a bad mode request never stops the service
             self.rt.count("mode_rejected", warn=f"TELEOP_MODE rejected: {type(exc).__name__}: {exc}")
+        self.announce(force=True)
+
+    def announce(self, force: bool = False) -> None:
+        """Publish the mode in use on TELEOP_MODE_APPLIED (now with force, else once a period)."""
+        if self.announce_period is None:
+            return
+        t = time.monotonic()
+        if not force and t < self._next_announce:
+            return
+        self._next_announce = t + self.announce_period
+        self.rt.lcm.publish(MODE_APPLIED, applied_message(self.core, now_utime()).encode())
 
     def process_pending(self) -> StepOutput | None:
         msg, self._pending = self._pending, None
@@ -139,6 +165,7 @@ class RetargetProcess:
         while self.rt.running:
             self.rt.drain(0.05)
             self.process_pending()
+            self.announce()
             self.rt.heartbeat()
 
 
@@ -191,7 +218,7 @@ def run(args: argparse.Namespace) -> int:
     core = build_core(config)
     rt = ProcessRuntime("retarget", args.lcm_url, duration=args.duration)
     rt.state = "waiting"
-    process = RetargetProcess(rt, core)
+    process = RetargetProcess(rt, core, announce_period=1.0)
     log.info("retarget: %s, k=%d (%s), basis %s, listening on %s", config.retargeter, config.k, config.projection,
              core.basis_id, LANDMARKS)  # fmt: skip
     try:

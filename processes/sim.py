@@ -266,6 +266,8 @@ def _publish_counters(rt: ProcessRuntime, server, latency: CommandLatency) -> No
         rt.counters["latency_p99_us"] = int(stats["p99"] * 1e3)
     rt.counters["HAND_LANDMARKS_rejected_decode"] = latency.landmarks_rejected_decode
     capture = _stats(latency.applied_from_capture[-1000:])
+    # How many capture -> applied samples there are: a reader tells a fresh median from an old one.
+    rt.counters["capture_to_applied_samples"] = len(latency.applied_from_capture)
     if capture["count"]:
         rt.counters["capture_to_applied_median_us"] = int(capture["median"] * 1e3)
         rt.counters["capture_to_applied_p99_us"] = int(capture["p99"] * 1e3)

@@ -145,8 +145,11 @@ class RetargetCore:
             self._build_vector(self.config.retargeter)
 
     def set_map(self, map_file: str | None) -> None:
+        """Use the map `map_file` (a path or a NAMED_MAPS name; None = the published map)."""
         self.allegro_map = AllegroMap(load_map_rules(map_file), self.limits)
         self.open_command = self.allegro_map(POSTURES[self.config.open_posture])
+        # The map in use, as a request names it ("published", "calibrated" or a path).
+        self.map_variant = str(map_file) if map_file else "published"
 
     def set_retargeter(self, name: str) -> None:
         if name not in RETARGETERS:
