@@ -112,6 +112,7 @@ class OperatorPage:
         params = MeshcatParams()
         params.host = "localhost"
         params.port = config.meshcat_port or None
+        params.show_stats_plot = False  # its "rtr%" would be this page's, not the simulation's (a status row)
         self.meshcat = Meshcat(params)
         self.meshcat.SetCameraPose(np.asarray(config.camera_position, float), np.asarray(config.camera_target, float))
         self.server = PageServer(self.meshcat, config.page_port)

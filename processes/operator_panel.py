@@ -36,17 +36,17 @@ RTF_WINDOW_S = 3.0  # the real-time factor is measured over this much wall time 
 
 # (label, keycode, request fields): the page's mode buttons, in their order on the page.
 MODE_BUTTONS: tuple[tuple[str, str, dict], ...] = (
-    ("k = 0: all DOF  [0]", "Digit0", {"k": 0}),
-    *((f"k = {k} synergies  [{k}]" if k > 1 else "k = 1 synergy  [1]", f"Digit{k}", {"k": k}) for k in range(1, 5)),
-    ("projection linear  [L]", "KeyL", {"projection": "linear"}),
-    ("projection centred  [C]", "KeyC", {"projection": "centred"}),
-    ("retargeter direct  [D]", "KeyD", {"retargeter": "direct"}),
-    ("retargeter vector  [V]", "KeyV", {"retargeter": "vector"}),
-    ("retargeter dexpilot  [X]", "KeyX", {"retargeter": "dexpilot"}),
-    ("map published  [M]", "KeyM", {"map_variant": "published"}),
-    ("map calibrated  [N]", "KeyN", {"map_variant": "calibrated"}),
-    ("pause  [Space]", "Space", {"pause": True}),
-    ("resume  [Enter]", "Enter", {"pause": False}),
+    ("k = 0: all DOF [0]", "Digit0", {"k": 0}),
+    *((f"k = {k} synergies [{k}]" if k > 1 else "k = 1 synergy [1]", f"Digit{k}", {"k": k}) for k in range(1, 5)),
+    ("projection linear [L]", "KeyL", {"projection": "linear"}),
+    ("projection centred [C]", "KeyC", {"projection": "centred"}),
+    ("retargeter direct [D]", "KeyD", {"retargeter": "direct"}),
+    ("retargeter vector [V]", "KeyV", {"retargeter": "vector"}),
+    ("retargeter dexpilot [X]", "KeyX", {"retargeter": "dexpilot"}),
+    ("map published [M]", "KeyM", {"map_variant": "published"}),
+    ("map calibrated [N]", "KeyN", {"map_variant": "calibrated"}),
+    ("pause [Space]", "Space", {"pause": True}),
+    ("resume [Enter]", "Enter", {"pause": False}),
 )
 
 

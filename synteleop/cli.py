@@ -24,7 +24,12 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "tracker": ("synteleop.processes.tracker", "hand tracker process: camera/video/synthetic -> HAND_LANDMARKS"),
     "retarget": ("synteleop.processes.retarget", "retargeting process: HAND_LANDMARKS -> ALLEGRO_COMMAND"),
     "arm": ("synteleop.processes.arm", "arm commander process: sliders/scripted -> IK -> IIWA_COMMAND"),
+    "mode": (
+        "synteleop.tools.mode",
+        "switch the retargeting service's k, projection, retargeter, map or pause; print what it applied",
+    ),
     "sim": ("synteleop.processes.sim", "Drake simulation server process (LCM)"),
+    "page-shot": ("synteleop.tools.page_shot", "screenshot of the arm's operator page in headless Chromium"),
     "experiment": ("synteleop.tools.experiment", "the grasp-and-lift experiment: objects x synergy conditions"),
     "bench": ("synteleop.tools.bench", "speed benchmarks (printed, never asserted)"),
     "calibrate-map": ("synteleop.tools.calibrate_map", "fit the calibrated human-to-Allegro map (--map calibrated)"),

@@ -1,15 +1,21 @@
 """The arm's operator page in a real browser: headless Chromium over the DevTools protocol.
 
 `synteleop arm` (slider mode) serves the page (Drake Meshcat, localhost). The
-test opens it in headless Chromium, checks the page's DOM (the six pose
-sliders and the IK status button) and Meshcat's scene tree (the iiwa and the
-Allegro hand), takes a screenshot that must not be blank, then drags the x
-slider with real mouse events and waits for an IIWA_COMMAND whose joints
-changed.
+first test opens it in headless Chromium, checks that the controls panel is
+open as the page loads, the page's DOM (the six pose sliders, the mode
+buttons, the status rows) and Meshcat's scene tree (the iiwa and the Allegro
+hand), takes a screenshot that must not be blank and in which the robot is
+large (the camera frames the table and the hand), then drags the x slider
+with real mouse events and waits for an IIWA_COMMAND whose joints changed.
+The second runs the real retargeting service fed by synthetic landmarks from
+the test: the key "2" on the page publishes TELEOP_MODE k = 2 (nothing else
+changed), and the SYNERGY_STATE and ALLEGRO_COMMAND that follow are k = 2,
+which the page's mode row then shows; when the landmarks stop, the tracking
+row says "no data".
 
 Chromium is Debian's `chromium` package (.ci/run installs it); without it the
-test skips. The DevTools protocol is spoken over a websocket on 127.0.0.1 with
-the small client below (standard library only: no extra dependency).
+tests skip. The DevTools client is synteleop/tools/headless_chromium.py
+(standard library only: no extra dependency).
 """
 
 from __future__ import annotations
@@ -19,30 +25,19 @@ import json
 import os
 import re
 import shutil
-import socket
-import struct
-import subprocess
-import sys
 import threading
 import time
-import urllib.request
 from urllib.parse import urlparse
 
 import numpy as np
 import pytest
 
-from .conftest import require_program
+from synteleop.processes.operator_panel import MODE_BUTTONS
+from synteleop.tools.headless_chromium import Chromium
+from synteleop.tools.page_shot import PANEL_LABELS_JS, Child, page_url, status_rows, synteleop
 
-CHROMIUM_FLAGS = [
-    "--headless",
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-background-networking",
-    "--no-first-run",
-    "--no-default-browser-check",
-    "--disable-extensions",
-    "--window-size=1280,800",
-]
+from .conftest import require_program, wait_until
+
 SLIDERS = ("x", "y", "z", "roll", "pitch", "yaw")
 
 
@@ -50,184 +45,40 @@ def chromium_executable() -> str:
     return shutil.which("chromium-browser") or require_program("chromium", "chromium")
 
 
-class WebSocket:
-    """A minimal RFC 6455 client (text frames, masking, fragmentation, ping): enough for DevTools."""
-
-    def __init__(self, url: str, timeout: float = 15.0):
-        u = urlparse(url)
-        self.sock = socket.create_connection((u.hostname, u.port), timeout=timeout)
-        key = base64.b64encode(os.urandom(16)).decode()
-        request = (
-            f"GET {u.path} HTTP/1.1\r\nHost: {u.hostname}:{u.port}\r\nUpgrade: websocket\r\n"
-            f"Connection: Upgrade\r\nSec-WebSocket-Key: {key}\r\nSec-WebSocket-Version: 13\r\n\r\n"
-        )
-        self.sock.sendall(request.encode())
-        head = b""
-        while b"\r\n\r\n" not in head:
-            chunk = self.sock.recv(4096)
-            if not chunk:
-                raise ConnectionError("websocket closed during the handshake")
-            head += chunk
-        head, self._buf = head.split(b"\r\n\r\n", 1)
-        if b" 101 " not in head.split(b"\r\n")[0]:
-            raise ConnectionError(f"websocket handshake refused: {head.decode(errors='replace')}")
-
-    def _read(self, n: int) -> bytes:
-        while len(self._buf) < n:
-            chunk = self.sock.recv(1 << 16)
-            if not chunk:
-                raise ConnectionError("websocket closed")
-            self._buf += chunk
-        out, self._buf = self._buf[:n], self._buf[n:]
-        return out
-
-    def send(self, payload: str | bytes, opcode: int = 1) -> None:
-        data = payload.encode() if isinstance(payload, str) else payload
-        n = len(data)
-        if n < 126:
-            header = bytes([0x80 | opcode, 0x80 | n])
-        elif n < 1 << 16:
-            header = bytes([0x80 | opcode, 0x80 | 126]) + struct.pack(">H", n)
-        else:
-            header = bytes([0x80 | opcode, 0x80 | 127]) + struct.pack(">Q", n)
-        mask = os.urandom(4)
-        masked = (np.frombuffer(data, np.uint8) ^ np.resize(np.frombuffer(mask, np.uint8), n)).tobytes()
-        self.sock.sendall(header + mask + masked)
-
-    def recv(self) -> str:
-        message = b""
-        while True:
-            b0, b1 = self._read(2)
-            opcode, n = b0 & 0x0F, b1 & 0x7F
-            if n == 126:
-                n = struct.unpack(">H", self._read(2))[0]
-            elif n == 127:
-                n = struct.unpack(">Q", self._read(8))[0]
-            mask = self._read(4) if b1 & 0x80 else None
-            payload = self._read(n)
-            if mask is not None:
-                payload = (np.frombuffer(payload, np.uint8) ^ np.resize(np.frombuffer(mask, np.uint8), n)).tobytes()
-            if opcode == 9:  # ping
-                self.send(payload, opcode=10)
-                continue
-            if opcode == 8:
-                raise ConnectionError("websocket closed by the browser")
-            message += payload
-            if b0 & 0x80:
-                return message.decode()
-
-    def close(self) -> None:
-        self.sock.close()
-
-
-class DevTools:
-    """One page target of a Chromium started with --remote-debugging-port (commands only; events ignored)."""
-
-    def __init__(self, port: int):
-        targets = json.load(urllib.request.urlopen(f"http://127.0.0.1:{port}/json/list", timeout=10))
-        page = next(t for t in targets if t["type"] == "page")
-        self.ws = WebSocket(page["webSocketDebuggerUrl"])
-        self._id = 0
-
-    def call(self, method: str, **params):
-        self._id += 1
-        self.ws.send(json.dumps({"id": self._id, "method": method, "params": params}))
-        while True:
-            reply = json.loads(self.ws.recv())
-            if reply.get("id") == self._id:
-                if "error" in reply:
-                    raise RuntimeError(f"{method}: {reply['error']}")
-                return reply["result"]
-
-    def evaluate(self, expression: str):
-        result = self.call("Runtime.evaluate", expression=expression, returnByValue=True)
-        if "exceptionDetails" in result:
-            raise RuntimeError(f"page script failed: {result['exceptionDetails']}")
-        return result["result"].get("value")
-
-    def wait_for(self, expression: str, timeout: float, what: str):
-        deadline = time.monotonic() + timeout
-        value = None
-        while time.monotonic() < deadline:
-            value = self.evaluate(expression)
-            if value:
-                return value
-            time.sleep(0.2)
-        raise AssertionError(f"timed out after {timeout} s waiting for {what} (last value {value!r})")
-
-
-def _stop(proc: subprocess.Popen, sig_timeout: float = 5.0) -> None:
-    """Stop one process we started, by PID: terminate, then kill."""
-    if proc.poll() is None:
-        proc.terminate()
-        try:
-            proc.wait(timeout=sig_timeout)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(timeout=5)
-
-
 @pytest.fixture
 def browser(tmp_path):
     exe = chromium_executable()
-    profile = tmp_path / "chromium-profile"
-    proc = subprocess.Popen(
-        [exe, *CHROMIUM_FLAGS, "--remote-debugging-port=0", f"--user-data-dir={profile}", "about:blank"],
-        stdout=subprocess.DEVNULL,
-        stderr=(tmp_path / "chromium.log").open("w"),
-        start_new_session=True,
-    )
-    devtools = None
     try:
-        port_file = profile / "DevToolsActivePort"
-        deadline = time.monotonic() + 30
-        while not (port_file.exists() and port_file.read_text().count("\n") >= 1):
-            if proc.poll() is not None or time.monotonic() > deadline:
-                pytest.fail(f"chromium did not start: {(tmp_path / 'chromium.log').read_text()[-2000:]}")
-            time.sleep(0.1)
-        devtools = DevTools(int(port_file.read_text().split()[0]))
-        yield devtools
+        chromium = Chromium(exe, tmp_path)
+    except RuntimeError as exc:
+        pytest.fail(str(exc))
+    try:
+        yield chromium.devtools
     finally:
-        if devtools is not None:
-            devtools.ws.close()
-        _stop(proc)
+        chromium.close()
+
+
+def _arm_env(drake_models_dir) -> dict:
+    env = dict(os.environ, SYNTELEOP_DRAKE_MODELS=str(drake_models_dir))
+    env.pop("SYNTELEOP_HEADLESS", None)
+    return env
 
 
 @pytest.fixture
 def arm_page(lcm_url, drake_models_dir, tmp_path):
     """`synteleop arm` in slider mode; yields (process, page URL)."""
-    env = dict(os.environ, SYNTELEOP_DRAKE_MODELS=str(drake_models_dir))
-    env.pop("SYNTELEOP_HEADLESS", None)
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "synteleop.cli", "arm", "--lcm-url", lcm_url, "--duration", "120"],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-        env=env,
-        start_new_session=True,
-    )
-    lines: list[str] = []
-    found = threading.Event()
-
-    def read():
-        for line in proc.stdout:
-            lines.append(line)
-            if "operator page at" in line:
-                found.set()
-
-    reader = threading.Thread(target=read, daemon=True)
-    reader.start()
+    arm = Child("arm", synteleop("arm", "--lcm-url", lcm_url, "--duration", "120"), _arm_env(drake_models_dir))
     try:
-        if not found.wait(60):
-            pytest.fail("arm printed no operator page URL within 60 s:\n" + "".join(lines[-40:]))
-        url = next(line for line in lines if "operator page at" in line).split("operator page at", 1)[1].strip()
+        try:
+            url = page_url(arm)
+        except RuntimeError as exc:
+            pytest.fail(str(exc))
         assert urlparse(url).hostname in ("localhost", "127.0.0.1"), f"page not bound to localhost: {url}"
-        yield proc, url
-        assert proc.poll() is None, "arm died during the test:\n" + "".join(lines[-40:])
+        yield arm.proc, url
+        assert arm.proc.poll() is None, "arm died during the test:\n" + "".join(arm.lines[-40:])
     finally:
-        _stop(proc)
-        reader.join(timeout=5)
-        (tmp_path / "arm.log").write_text("".join(lines))
+        arm.stop()
+        (tmp_path / "arm.log").write_text("".join(arm.lines))
 
 
 class CommandListener:
@@ -277,13 +128,13 @@ SLIDER_GEOMETRY = """JSON.stringify((() => {
           value: parseFloat(li.querySelector('input').value)};
 })())"""
 
-OPEN_CONTROLS = """JSON.stringify((() => {
-  const b = Array.from(document.querySelectorAll('.dg.main .close-button')).find(
-      e => e.innerText.trim() === 'Open Controls');
-  if (!b) return null;
-  const r = b.getBoundingClientRect();
-  return {x: r.left + r.width / 2, y: r.top + r.height / 2};
-})())"""
+PANEL_BUTTON = (
+    "(() => { const b = document.querySelector('.dg.main .close-button'); return b && b.innerText.trim(); })()"
+)
+# The camera frames the table and the hand. In the 1280x800 window's screenshot, Drake's default view had 383
+# orange iiwa pixels and its table covered 0.8 % of the 3-D view; framed, 3008 and 15 %.
+MIN_ORANGE_PIXELS = 1500
+MIN_TABLE_FRACTION = 0.05
 
 
 def test_operator_page_in_headless_chromium(arm_page, browser, lcm_url, tmp_path):
@@ -308,7 +159,15 @@ def test_operator_page_in_headless_chromium(arm_page, browser, lcm_url, tmp_path
         state = json.loads(browser.evaluate(PAGE_STATE))
         for name in SLIDERS:
             assert name in state["names"], f"slider {name} missing: {state['names']}"
-        assert any(n.startswith("IK status") for n in state["names"]), "no IK status button"
+        assert any(n.startswith("IK status") for n in state["names"]), "no IK status row"
+        # The controls panel is open as the page loads (dat.GUI's button then reads "Close Controls").
+        assert browser.evaluate(PANEL_BUTTON) == "Close Controls", "the controls panel is collapsed"
+        for label, _, _ in MODE_BUTTONS:
+            assert label in state["names"], f"mode button {label!r} missing"
+        rows = status_rows(state["names"])
+        assert [r.split(":")[0] for r in rows] == ["tracking", "mode", "sim real-time factor",
+                                                   "latency capture->applied", "contact", "IK status"], rows  # fmt: skip
+        assert all(r.endswith("no data") for r in rows[:5]), f"nothing runs, yet a status row has data: {rows}"
         iiwa_links = {m.group(1) for p in state["tree"] if (m := re.search(r"/iiwa14/(iiwa_link_\d+)$", p))}
         hand_links = {m.group(1) for p in state["tree"] if (m := re.search(r"/allegro_hand_right/(link_\d+)$", p))}
         assert iiwa_links == {f"iiwa_link_{i}" for i in range(8)}
@@ -327,7 +186,10 @@ def test_operator_page_in_headless_chromium(arm_page, browser, lcm_url, tmp_path
         assert len(np.unique(scene)) > 32, "screenshot has almost no distinct grey levels"
         b, g, r = (image[:, :, i].astype(int) for i in range(3))
         orange = int(np.count_nonzero((r > 170) & (g > 60) & (g < 170) & (b < 90)))  # the iiwa's orange links
-        assert orange > 30, f"no orange iiwa link in the screenshot ({orange} pixels)"
+        assert orange > MIN_ORANGE_PIXELS, f"the robot is small or missing in the screenshot ({orange} orange pixels)"
+        view = (slice(None), slice(0, scene.shape[1]))
+        table = (abs(r - 190) < 40) & (abs(g - 160) < 40) & (abs(b - 125) < 40) & (r > g) & (g > b)  # its tan top
+        assert table[view].mean() > MIN_TABLE_FRACTION, f"the table covers {table[view].mean():.1%} of the view"
 
         # Commands flow before the slider moves.
         deadline = time.monotonic() + 20
@@ -336,13 +198,7 @@ def test_operator_page_in_headless_chromium(arm_page, browser, lcm_url, tmp_path
         assert listener.count >= 20, "no IIWA_COMMAND from the arm"
         q_before = listener.latest.copy()
 
-        # The operator opens the controls panel (dat.GUI starts with it closed) ...
-        button = json.loads(browser.evaluate(OPEN_CONTROLS))
-        if button is not None:
-            click = {"x": button["x"], "y": button["y"], "button": "left", "clickCount": 1}
-            browser.call("Input.dispatchMouseEvent", type="mousePressed", **click)
-            browser.call("Input.dispatchMouseEvent", type="mouseReleased", **click)
-        # ... and drags the x slider by +5 cm with real mouse events.
+        # The operator drags the x slider by +5 cm with real mouse events.
         geom, deadline = None, time.monotonic() + 10
         while time.monotonic() < deadline:  # wait until the controls' layout is settled
             previous, geom = geom, json.loads(browser.evaluate(SLIDER_GEOMETRY % json.dumps("x")))
@@ -379,9 +235,122 @@ def test_operator_page_in_headless_chromium(arm_page, browser, lcm_url, tmp_path
         assert np.isfinite(listener.latest).all()
         print(
             f"operator page: sliders {SLIDERS}, {len(links)} robot links, screenshot std {scene.std():.1f}, "
-            f"{orange} orange pixels; "
+            f"{orange} orange pixels, table {table[view].mean():.1%} of the view; "
             f"x slider {geom['value']:.3f} -> {moved['value']:.3f} m: IIWA_COMMAND max joint change {change:.4f} rad"
         )
     finally:
         listener.close()
+    assert arm.poll() is None
+
+
+class Bus:
+    """The test's own LCM handle: synthetic landmarks out at 30 Hz (while `landmarks_on`), and every
+    TELEOP_MODE, TELEOP_MODE_APPLIED, SYNERGY_STATE and ALLEGRO_COMMAND in, with their receipt order."""
+
+    def __init__(self, lcm_url: str, script: str = "power"):
+        import lcm
+        from drake import lcmt_allegro_command
+
+        from synteleop.processes.retarget import COMMAND, LANDMARKS, SYNERGY
+        from synteleop.processes.teleop_mode import MODE, MODE_APPLIED
+        from synteleop.synthetic_operator import SyntheticOperator, make_script
+        from synteleop_lcm import synergy_state_t, teleop_mode_t
+
+        self._lcm, self._landmarks = lcm.LCM(lcm_url), LANDMARKS
+        self._operator = SyntheticOperator(make_script(script))
+        self.received: dict[str, list] = {MODE: [], MODE_APPLIED: [], SYNERGY: [], COMMAND: []}
+        types = {MODE: teleop_mode_t, MODE_APPLIED: teleop_mode_t, SYNERGY: synergy_state_t,
+                 COMMAND: lcmt_allegro_command}  # fmt: skip
+        for channel, cls in types.items():
+            self._lcm.subscribe(channel, lambda c, data, cls=cls: self.received[c].append(cls.decode(data)))
+        self.landmarks_on = threading.Event()
+        self.landmarks_on.set()
+        self._stop = threading.Event()
+        self._threads = [threading.Thread(target=f, daemon=True) for f in (self._receive, self._publish)]
+        for thread in self._threads:
+            thread.start()
+
+    def _receive(self):
+        while not self._stop.is_set():
+            self._lcm.handle_timeout(50)
+
+    def _publish(self):
+        from synteleop.processes.runtime import now_utime
+        from synteleop.processes.tracker import landmarks_message
+
+        start, index = time.monotonic(), 0
+        while not self._stop.wait(1 / 30):
+            if self.landmarks_on.is_set():
+                frame = self._operator.frame(time.monotonic() - start)
+                stamp = now_utime()
+                msg = landmarks_message(index, stamp, world=frame.world, image=frame.image, size=(640, 480),
+                                        utime=stamp, source="synthetic:test")  # fmt: skip
+                self._lcm.publish(self._landmarks, msg.encode())
+                index += 1
+
+    def close(self):
+        self._stop.set()
+        for thread in self._threads:
+            thread.join(timeout=2)
+
+
+def _press(browser, code: str, key: str) -> None:
+    """A real key press (keydown, keyup) on the page."""
+    for kind in ("keyDown", "keyUp"):
+        browser.call("Input.dispatchKeyEvent", type=kind, code=code, key=key, text=key if kind == "keyDown" else "")
+
+
+def _rows(browser) -> list[str]:
+    return status_rows(json.loads(browser.evaluate(PANEL_LABELS_JS) or "[]"))
+
+
+def test_key_press_switches_k_and_the_commands_follow(arm_page, browser, lcm_url, drake_models_dir, tmp_path):
+    from synteleop.processes.retarget import COMMAND, SYNERGY
+    from synteleop.processes.teleop_mode import MODE, MODE_APPLIED
+    from synteleop_lcm import teleop_mode_t
+
+    arm, url = arm_page
+    service = Child("retarget", synteleop("retarget", "--lcm-url", lcm_url), _arm_env(drake_models_dir))
+    bus = Bus(lcm_url)
+    try:
+        # The service runs k = 0 (all DOF) on the test's landmarks, and the page shows it.
+        assert wait_until(lambda: any(s.k == 0 for s in bus.received[SYNERGY]), 60), "no SYNERGY_STATE k = 0"
+        browser.call("Page.enable")
+        browser.call("Page.navigate", url=url)
+        browser.wait_for(f"(() => {{ const n = {PANEL_LABELS_JS}; return n && n.includes('mode: direct k=0'); }})()",
+                         timeout=45, what="the page's mode row with k=0")  # fmt: skip
+        assert wait_until(lambda: any(r.startswith("tracking: ok") for r in _rows(browser)), 10), _rows(browser)
+        assert bus.received[MODE] == [], "a TELEOP_MODE before any key was pressed"
+
+        _press(browser, "Digit2", "2")
+        assert wait_until(lambda: bus.received[MODE], 10), "no TELEOP_MODE after the key press"
+        (request,) = bus.received[MODE]
+        unchanged = teleop_mode_t.UNCHANGED
+        assert (request.k, request.projection, request.retargeter, request.map_variant, request.pause) == (
+            2, unchanged, "", "", unchanged), "the request must change k only"  # fmt: skip
+        assert wait_until(lambda: any(a.k == 2 for a in bus.received[MODE_APPLIED]), 10), "the service did not apply"
+
+        # Every SYNERGY_STATE after the first k = 2 one is k = 2, and so are the commands that answer them.
+        assert wait_until(lambda: sum(s.k == 2 for s in bus.received[SYNERGY]) >= 20, 20), "no frames at k = 2"
+        states = list(bus.received[SYNERGY])
+        first = next(i for i, s in enumerate(states) if s.k == 2)
+        after = states[first:]
+        assert all(s.k == 2 and s.num_coefficients == 2 for s in after), [s.k for s in after]
+        k_of = {s.landmarks_utime: s.k for s in states}
+        answered = [
+            k_of[c.utime] for c in bus.received[COMMAND] if c.utime in k_of and c.utime >= after[0].landmarks_utime
+        ]
+        assert len(answered) >= 10 and set(answered) == {2}, answered
+        browser.wait_for(f"(() => {{ const n = {PANEL_LABELS_JS}; return n && n.includes('mode: direct k=2'); }})()",
+                         timeout=10, what="the page's mode row with k=2")  # fmt: skip
+
+        # A silent source is "no data", never its old value.
+        bus.landmarks_on.clear()
+        assert wait_until(lambda: "tracking: no data" in _rows(browser), 5), _rows(browser)
+        print(f"key 2 -> TELEOP_MODE k={request.k}; {len(after)} SYNERGY_STATE and {len(answered)} ALLEGRO_COMMAND "
+              f"at k=2 after it; page rows {_rows(browser)}")  # fmt: skip
+    finally:
+        bus.close()
+        service.stop()
+        (tmp_path / "retarget.log").write_text("".join(service.lines))
     assert arm.poll() is None
