@@ -41,7 +41,7 @@ def chromium_path() -> str | None:
 class WebSocket:
     """A minimal RFC 6455 client (text frames, masking, fragmentation, ping): enough for DevTools."""
 
-    def __init__(self, url: str, timeout: float = 15.0):
+    def __init__(self, url: str, timeout: float = 60.0):
         u = urlparse(url)
         self.sock = socket.create_connection((u.hostname, u.port), timeout=timeout)
         key = base64.b64encode(os.urandom(16)).decode()

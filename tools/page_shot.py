@@ -7,7 +7,9 @@ own), the retargeting service, the synthetic operator holding `--script`
 and the arm in slider mode; opens the arm's page in headless Chromium; waits
 until the status rows show the tracking, the applied mode, the real-time
 factor and the latency (or --timeout); saves the screenshot and prints the
-rows it shows. Every process it started is stopped by its PID at the end.
+rows it shows, and the simulation's own real-time factor over its run (its
+--summary), to compare with the page's. Every process it started is stopped by
+its PID at the end.
 """
 
 from __future__ import annotations
@@ -30,6 +32,8 @@ PAGE_URL_MARK = "operator page at"
 PANEL_LABELS_JS = (
     "JSON.stringify(Array.from(document.querySelectorAll('.dg li.cr .property-name')).map(e => e.innerText.trim()))"
 )
+# Resolves after two animation frames: the page has painted what its DOM holds now.
+NEXT_FRAME_JS = "new Promise(done => requestAnimationFrame(() => requestAnimationFrame(() => done(true))))"
 STATUS_PREFIXES = ("tracking:", "mode:", "sim real-time factor:", "latency capture->applied:", "contact:", "IK status:")
 
 
@@ -93,8 +97,10 @@ def run(args: argparse.Namespace) -> int:
     env.pop("SYNTELEOP_HEADLESS", None)
     children: list[Child] = []
     browser = None
+    tmp = tempfile.TemporaryDirectory(prefix="page-shot-")
+    summary = Path(tmp.name) / "sim_summary.json"
     try:
-        for name, argv in (("sim", synteleop("sim", "--meshcat", "off", "--lcm-url", url)),
+        for name, argv in (("sim", synteleop("sim", "--meshcat", "off", "--lcm-url", url, "--summary", str(summary))),
                            ("retarget", synteleop("retarget", "--lcm-url", url)),
                            ("tracker", synteleop("tracker", "--synthetic", args.script, "--lcm-url", url)),
                            ("arm", synteleop("arm", "--lcm-url", url))):  # fmt: skip
@@ -104,19 +110,25 @@ def run(args: argparse.Namespace) -> int:
         if exe is None:
             print("synteleop page-shot: no chromium on PATH (Debian package chromium)", file=sys.stderr)
             return 1
-        with tempfile.TemporaryDirectory(prefix="page-shot-") as tmp:
-            browser = Chromium(exe, Path(tmp), size=(width, height))
-            rows = _shoot(browser, page, args.out, args.timeout)
-            browser.close()
-            browser = None
+        browser = Chromium(exe, Path(tmp.name), size=(width, height))
+        rows = _shoot(browser, page, args.out, args.timeout)
+        browser.close()
+        browser = None
+        for child in reversed(children):
+            child.stop()
+        sim = json.loads(summary.read_text()) if summary.exists() else {}
     finally:
         if browser is not None:
             browser.close()
         for child in reversed(children):
             child.stop()
-    print(f"wrote {args.out} ({width}x{height}); status rows:")
+        tmp.cleanup()
+    print(f"wrote {args.out} ({width}x{height}); status rows as the screenshot was taken:")
     for row in rows:
         print(f"  {row}")
+    if sim.get("realtime_factor") is not None:
+        print(f"the simulation's own real-time factor over its run: {sim['realtime_factor']:.2f} "
+              f"({sim['sim_time_s']:.1f} s simulated in {sim['wall_time_s']:.1f} s)")  # fmt: skip
     return 0
 
 
@@ -136,7 +148,15 @@ def _shoot(browser: Chromium, page: str, out: Path, timeout: float) -> list[str]
             break
         time.sleep(0.5)
     time.sleep(3.0)  # the meshes arrive after the controls; let three.js draw them
-    rows = status_rows(json.loads(devtools.evaluate(PANEL_LABELS_JS)))
+    for _ in range(3):  # a screenshot between two equal readings of the rows shows those rows
+        before = status_rows(json.loads(devtools.evaluate(PANEL_LABELS_JS)))
+        devtools.call("Runtime.evaluate", expression=NEXT_FRAME_JS, awaitPromise=True)  # paint the rows read
+        shot = browser.screenshot()
+        rows = status_rows(json.loads(devtools.evaluate(PANEL_LABELS_JS)))
+        if rows == before:
+            break
+    else:
+        print("synteleop page-shot: the rows changed during every screenshot; the picture's may differ a little")
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_bytes(browser.screenshot())
+    out.write_bytes(shot)
     return rows
