@@ -686,6 +686,38 @@ def test_arm_counts_bad_status_values(lcm_url, drake_models_dir, tmp_path):
         assert counters.get(f"{channel}_rejected_invalid", 0) > 0, counters
 
 
+def test_arm_page_survives_bad_status_sources(lcm_url, drake_models_dir, tmp_path):
+    """The operator page's status sources (processes/operator_panel.py): undecodable messages are counted, and
+    decodable ones with absurd values (NaN forces, unknown codes, ragged arrays, huge counters) never fail a row."""
+    from synteleop_lcm import contact_summary_t, process_status_t, synergy_state_t, teleop_mode_t
+
+    contacts = contact_summary_t()
+    contacts.digit_names = ["index", "middle", "ring", "thumb", "palm"]
+    contacts.num_objects, contacts.object, contacts.num_digits = 2, ["sphere", "\x00" * 40], [5, -3]
+    contacts.digits, contacts.total_normal_force = ["index thumb", "%s {0}"], [math.nan, -math.inf]
+    contacts.touching, contacts.normal_force, contacts.grasped = [[True] * 5] * 2, [[math.inf] * 5] * 2, [True, False]
+    synergy = synergy_state_t()
+    synergy.k, synergy.projection, synergy.num_coefficients, synergy.coefficients = -128, 99, 0, []
+    synergy.residual, synergy.basis_id = math.nan, ""
+    applied = teleop_mode_t()
+    applied.k, applied.projection, applied.pause, applied.retargeter, applied.map_variant = 127, -5, 7, "{}", "%d"
+    sim = process_status_t()
+    sim.process, sim.state, sim.num_counters = "sim", "running", 2
+    sim.counter_names, sim.counter_values = ["capture_to_applied_samples", "capture_to_applied_median_us"], [
+        2**62, -(2**63)]  # fmt: skip
+    bad = [os.urandom(40), b"", b"\x00" * 7]
+    messages = [("CONTACT_SUMMARY", contacts.encode()), ("SYNERGY_STATE", synergy.encode()),
+                ("TELEOP_MODE_APPLIED", applied.encode()), ("SYNTELEOP_STATUS", sim.encode()),
+                ("IIWA_STATUS", b"short")]  # fmt: skip
+    for channel in ("CONTACT_SUMMARY", "SYNERGY_STATE", "TELEOP_MODE_APPLIED", "HAND_LANDMARKS"):
+        messages += [(channel, data) for data in bad]
+    counters = _survives("arm", ["arm"], messages, lcm_url, drake_models_dir, tmp_path)
+    for channel in ("CONTACT_SUMMARY", "SYNERGY_STATE", "TELEOP_MODE_APPLIED", "HAND_LANDMARKS"):
+        assert counters.get(f"{channel}_rejected_decode", 0) > 0, counters
+    assert counters.get("IIWA_STATUS_rejected_short", 0) > 0, counters
+    assert counters.get("draw_errors", 0) == 0, counters
+
+
 def test_retarget_survives_a_malformed_map_file(lcm_url, drake_models_dir, tmp_path):
     """Found by the first fuzz run: a malformed map file killed the retarget (fixed in b9da31c)."""
     from synteleop_lcm import teleop_mode_t

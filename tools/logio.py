@@ -29,6 +29,7 @@ from collections import Counter
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 
+from synteleop.processes.teleop_mode import MODE, MODE_APPLIED
 from synteleop.sim.config import LcmConfig
 
 SYNC = 0xEDA1DA01
@@ -154,7 +155,8 @@ SYNTELEOP_TYPES = ("contact_summary_t", "hand_angles_t", "hand_landmarks_t", "ob
 # tell them apart. Other channels are decoded by fingerprint.
 CHANNEL_TYPES = {
     "HAND_LANDMARKS": "hand_landmarks_t",
-    "TELEOP_MODE": "teleop_mode_t",
+    MODE: "teleop_mode_t",
+    MODE_APPLIED: "teleop_mode_t",
     "ALLEGRO_COMMAND": "lcmt_allegro_command",
     "HAND_ANGLES": "hand_angles_t",
     "SYNERGY_STATE": "synergy_state_t",
