@@ -82,8 +82,13 @@ class ArmConfig:
     status_period: float = 0.25
 
     def validate(self) -> None:
-        """Raise ValueError for a bad trajectory (approach, bounding box)."""
+        """Raise ValueError for a bad trajectory (approach, bounding box) or page camera."""
         self.trajectory.validate()
+        camera, target = np.asarray(self.camera_position, float), np.asarray(self.camera_target, float)
+        if camera.shape != (3,) or target.shape != (3,) or not np.isfinite([*camera, *target]).all():
+            raise ValueError("camera_position and camera_target must be 3 finite numbers each [m]")
+        if np.allclose(camera, target):
+            raise ValueError("camera_position and camera_target must differ")
 
 
 def iiwa_command(utime: int, q: np.ndarray) -> lcmt_iiwa_command:
