@@ -1,45 +1,72 @@
-"""`synteleop export LOG... --out DIR [--fps 20] [--task TEXT]`: LCM logs -> a demonstration dataset.
+"""`synteleop export LOG... --out DIR [--fps 20] [--task TEXT]`: LCM logs -> a LeRobot v3.0 dataset.
 
-Format: the LeRobot dataset layout, codebase version v2.1 (Hugging Face
-LeRobot; also what GR00T and many imitation-learning tools read): one Parquet
-file per episode plus JSON metadata. Chosen because it is the layout the
-behaviour-cloning community loads directly (`LeRobotDataset(root=DIR)` in
-lerobot <= 0.3, lerobot's own converter brings v2.1 to v3.0), Parquet is
-columnar, typed and readable from any language, and one episode per file
-maps one log to one file. Layout:
+Format: the LeRobot dataset layout, codebase version v3.0 (Hugging Face
+LeRobot 0.4 and newer load it with `LeRobotDataset(repo_id, root=DIR)`), in
+the files and Parquet schemas that LeRobot's own writer produces
+(`tests/lerobot_reference/` is such a dataset, written by LeRobot from our
+frames; `tests/test_export_schema.py` compares with it). One log is one
+episode. Layout:
 
-    DIR/meta/info.json             codebase_version, fps, robot_type, features {name: dtype, shape, names}, paths
-    DIR/meta/tasks.jsonl           {"task_index": 0, "task": "..."}
-    DIR/meta/episodes.jsonl        {"episode_index", "tasks", "length", "synteleop": {source log, sha256,
-                                    basis_id, synergy k, success label, lift height, config, problems}}
-    DIR/meta/episodes_stats.jsonl  per episode and feature: min, max, mean, std, count (NaN ignored)
-    DIR/data/chunk-000/episode_000000.parquet
+    DIR/meta/info.json                         codebase_version "v3.0", fps (int), features {name: dtype, shape,
+                                               names}, totals, path templates
+    DIR/meta/stats.json                        per feature over all frames: min, max, mean, std, count,
+                                               q01, q10, q50, q90, q99
+    DIR/meta/tasks.parquet                     task_index, the task text as the (pandas) index
+    DIR/meta/episodes/chunk-000/file-000.parquet  per episode: index, tasks, length, where its frames are,
+                                               the same stats per episode (stats/FEATURE/STAT), and ours:
+                                               success (bool, null when not judged), synteleop (JSON text:
+                                               source log, sha256, basis id, k, config, problems, ...)
+    DIR/data/chunk-000/file-000.parquet        the frames of consecutive episodes (a new file past 100 MB,
+                                               1000 files a chunk)
 
-Columns of an episode (one row per frame at `fps`):
+Frame columns (one row per frame at `fps`):
     observation.state                 float64[23]  measured joint positions [rad], iiwa_joint_1..7, joint_0..15
     observation.velocity              float64[23]  measured joint velocities [rad/s], same order
     observation.object_pose           float64[7n]  per object x, y, z [m] in W, qw, qx, qy, qz
-    observation.synergy_coefficients  float64[K]   SYNERGY_STATE coefficients (NaN beyond the current k / untracked)
-    observation.hand_angles           float64[20]  HAND_ANGLES [rad] (NaN where not valid)
+    observation.synergy_coefficients  float64[K]   SYNERGY_STATE coefficients (K = the largest count logged)
+    observation.hand_angles           float64[20]  HAND_ANGLES [rad]
     action                            float64[23]  commanded joint positions [rad]: IIWA_COMMAND, ALLEGRO_COMMAND
-    timestamp float32, frame_index, episode_index, index, task_index int64, next.done bool (LeRobot's columns)
-    log_utime int64                   the log event time of the frame [us]
+    valid.FEATURE                     bool, the shape of FEATURE, for each of the six above
+    next.done bool (last frame), log_utime int64 (the frame's log time [us])
+    timestamp float32 [s], frame_index, episode_index, index, task_index int64 (LeRobot's columns)
+A feature of width 1 is a scalar column (shape [1] in info.json, as LeRobot
+writes it); a feature of width 0 (no object, no synergy coefficient in any
+log) is left out together with its valid.* feature.
 
-float64, not LeRobot's usual float32: the values are the logged doubles,
-bit for bit (cast on load if a model wants float32).
+Missing values: filled with 0.0, and `valid.FEATURE` is False there. Never
+NaN: LeRobot reads NaN back as None, which a DataLoader cannot batch. A value
+is missing where its stream is absent from the log (a hand-only log has no
+robot state), before its stream's first message, beyond the k coefficients
+of the current synergy condition (all of them at k = 0), where HAND_ANGLES
+flags an angle invalid (tracking lost), or where the logged value is not
+finite. Filled and flagged rather than left out: episodes of one dataset
+share one schema, and a log with a stream beside one without must fit it.
+The valid.* names start with neither `observation.` nor `action`, so LeRobot
+does not hand them to a policy as state or action.
+
+float64, not LeRobot's usual float32: the files hold the logged doubles bit
+for bit (`load_dataset` below returns them so). LeRobot's own loader
+(`LeRobotDataset.__getitem__`) turns them into float32 tensors.
 
 Time alignment: frames at t_k = t_0 + k / fps on the log's event clock (the
 logger's receive time; sim time for sim-time logs), t_0 the first time every
 stream present has a message, until the last message; each stream's value is
 its newest message at or before t_k (zero-order hold: what a policy could
-have seen then). A stream absent from the log is NaN throughout (and listed
-in the episode metadata).
+have seen then).
 
-Success label: with OBJECT_STATE in the log, `success` = an object rose more
-than 0.1 m from its first to its last sample (the lift criterion of the
-scripted trials, without the palm-distance part); else null.
+Success label: the experiment's lift verdict, `synteleop.sim.measures.lifted`
+(final rise, palm distance through the rise), on the exported frames: the
+rise of each object from its first to its last frame, and its distance to
+the palm centre (`measures.palm_center_W` of the hand pose, from the logged
+IIWA_STATUS joint positions through the scene's plant, `--sim-config`) on
+every frame from the palm's lowest point to the end (a log does not say when
+the arm's rise began; its start is taken as the palm's lowest point). True
+when an object is lifted. Null, with the reason in the episode metadata's
+`success_criterion`, when the log has no OBJECT_STATE or no IIWA_STATUS.
 
-Needs pyarrow (not a base dependency; the command says so when it is absent).
+Cameras are not recorded: no image or video feature. A user who wants one
+would add `observation.images.meshcat` (rendered Meshcat frames of the scene,
+LeRobot dtype "video").
 """
 
 from __future__ import annotations
@@ -54,12 +81,29 @@ import numpy as np
 
 from .logio import Decoder, read_log
 
-CODEBASE_VERSION = "v2.1"
+CODEBASE_VERSION = "v3.0"
 ROBOT_TYPE = "kuka_iiwa14_allegro_right"
-CHUNKS_SIZE = 1000
-DATA_PATH = "data/chunk-{episode_chunk:03d}/episode_{episode_index:06d}.parquet"
-LIFT_THRESHOLD_M = 0.1
-PYPROJECT_LINE = '"pyarrow>=15,<22",  # synteleop export (LeRobot v2.1 Parquet); 22+ needs numpy 2'
+CHUNKS_SIZE = 1000  # files per chunk folder
+DATA_FILE_SIZE_MB = 100  # a data file is closed past this size
+VIDEO_FILE_SIZE_MB = 200  # in info.json only (no videos)
+DATA_PATH = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
+EPISODES_PATH = "meta/episodes/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
+TASKS_PATH = "meta/tasks.parquet"
+INFO_PATH = "meta/info.json"
+STATS_PATH = "meta/stats.json"
+QUANTILES = {"q01": 0.01, "q10": 0.10, "q50": 0.50, "q90": 0.90, "q99": 0.99}
+VALID_PREFIX = "valid."
+DEFAULT_FPS = 20
+PYPROJECT_LINE = '"pyarrow>=15,<22",  # synteleop export (LeRobot v3.0 Parquet); 22+ needs numpy 2'
+
+VECTOR_FEATURES = ("observation.state", "observation.velocity", "observation.object_pose",
+                   "observation.synergy_coefficients", "observation.hand_angles", "action")  # fmt: skip
+# Our scalar columns, then LeRobot's (appended by its writer in this order).
+EXTRA_SCALARS = {"next.done": "bool", "log_utime": "int64"}
+DEFAULT_SCALARS = {"timestamp": "float32", "frame_index": "int64", "episode_index": "int64", "index": "int64",
+                   "task_index": "int64"}  # fmt: skip
+CHANNELS = ("IIWA_STATUS", "ALLEGRO_STATUS", "IIWA_COMMAND", "ALLEGRO_COMMAND", "OBJECT_STATE", "SYNERGY_STATE",
+            "HAND_ANGLES")  # fmt: skip
 
 
 def _joint_names():
@@ -80,6 +124,8 @@ def require_pyarrow():
 
 @dataclasses.dataclass
 class Episode:
+    """One log's frames: columns (values with missing entries 0.0, valid.* masks, scalars), names, metadata."""
+
     columns: dict[str, np.ndarray]  # name -> (n,) or (n, width)
     names: dict[str, list[str]]  # feature -> element names
     meta: dict
@@ -108,38 +154,28 @@ def _hold(times: np.ndarray, values: np.ndarray, frames: np.ndarray) -> np.ndarr
     return out
 
 
-def build_episode(path, *, fps: float = 20.0, synergy_width: int | None = None, object_names=None) -> Episode:
-    """One log -> frames at fps (see the module docstring)."""
-    events, report = read_log(path)
-    events = sorted(events, key=lambda e: e.timestamp)  # stable: file order among equal times
-    decoder = Decoder()
-    iiwa_names, allegro_names = _joint_names()
-    from synteleop.joints import HUMAN_JOINT_NAMES
+def _object_names(obj_msgs) -> list[str]:
+    return list(obj_msgs[0].name) if obj_msgs else []
 
-    s = {c: _stream(events, decoder, c) for c in ("IIWA_STATUS", "ALLEGRO_STATUS", "IIWA_COMMAND", "ALLEGRO_COMMAND",
-                                                     "OBJECT_STATE", "SYNERGY_STATE", "HAND_ANGLES")}  # fmt: skip
+
+def _frame_times(s: dict, fps: int, path) -> np.ndarray:
+    """Frame times [us]: from the first time every present stream has a message to the last message."""
     present = [c for c, (t, _) in s.items() if len(t)]
     if not present:
         raise ValueError(f"{path}: none of the exported channels ({sorted(s)}) is in the log")
     t0 = max(int(s[c][0][0]) for c in present)
     t1 = max(int(s[c][0][-1]) for c in present)
     n = int(np.floor((t1 - t0) * 1e-6 * fps + 1e-9)) + 1
-    frames = t0 + np.round(np.arange(n) * 1e6 / fps).astype(np.int64)
+    return t0 + np.round(np.arange(n) * 1e6 / fps).astype(np.int64)
+
+
+def _raw_features(s: dict, frames: np.ndarray, synergy_width: int, object_names: list[str]) -> dict:
+    """The six vector features with NaN where a value is missing."""
 
     def vec(channel, fn, width):
         t, msgs = s[channel]
         values = np.array([fn(m) for m in msgs], dtype=float).reshape(len(msgs), width)
         return _hold(t, values, frames)
-
-    state = np.hstack([vec("IIWA_STATUS", lambda m: m.joint_position_measured, 7),
-                       vec("ALLEGRO_STATUS", lambda m: m.joint_position_measured, 16)])  # fmt: skip
-    velocity = np.hstack([vec("IIWA_STATUS", lambda m: m.joint_velocity_estimated, 7),
-                          vec("ALLEGRO_STATUS", lambda m: m.joint_velocity_estimated, 16)])  # fmt: skip
-    action = np.hstack([vec("IIWA_COMMAND", lambda m: m.joint_position, 7),
-                        vec("ALLEGRO_COMMAND", lambda m: m.joint_position, 16)])  # fmt: skip
-    obj_msgs = s["OBJECT_STATE"][1]
-    if object_names is None:
-        object_names = list(obj_msgs[0].name) if obj_msgs else []
 
     def pose(m):
         row = []
@@ -151,55 +187,74 @@ def build_episode(path, *, fps: float = 20.0, synergy_width: int | None = None, 
                 row += [np.nan] * 7
         return row
 
-    object_pose = vec("OBJECT_STATE", pose, 7 * len(object_names))
-    syn_msgs = s["SYNERGY_STATE"][1]
-    width = synergy_width or max([m.num_coefficients for m in syn_msgs] + [1])
-
     def coeffs(m):
-        row = [np.nan] * width
-        row[: min(width, m.num_coefficients)] = list(m.coefficients)[:width]
+        row = [np.nan] * synergy_width
+        count = min(synergy_width, m.num_coefficients)
+        row[:count] = list(m.coefficients)[:count]
         return row
 
-    synergy = vec("SYNERGY_STATE", coeffs, width)
-    angles = vec("HAND_ANGLES", lambda m: [a if ok else np.nan for a, ok in zip(m.angles, m.valid, strict=True)], 20)
+    def angles(m):
+        return [a if ok else np.nan for a, ok in zip(m.angles, m.valid, strict=True)]
 
-    columns = {
-        "observation.state": state,
-        "observation.velocity": velocity,
-        "observation.object_pose": object_pose,
-        "observation.synergy_coefficients": synergy,
-        "observation.hand_angles": angles,
-        "action": action,
-        "timestamp": (np.arange(n) / fps).astype(np.float32),
-        "frame_index": np.arange(n, dtype=np.int64),
-        "log_utime": frames,
+    def joints(arm, hand, field):
+        return np.hstack([vec(arm, lambda m: getattr(m, field), 7), vec(hand, lambda m: getattr(m, field), 16)])
+
+    return {
+        "observation.state": joints("IIWA_STATUS", "ALLEGRO_STATUS", "joint_position_measured"),
+        "observation.velocity": joints("IIWA_STATUS", "ALLEGRO_STATUS", "joint_velocity_estimated"),
+        "observation.object_pose": vec("OBJECT_STATE", pose, 7 * len(object_names)),
+        "observation.synergy_coefficients": vec("SYNERGY_STATE", coeffs, synergy_width),
+        "observation.hand_angles": vec("HAND_ANGLES", angles, 20),
+        "action": joints("IIWA_COMMAND", "ALLEGRO_COMMAND", "joint_position"),
     }
+
+
+def build_episode(
+    path, *, fps: int = DEFAULT_FPS, synergy_width: int | None = None, object_names=None, sim_config=None
+) -> Episode:
+    """One log -> frames at fps [Hz] (see the module docstring); sim_config: the scene, for the palm."""
+    events, report = read_log(path)
+    events = sorted(events, key=lambda e: e.timestamp)  # stable: file order among equal times
+    decoder = Decoder()
+    iiwa_names, allegro_names = _joint_names()
+    from synteleop.joints import HUMAN_JOINT_NAMES
+
+    s = {c: _stream(events, decoder, c) for c in CHANNELS}
+    frames = _frame_times(s, fps, path)
+    n = len(frames)
+    syn_msgs = s["SYNERGY_STATE"][1]
+    width = max([m.num_coefficients for m in syn_msgs] + [0]) if synergy_width is None else synergy_width
+    objects = _object_names(s["OBJECT_STATE"][1]) if object_names is None else list(object_names)
+    raw = _raw_features(s, frames, width, objects)
+
+    columns = {}
+    for name, values in raw.items():
+        valid = np.isfinite(values)
+        columns[name] = np.where(valid, values, 0.0)
+        columns[VALID_PREFIX + name] = valid
+    done = np.zeros(n, dtype=bool)
+    done[-1] = True
+    columns.update({"next.done": done, "log_utime": frames, "timestamp": (np.arange(n) / fps).astype(np.float32),
+                    "frame_index": np.arange(n, dtype=np.int64)})  # fmt: skip
     names = {
         "observation.state": iiwa_names + allegro_names,
         "observation.velocity": iiwa_names + allegro_names,
-        "observation.object_pose": [f"{o}.{c}" for o in object_names for c in ("x", "y", "z", "qw", "qx", "qy", "qz")],
+        "observation.object_pose": [f"{o}.{c}" for o in objects for c in ("x", "y", "z", "qw", "qx", "qy", "qz")],
         "observation.synergy_coefficients": [f"synergy_{k + 1}" for k in range(width)],
         "observation.hand_angles": list(HUMAN_JOINT_NAMES),
         "action": iiwa_names + allegro_names,
     }
-
-    success, lift = None, None
-    if obj_msgs:
-        rises = [obj_msgs[-1].position[i][2] - obj_msgs[0].position[i][2] for i in range(len(obj_msgs[0].name))]
-        lift = float(max(rises))
-        success = bool(lift > LIFT_THRESHOLD_M)
-    data = Path(path).read_bytes()
+    names.update({VALID_PREFIX + k: v for k, v in names.items()})
+    present = [c for c in CHANNELS if len(s[c][0])]
     meta = {
         "source_log": Path(path).name,
-        "source_sha256": hashlib.sha256(data).hexdigest(),
-        "start_log_utime": int(t0),
+        "source_sha256": hashlib.sha256(Path(path).read_bytes()).hexdigest(),
+        "start_log_utime": int(frames[0]),
         "basis_id": sorted({m.basis_id for m in syn_msgs}),
         "synergy_k": sorted({int(m.k) for m in syn_msgs}),
         "projection": sorted({"centred" if m.projection == 1 else "linear" for m in syn_msgs}),
-        "success": success,
-        "success_criterion": f"an object rose more than {LIFT_THRESHOLD_M} m (OBJECT_STATE first -> last)",
-        "lift_height_m": lift,
-        "channels_missing": sorted(set(s) - set(present)),
+        **lift_label(columns, objects, sim_config),
+        "channels_missing": sorted(set(CHANNELS) - set(present)),
         "messages": {c: len(s[c][0]) for c in present},
         # HAND_ANGLES messages the service sent without angles (its landmarks were lost or unusable).
         "hand_angles_invalid": sum(not all(m.valid) for m in s["HAND_ANGLES"][1]),
@@ -208,115 +263,243 @@ def build_episode(path, *, fps: float = 20.0, synergy_width: int | None = None, 
     return Episode(columns, names, meta)
 
 
+# Success label ------------------------------------------------------------------------------
+
+
+def palm_positions(iiwa_q: np.ndarray, sim_config=None) -> np.ndarray:
+    """Palm centre in W [m], (n, 3), for iiwa joint positions [rad] (n, 7), through the scene's plant."""
+    from synteleop.sim import measures
+    from synteleop.sim.config import load_sim_config
+    from synteleop.sim.controllers import make_control_plant
+
+    iiwa_names, _ = _joint_names()
+    config = sim_config if sim_config is not None and not isinstance(sim_config, str | Path) else None
+    plant = make_control_plant(config or load_sim_config(sim_config))
+    context = plant.CreateDefaultContext()
+    joints = [plant.GetJointByName(name) for name in iiwa_names]
+    hand = plant.GetFrameByName("hand_root")
+    out = np.empty((len(iiwa_q), 3))
+    for k, q in enumerate(iiwa_q):
+        for joint, angle in zip(joints, q, strict=True):
+            joint.set_angle(context, float(angle))
+        out[k] = measures.palm_center_W(hand.CalcPoseInWorld(context))
+    return out
+
+
+def lift_label(columns: dict, objects: list[str], sim_config=None) -> dict:
+    """`success` (measures.lifted of any object, or None), lift heights [m] and the criterion used."""
+    from synteleop.sim import measures
+
+    criterion = (f"synteleop.sim.measures.lifted: final rise > {measures.LIFT_MIN_RISE_M} m and within "
+                 f"{measures.HOLD_MAX_PALM_DISTANCE_M} m of the palm centre on every frame from the palm's "
+                 "lowest point to the end (palm from IIWA_STATUS through the scene's plant)")  # fmt: skip
+    pose, pose_ok = columns["observation.object_pose"], columns[VALID_PREFIX + "observation.object_pose"]
+    arm_ok = columns[VALID_PREFIX + "observation.state"][:, :7].all(axis=1)
+    if not objects or not pose_ok.any():
+        return {"success": None, "success_criterion": "not judged: no OBJECT_STATE in the log", "lift_height_m": {}}
+    if not arm_ok.any():
+        return {"success": None, "success_criterion": "not judged: no IIWA_STATUS (no palm position)",
+                "lift_height_m": {}}  # fmt: skip
+    palm = palm_positions(columns["observation.state"][arm_ok, :7], sim_config)
+    rise_start = int(np.argmin(palm[:, 2]))
+    heights, verdicts = {}, []
+    for i, name in enumerate(objects):
+        ok = pose_ok[:, 7 * i] & arm_ok
+        if not ok.any():
+            continue
+        z = pose[pose_ok[:, 7 * i], 7 * i + 2]
+        heights[name] = float(z[-1] - z[0])
+        p = pose[arm_ok, 7 * i : 7 * i + 3][rise_start:]
+        during = ok[arm_ok][rise_start:]
+        verdicts.append(measures.lifted(heights[name], np.linalg.norm(p - palm[rise_start:], axis=1)[during]))
+    return {"success": any(verdicts), "success_criterion": criterion, "lift_height_m": heights}
+
+
+# Writing ------------------------------------------------------------------------------------
+
+
+def _shape(values: np.ndarray) -> list[int]:
+    return [1] if values.ndim == 1 else [int(values.shape[1])]
+
+
+def feature_spec(episode: Episode) -> dict:
+    """info.json's features, in column order; width-0 features left out."""
+    spec = {}
+    for name in VECTOR_FEATURES + tuple(VALID_PREFIX + n for n in VECTOR_FEATURES):
+        values = episode.columns[name]
+        if values.shape[1] == 0:
+            continue
+        spec[name] = {"dtype": "bool" if values.dtype == bool else "float64", "shape": _shape(values),
+                      "names": episode.names[name]}  # fmt: skip
+    for name, dtype in {**EXTRA_SCALARS, **DEFAULT_SCALARS}.items():
+        spec[name] = {"dtype": dtype, "shape": [1], "names": None}
+    return spec
+
+
+def _arrow_column(values: np.ndarray, dtype: str):
+    """A scalar column for width 1, else fixed_size_list (what LeRobot's writer stores)."""
+    import pyarrow as pa
+
+    values = np.ascontiguousarray(values, dtype=np.dtype(dtype))
+    if values.ndim == 2 and values.shape[1] == 1:
+        values = values[:, 0]
+    if values.ndim == 1:
+        return pa.array(values)
+    return pa.FixedSizeListArray.from_arrays(pa.array(values.reshape(-1)), values.shape[1])
+
+
+def _hf_feature(feature: dict) -> dict:
+    """The Hugging Face `datasets` type of a feature (the schema metadata LeRobot's writer leaves)."""
+    value = {"dtype": feature["dtype"], "_type": "Value"}
+    if feature["shape"] == [1]:
+        return value
+    return {"feature": value, "length": feature["shape"][0], "_type": "List"}
+
+
+def _data_table(columns: dict, features: dict):
+    import pyarrow as pa
+
+    arrays = [_arrow_column(columns[name], f["dtype"]) for name, f in features.items()]
+    table = pa.Table.from_arrays(arrays, names=list(features))
+    hf = {"info": {"features": {name: _hf_feature(f) for name, f in features.items()}}}
+    return table.replace_schema_metadata({"huggingface": json.dumps(hf)})
+
+
 def _stats(values: np.ndarray) -> dict:
-    a = np.asarray(values, dtype=float)
-    a = a.reshape(len(a), -1)
-    with np.errstate(all="ignore"), __import__("warnings").catch_warnings():
-        __import__("warnings").simplefilter("ignore", RuntimeWarning)
-        return {"min": np.nanmin(a, axis=0).tolist(), "max": np.nanmax(a, axis=0).tolist(),
-                "mean": np.nanmean(a, axis=0).tolist(), "std": np.nanstd(a, axis=0).tolist(),
-                "count": [int(len(a))]}  # fmt: skip
+    """LeRobot's stats of one feature over frames: min/max in its dtype, the rest float64, count [frames]."""
+    a = values.reshape(len(values), -1)
+    f = a.astype(np.float64)
+    out = {"min": a.min(axis=0), "max": a.max(axis=0), "mean": f.mean(axis=0), "std": f.std(axis=0),
+           "count": np.array([len(a)], dtype=np.int64)}  # fmt: skip
+    out.update({key: np.quantile(f, q, axis=0) for key, q in QUANTILES.items()})
+    return out
 
 
-def _json_safe(obj):
-    if isinstance(obj, float) and not np.isfinite(obj):
-        return None
-    if isinstance(obj, dict):
-        return {k: _json_safe(v) for k, v in obj.items()}
-    if isinstance(obj, list):
-        return [_json_safe(v) for v in obj]
-    return obj
+def _episode_columns(episode: Episode, ep_index: int, start: int) -> dict:
+    n = len(episode.columns["frame_index"])
+    return {**episode.columns, "episode_index": np.full(n, ep_index, dtype=np.int64),
+            "index": np.arange(start, start + n, dtype=np.int64), "task_index": np.zeros(n, dtype=np.int64)}  # fmt: skip
 
 
-VECTOR_FEATURES = ("observation.state", "observation.velocity", "observation.object_pose",
-                   "observation.synergy_coefficients", "observation.hand_angles", "action")  # fmt: skip
+def _episodes_table(rows: list[dict], features: dict):
+    """meta/episodes: LeRobot's columns (stats flattened as stats/FEATURE/STAT), then success and synteleop."""
+    import pyarrow as pa
+
+    cols = {k: [r[k] for r in rows] for k in ("episode_index", "tasks", "length", "data/chunk_index",
+                                               "data/file_index", "dataset_from_index", "dataset_to_index")}  # fmt: skip
+    types = {"tasks": pa.list_(pa.string())}
+    for name, feature in features.items():
+        for stat in ("min", "max", "mean", "std", "count", *QUANTILES):
+            key = f"stats/{name}/{stat}"
+            cols[key] = [r["stats"][name][stat].tolist() for r in rows]
+            element = feature["dtype"] if stat in ("min", "max") else ("int64" if stat == "count" else "float64")
+            types[key] = pa.list_(pa.bool_() if element == "bool" else pa.from_numpy_dtype(np.dtype(element)))
+    cols.update({"meta/episodes/chunk_index": [0] * len(rows), "meta/episodes/file_index": [0] * len(rows),
+                 "success": [r["success"] for r in rows], "synteleop": [json.dumps(r["synteleop"]) for r in rows]})  # fmt: skip
+    types.update({"success": pa.bool_(), "synteleop": pa.string()})
+    return pa.table({k: pa.array(v, type=types.get(k, pa.int64())) for k, v in cols.items()})
+
+
+def _tasks_table(tasks: list[str]):
+    """meta/tasks.parquet as pandas writes LeRobot's task table: task_index, the task text as the index."""
+    import pyarrow as pa
+
+    pandas_meta = {
+        "index_columns": ["__index_level_0__"],
+        "column_indexes": [{"name": None, "field_name": None, "pandas_type": "unicode", "numpy_type": "object",
+                            "metadata": {"encoding": "UTF-8"}}],
+        "columns": [{"name": "task_index", "field_name": "task_index", "pandas_type": "int64",
+                     "numpy_type": "int64", "metadata": None},
+                    {"name": None, "field_name": "__index_level_0__", "pandas_type": "unicode",
+                     "numpy_type": "object", "metadata": None}],
+        "attributes": {}, "creator": {"library": "pyarrow", "version": pa.__version__},
+    }  # fmt: skip
+    table = pa.table({"task_index": pa.array(range(len(tasks)), type=pa.int64()),
+                      "__index_level_0__": pa.array(tasks, type=pa.large_string())})  # fmt: skip
+    return table.replace_schema_metadata({"pandas": json.dumps(pandas_meta)})
+
+
+def _write_parquet(table, out_dir: Path, template: str, file_number: int) -> tuple[int, int]:
+    """Write to the file_number-th file of template; returns (chunk_index, file_index)."""
+    import pyarrow.parquet as pq
+
+    chunk, file = divmod(file_number, CHUNKS_SIZE)
+    path = out_dir / template.format(chunk_index=chunk, file_index=file)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    pq.write_table(table, path)
+    return chunk, file
+
+
+def _probe_shapes(logs) -> tuple[int, list[str]]:
+    """(synergy width, object names) every episode shares: the widest and all objects, in first-seen order."""
+    width, objects = 0, []
+    decoder = Decoder()
+    for path in logs:
+        events, _ = read_log(path)
+        width = max([width] + [m.num_coefficients for m in _stream(events, decoder, "SYNERGY_STATE")[1]])
+        objects += [o for o in _object_names(_stream(events, decoder, "OBJECT_STATE")[1]) if o not in objects]
+    return width, objects
 
 
 def export_logs(
-    logs, out_dir, *, fps: float = 20.0, task: str = "teleoperated grasp", config: dict | None = None
+    logs,
+    out_dir,
+    *,
+    fps: int = DEFAULT_FPS,
+    task: str = "teleoperated grasp",
+    config: dict | None = None,
+    sim_config=None,
 ) -> dict:
-    """Write the dataset; returns info.json's content."""
+    """Write the dataset (see the module docstring); returns info.json's content."""
     require_pyarrow()
     import pyarrow as pa
     import pyarrow.parquet as pq
 
+    if int(fps) != fps or fps <= 0:
+        raise ValueError(f"fps must be a positive integer (LeRobot v3.0), got {fps}")
+    fps = int(fps)
     out_dir = Path(out_dir)
-    # First pass for the widths every episode must share (synergy coefficients, objects).
-    probe = [build_episode(p, fps=fps) for p in logs]
-    width = max(e.columns["observation.synergy_coefficients"].shape[1] for e in probe)
-    objects = []
-    for e in probe:
-        for name in e.names["observation.object_pose"][::7]:
-            obj = name.rsplit(".", 1)[0]
-            if obj not in objects:
-                objects.append(obj)
-    episodes = [build_episode(p, fps=fps, synergy_width=width, object_names=objects) for p in logs]
-
-    (out_dir / "meta").mkdir(parents=True, exist_ok=True)
-    index = 0
-    episode_lines, stats_lines = [], []
+    width, objects = _probe_shapes(logs)
+    episodes = [build_episode(p, fps=fps, synergy_width=width, object_names=objects, sim_config=sim_config)
+                for p in logs]  # fmt: skip
+    features = feature_spec(episodes[0])
+    rows, pending, file_number, start = [], [], 0, 0
+    all_columns = []
     for ep_index, episode in enumerate(episodes):
-        cols = episode.columns
-        n = len(cols["frame_index"])
-        arrays, fields = [], []
-        for name in VECTOR_FEATURES:
-            values = np.ascontiguousarray(cols[name], dtype=np.float64)
-            arrays.append(pa.FixedSizeListArray.from_arrays(pa.array(values.reshape(-1)), values.shape[1]))
-            fields.append(name)
-        done = np.zeros(n, dtype=bool)
-        done[-1] = True
-        scalars = {
-            "timestamp": pa.array(cols["timestamp"], type=pa.float32()),
-            "frame_index": pa.array(cols["frame_index"], type=pa.int64()),
-            "episode_index": pa.array(np.full(n, ep_index), type=pa.int64()),
-            "index": pa.array(np.arange(index, index + n), type=pa.int64()),
-            "task_index": pa.array(np.zeros(n, dtype=np.int64), type=pa.int64()),
-            "next.done": pa.array(done, type=pa.bool_()),
-            "log_utime": pa.array(cols["log_utime"], type=pa.int64()),
-        }
-        table = pa.Table.from_arrays(arrays + list(scalars.values()), names=fields + list(scalars))
-        path = out_dir / DATA_PATH.format(episode_chunk=ep_index // CHUNKS_SIZE, episode_index=ep_index)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        pq.write_table(table, path)
-        meta = dict(episode.meta, config=config or {})
-        episode_lines.append({"episode_index": ep_index, "tasks": [task], "length": n, "synteleop": meta})
-        stats = {name: _stats(cols[name]) for name in VECTOR_FEATURES + ("timestamp", "frame_index")}
-        stats_lines.append({"episode_index": ep_index, "stats": stats})
-        index += n
-
-    names = episodes[0].names
-    features = {name: {"dtype": "float64", "shape": [int(episodes[0].columns[name].shape[1])], "names": names[name]}
-                for name in VECTOR_FEATURES}  # fmt: skip
-    features.update({
-        "timestamp": {"dtype": "float32", "shape": [1], "names": None},
-        "frame_index": {"dtype": "int64", "shape": [1], "names": None},
-        "episode_index": {"dtype": "int64", "shape": [1], "names": None},
-        "index": {"dtype": "int64", "shape": [1], "names": None},
-        "task_index": {"dtype": "int64", "shape": [1], "names": None},
-        "next.done": {"dtype": "bool", "shape": [1], "names": None},
-        "log_utime": {"dtype": "int64", "shape": [1], "names": None},
-    })  # fmt: skip
+        columns = _episode_columns(episode, ep_index, start)
+        n = len(columns["frame_index"])
+        all_columns.append(columns)
+        pending.append(_data_table(columns, features))
+        chunk, file = divmod(file_number, CHUNKS_SIZE)
+        rows.append({"episode_index": ep_index, "tasks": [task], "length": n, "data/chunk_index": chunk,
+                     "data/file_index": file, "dataset_from_index": start, "dataset_to_index": start + n,
+                     "stats": {name: _stats(columns[name]) for name in features},
+                     "success": episode.meta["success"], "synteleop": dict(episode.meta, config=config or {})})  # fmt: skip
+        start += n
+        if sum(t.nbytes for t in pending) > DATA_FILE_SIZE_MB * 1e6 or ep_index == len(episodes) - 1:
+            _write_parquet(pa.concat_tables(pending), out_dir, DATA_PATH, file_number)
+            pending, file_number = [], file_number + 1
+    _write_parquet(_episodes_table(rows, features), out_dir, EPISODES_PATH, 0)
+    pq.write_table(_tasks_table([task]), out_dir / TASKS_PATH)
+    stats = {name: _stats(np.concatenate([c[name] for c in all_columns])) for name in features}
+    (out_dir / STATS_PATH).write_text(json.dumps({k: {s: v.tolist() for s, v in d.items()} for k, d in stats.items()},
+                                                 indent=4) + "\n")  # fmt: skip
     info = {
         "codebase_version": CODEBASE_VERSION,
         "robot_type": ROBOT_TYPE,
         "total_episodes": len(episodes),
-        "total_frames": index,
+        "total_frames": start,
         "total_tasks": 1,
-        "total_videos": 0,
-        "total_chunks": (len(episodes) - 1) // CHUNKS_SIZE + 1,
         "chunks_size": CHUNKS_SIZE,
+        "data_files_size_in_mb": DATA_FILE_SIZE_MB,
+        "video_files_size_in_mb": VIDEO_FILE_SIZE_MB,
         "fps": fps,
         "splits": {"train": f"0:{len(episodes)}"},
         "data_path": DATA_PATH,
         "video_path": None,
         "features": features,
     }
-    (out_dir / "meta" / "info.json").write_text(json.dumps(info, indent=2) + "\n")
-    (out_dir / "meta" / "tasks.jsonl").write_text(json.dumps({"task_index": 0, "task": task}) + "\n")
-    (out_dir / "meta" / "episodes.jsonl").write_text("".join(json.dumps(_json_safe(e)) + "\n" for e in episode_lines))
-    (out_dir / "meta" / "episodes_stats.jsonl").write_text(
-        "".join(json.dumps(_json_safe(s)) + "\n" for s in stats_lines)
-    )
+    (out_dir / INFO_PATH).write_text(json.dumps(info, indent=4) + "\n")
     return info
 
 
@@ -325,41 +508,51 @@ def export_logs(
 
 @dataclasses.dataclass
 class Dataset:
-    """A dataset written by export_logs (any LeRobot v2.x layout without videos reads the same way)."""
+    """A dataset written by export_logs (LeRobot v3.0 layout, no videos), read with pyarrow only."""
 
     root: Path
     info: dict
-    tasks: list[dict]
-    episodes: list[dict]
+    tasks: list[dict]  # [{"task_index", "task"}]
+    episodes: list[dict]  # rows of meta/episodes without the stats columns; synteleop parsed from JSON
 
     def episode(self, index: int) -> dict[str, np.ndarray]:
         """Column name -> numpy array ((n,) for scalars, (n, width) for vector features)."""
-        import pyarrow as pa
+        import pyarrow.compute as pc
         import pyarrow.parquet as pq
 
-        path = self.root / self.info["data_path"].format(episode_chunk=index // self.info["chunks_size"],
-                                                         episode_index=index)  # fmt: skip
+        row = self.episodes[index]
+        path = self.root / self.info["data_path"].format(chunk_index=row["data/chunk_index"],
+                                                         file_index=row["data/file_index"])  # fmt: skip
         table = pq.read_table(path)
+        table = table.filter(pc.equal(table.column("episode_index"), index))
         out = {}
         for name in table.column_names:
             column = table.column(name).combine_chunks()
             shape = self.info["features"][name]["shape"]
-            if pa.types.is_fixed_size_list(column.type) or pa.types.is_list(column.type):
-                out[name] = column.flatten().to_numpy(zero_copy_only=False).reshape(len(column), shape[0])
-            else:
+            if shape == [1]:
                 out[name] = column.to_numpy(zero_copy_only=False)
+            else:
+                out[name] = column.flatten().to_numpy(zero_copy_only=False).reshape(len(column), shape[0])
         return out
 
 
 def load_dataset(root) -> Dataset:
+    """Read info.json, the tasks and the episodes table of an export."""
     require_pyarrow()
+    import pyarrow.parquet as pq
+
     root = Path(root)
-    info = json.loads((root / "meta" / "info.json").read_text())
-
-    def jsonl(name):
-        return [json.loads(line) for line in (root / "meta" / name).read_text().splitlines() if line.strip()]
-
-    return Dataset(root, info, jsonl("tasks.jsonl"), jsonl("episodes.jsonl"))
+    info = json.loads((root / INFO_PATH).read_text())
+    tasks = pq.read_table(root / TASKS_PATH).to_pydict()
+    tasks = [{"task_index": i, "task": t} for i, t in zip(tasks["task_index"], tasks["__index_level_0__"], strict=True)]
+    episodes = []
+    for path in sorted((root / "meta" / "episodes").glob("chunk-*/file-*.parquet")):
+        table = pq.read_table(path)
+        table = table.select([c for c in table.column_names if not c.startswith("stats/")])
+        episodes += table.to_pylist()
+    for row in episodes:
+        row["synteleop"] = json.loads(row["synteleop"])
+    return Dataset(root, info, tasks, sorted(episodes, key=lambda r: r["episode_index"]))
 
 
 # CLI ------------------------------------------------------------------------------------------
@@ -367,11 +560,12 @@ def load_dataset(root) -> Dataset:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("logs", nargs="+", metavar="LOG", help="LCM logs, one episode each")
-    parser.add_argument("--out", required=True, help="dataset folder (LeRobot v2.1 layout)")
-    parser.add_argument("--fps", type=float, default=20.0, help="frame rate of the aligned episodes [Hz]")
-    parser.add_argument("--task", default="teleoperated grasp", help="task description (meta/tasks.jsonl)")
+    parser.add_argument("--out", required=True, help="dataset folder (LeRobot v3.0 layout)")
+    parser.add_argument("--fps", type=int, default=DEFAULT_FPS, help="frame rate of the aligned episodes [Hz]")
+    parser.add_argument("--task", default="teleoperated grasp", help="task description (meta/tasks.parquet)")
     parser.add_argument("--retarget-config", help="retargeting config YAML used for the logs (stored in the metadata)")
-    parser.add_argument("--sim-config", help="simulation config YAML used for the logs (stored in the metadata)")
+    parser.add_argument("--sim-config", help="simulation config YAML of the logs (the plant for the palm position, "
+                        "and stored in the metadata; default sim/scene.yaml)")  # fmt: skip
 
 
 def run(args: argparse.Namespace) -> int:
@@ -380,7 +574,8 @@ def run(args: argparse.Namespace) -> int:
         if value:
             config[key] = {"file": str(value), "text": Path(value).read_text()}
     try:
-        info = export_logs(args.logs, args.out, fps=args.fps, task=args.task, config=config)
+        info = export_logs(args.logs, args.out, fps=args.fps, task=args.task, config=config,
+                           sim_config=args.sim_config)  # fmt: skip
     except (RuntimeError, ValueError) as exc:
         print(f"export: {exc}")
         return 1
