@@ -366,11 +366,10 @@ def _data_table(columns: dict, features: dict):
 
 
 def _stats(values: np.ndarray) -> dict:
-    """LeRobot's stats of one feature over frames: min/max in its dtype, the rest float64, count [frames]."""
-    a = values.reshape(len(values), -1)
-    f = a.astype(np.float64)
-    out = {"min": a.min(axis=0), "max": a.max(axis=0), "mean": f.mean(axis=0), "std": f.std(axis=0),
-           "count": np.array([len(a)], dtype=np.int64)}  # fmt: skip
+    """LeRobot's stats of one feature over frames, in float64 (bool as 0/1), and count [frames]."""
+    f = values.reshape(len(values), -1).astype(np.float64)
+    out = {"min": f.min(axis=0), "max": f.max(axis=0), "mean": f.mean(axis=0), "std": f.std(axis=0),
+           "count": np.array([len(f)], dtype=np.int64)}  # fmt: skip
     out.update({key: np.quantile(f, q, axis=0) for key, q in QUANTILES.items()})
     return out
 
@@ -381,19 +380,18 @@ def _episode_columns(episode: Episode, ep_index: int, start: int) -> dict:
             "index": np.arange(start, start + n, dtype=np.int64), "task_index": np.zeros(n, dtype=np.int64)}  # fmt: skip
 
 
-def _episodes_table(rows: list[dict], features: dict):
+def _episodes_table(rows: list[dict], features):
     """meta/episodes: LeRobot's columns (stats flattened as stats/FEATURE/STAT), then success and synteleop."""
     import pyarrow as pa
 
     cols = {k: [r[k] for r in rows] for k in ("episode_index", "tasks", "length", "data/chunk_index",
                                                "data/file_index", "dataset_from_index", "dataset_to_index")}  # fmt: skip
     types = {"tasks": pa.list_(pa.string())}
-    for name, feature in features.items():
+    for name in features:
         for stat in ("min", "max", "mean", "std", "count", *QUANTILES):
             key = f"stats/{name}/{stat}"
             cols[key] = [r["stats"][name][stat].tolist() for r in rows]
-            element = feature["dtype"] if stat in ("min", "max") else ("int64" if stat == "count" else "float64")
-            types[key] = pa.list_(pa.bool_() if element == "bool" else pa.from_numpy_dtype(np.dtype(element)))
+            types[key] = pa.list_(pa.int64() if stat == "count" else pa.float64())
     cols.update({"meta/episodes/chunk_index": [0] * len(rows), "meta/episodes/file_index": [0] * len(rows),
                  "success": [r["success"] for r in rows], "synteleop": [json.dumps(r["synteleop"]) for r in rows]})  # fmt: skip
     types.update({"success": pa.bool_(), "synteleop": pa.string()})
@@ -401,21 +399,21 @@ def _episodes_table(rows: list[dict], features: dict):
 
 
 def _tasks_table(tasks: list[str]):
-    """meta/tasks.parquet as pandas writes LeRobot's task table: task_index, the task text as the index."""
+    """meta/tasks.parquet as pandas writes LeRobot's task table: task_index, the task text as the index `task`."""
     import pyarrow as pa
 
     pandas_meta = {
-        "index_columns": ["__index_level_0__"],
-        "column_indexes": [{"name": None, "field_name": None, "pandas_type": "unicode", "numpy_type": "object",
+        "index_columns": ["task"],
+        "column_indexes": [{"name": None, "field_name": None, "pandas_type": "unicode", "numpy_type": "str",
                             "metadata": {"encoding": "UTF-8"}}],
         "columns": [{"name": "task_index", "field_name": "task_index", "pandas_type": "int64",
                      "numpy_type": "int64", "metadata": None},
-                    {"name": None, "field_name": "__index_level_0__", "pandas_type": "unicode",
-                     "numpy_type": "object", "metadata": None}],
+                    {"name": "task", "field_name": "task", "pandas_type": "object",
+                     "numpy_type": "str", "metadata": None}],
         "attributes": {}, "creator": {"library": "pyarrow", "version": pa.__version__},
     }  # fmt: skip
     table = pa.table({"task_index": pa.array(range(len(tasks)), type=pa.int64()),
-                      "__index_level_0__": pa.array(tasks, type=pa.large_string())})  # fmt: skip
+                      "task": pa.array(tasks, type=pa.large_string())})  # fmt: skip
     return table.replace_schema_metadata({"pandas": json.dumps(pandas_meta)})
 
 
@@ -430,7 +428,7 @@ def _write_parquet(table, out_dir: Path, template: str, file_number: int) -> tup
     return chunk, file
 
 
-def _probe_shapes(logs) -> tuple[int, list[str]]:
+def shared_shapes(logs) -> tuple[int, list[str]]:
     """(synergy width, object names) every episode shares: the widest and all objects, in first-seen order."""
     width, objects = 0, []
     decoder = Decoder()
@@ -459,7 +457,7 @@ def export_logs(
         raise ValueError(f"fps must be a positive integer (LeRobot v3.0), got {fps}")
     fps = int(fps)
     out_dir = Path(out_dir)
-    width, objects = _probe_shapes(logs)
+    width, objects = shared_shapes(logs)
     episodes = [build_episode(p, fps=fps, synergy_width=width, object_names=objects, sim_config=sim_config)
                 for p in logs]  # fmt: skip
     features = feature_spec(episodes[0])
@@ -544,7 +542,7 @@ def load_dataset(root) -> Dataset:
     root = Path(root)
     info = json.loads((root / INFO_PATH).read_text())
     tasks = pq.read_table(root / TASKS_PATH).to_pydict()
-    tasks = [{"task_index": i, "task": t} for i, t in zip(tasks["task_index"], tasks["__index_level_0__"], strict=True)]
+    tasks = [{"task_index": i, "task": t} for i, t in zip(tasks["task_index"], tasks["task"], strict=True)]
     episodes = []
     for path in sorted((root / "meta" / "episodes").glob("chunk-*/file-*.parquet")):
         table = pq.read_table(path)
