@@ -1,8 +1,7 @@
-"""`synteleop export`: golden logs -> a LeRobot v2.1 dataset; the round trip preserves every value."""
+"""`synteleop export`: golden logs -> a LeRobot v3.0 dataset; the round trip preserves every value."""
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
@@ -21,47 +20,81 @@ def pyarrow():
     return pyarrow
 
 
-def test_round_trip_preserves_every_value(pyarrow, tmp_path):
+def test_round_trip_preserves_every_value(pyarrow, drake_models_dir, tmp_path):
     from synteleop import cli
 
     out = tmp_path / "dataset"
     assert cli.main(["export", *map(str, LOGS), "--out", str(out), "--fps", "20", "--task", "grasp the cube"]) == 0
     dataset = export.load_dataset(out)
     info = dataset.info
-    assert info["codebase_version"] == "v2.1" and info["total_episodes"] == 2 and info["fps"] == 20
+    assert info["codebase_version"] == "v3.0" and info["total_episodes"] == 2 and info["fps"] == 20
     assert dataset.tasks == [{"task_index": 0, "task": "grasp the cube"}]
     total = 0
-    width = max(export.build_episode(p).columns["observation.synergy_coefficients"].shape[1] for p in LOGS)
+    width, objects = export.shared_shapes(LOGS)
+    assert (width, objects) == (2, ["cube"])
     for index, path in enumerate(LOGS):
-        expected = export.build_episode(path, fps=20, synergy_width=width, object_names=["cube"])
+        expected = export.build_episode(path, fps=20, synergy_width=width, object_names=objects)
         got = dataset.episode(index)
         n = len(expected.columns["frame_index"])
-        assert dataset.episodes[index]["length"] == n
+        row = dataset.episodes[index]
+        assert (row["length"], row["dataset_from_index"], row["dataset_to_index"]) == (n, total, total + n)
+        assert row["success"] is expected.meta["success"] and row["synteleop"]["source_log"] == path.name
         for name, values in expected.columns.items():
             assert got[name].dtype == values.dtype, name
             assert got[name].shape == values.shape, name
-            assert np.array_equal(got[name], values, equal_nan=values.dtype.kind == "f"), name
+            assert np.array_equal(got[name], values), name  # bit for bit: no NaN anywhere to excuse
         assert np.array_equal(got["episode_index"], np.full(n, index))
         assert np.array_equal(got["index"], np.arange(total, total + n))
         assert got["next.done"][-1] and not got["next.done"][:-1].any()
+        assert sorted(got) == sorted(info["features"])
         for name, feature in info["features"].items():
-            assert name in got, name
             if feature["names"]:
                 assert len(feature["names"]) == feature["shape"][0]
         total += n
     assert info["total_frames"] == total
-    # The meta files are JSON lines a LeRobot reader parses.
-    stats = [json.loads(line) for line in (out / "meta" / "episodes_stats.jsonl").read_text().splitlines()]
-    assert stats[0]["stats"]["action"]["count"] == [dataset.episodes[0]["length"]]
 
 
-def test_cube_episode_values_come_from_the_log(pyarrow):
+def test_missing_values_are_zero_and_flagged_invalid(pyarrow, drake_models_dir):
+    """The hand-only log has no robot state, k = 0 frames have no coefficients: 0.0 and valid False, never NaN."""
+    postures = export.build_episode(LOGS[1], fps=20)
+    c = postures.columns
+    assert not c["valid.observation.state"].any() and not c["observation.state"].any()
+    assert "IIWA_STATUS" in postures.meta["channels_missing"] and postures.meta["success"] is None
+    assert postures.meta["synergy_k"] == [0, 2]
+    valid = c["valid.observation.synergy_coefficients"]
+    assert valid.any() and not valid.all()  # k = 2 half-way: coefficients after the switch only
+    assert not c["observation.synergy_coefficients"][~valid].any()
+    for name in export.VECTOR_FEATURES:
+        assert np.isfinite(c[name]).all(), name
+    # A width-0 feature is left out: no log with an object -> no object pose in the features.
+    assert "observation.object_pose" not in export.feature_spec(postures)
+    assert "valid.observation.object_pose" not in export.feature_spec(postures)
+
+
+def test_success_is_the_lift_verdict_with_the_palm(pyarrow, drake_models_dir, monkeypatch):
+    """The cube grasp is lifted; the same rise with the palm far from the object is not (measures.lifted)."""
+    episode = export.build_episode(LOGS[0], fps=20)
+    assert episode.meta["success"] is True and episode.meta["lift_height_m"]["cube"] > 0.15
+    pose = episode.columns["observation.object_pose"]
+    palm = export.palm_positions(episode.columns["observation.state"][:, :7])
+    start = int(np.argmin(palm[:, 2]))
+    assert np.linalg.norm(pose[start:, :3] - palm[start:], axis=1).max() < 0.1
+    far = palm + np.array([0.0, 0.5, 0.0])
+    monkeypatch.setattr(export, "palm_positions", lambda q, sim_config=None: far)
+    assert export.lift_label(episode.columns, ["cube"])["success"] is False
+
+
+def test_fps_must_be_an_integer(pyarrow, tmp_path):
+    with pytest.raises(ValueError, match="integer"):
+        export.export_logs(LOGS[1:], tmp_path / "d", fps=20.5)
+
+
+def test_cube_episode_values_come_from_the_log(pyarrow, drake_models_dir):
     """Frame k holds the newest message at or before t_k: checked against the decoded log directly."""
     episode = export.build_episode(LOGS[0], fps=20)
     events, _ = logio.read_log(LOGS[0])
     decoder = logio.Decoder()
     meta = episode.meta
-    assert meta["success"] is True and meta["lift_height_m"] > 0.15
     assert meta["basis_id"] and meta["synergy_k"] == [0]
     frames = episode.columns["log_utime"]
     assert frames[0] == 0 and np.all(np.diff(frames) == 50_000)
@@ -78,11 +111,6 @@ def test_cube_episode_values_come_from_the_log(pyarrow):
         assert list(episode.columns["observation.state"][k][7:]) == list(hand.joint_position_measured)
         obj = decoder.decode(last["OBJECT_STATE"])
         assert list(episode.columns["observation.object_pose"][k]) == list(obj.position[0]) + list(obj.quaternion[0])
-    # The hand-only log has no robot state: NaN, and listed as missing.
-    postures = export.build_episode(LOGS[1], fps=20)
-    assert np.isnan(postures.columns["observation.state"]).all()
-    assert "IIWA_STATUS" in postures.meta["channels_missing"] and postures.meta["success"] is None
-    assert postures.meta["synergy_k"] == [0, 2]
 
 
 def test_export_without_pyarrow_says_what_to_add(monkeypatch, tmp_path, capsys):

@@ -110,3 +110,17 @@ def test_no_nan_and_no_null_stats(exported):
     for name, entry in stats.items():
         for stat, value in entry.items():
             assert all(v is not None and math.isfinite(v) for v in value), (name, stat)
+
+
+def test_width_one_feature_is_a_scalar_column(drake_models_dir, tmp_path, monkeypatch):
+    """One synergy coefficient is stored as LeRobot stores its shape-[1] features (a plain column), not a list."""
+    monkeypatch.setattr(export, "shared_shapes", lambda logs: (1, []))
+    info = export.export_logs(LOGS[1:], tmp_path / "d")
+    assert info["features"]["observation.synergy_coefficients"]["shape"] == [1]
+    path = export.DATA_PATH.format(chunk_index=0, file_index=0)
+    ours = dict(_schema(tmp_path / "d" / path))
+    ref = dict(_schema(REFERENCE / path))
+    assert ours["observation.synergy_coefficients"] == "double" and ours["valid.observation.synergy_coefficients"] == ref["next.done"]
+    hf = _metadata(tmp_path / "d" / path, b"huggingface")["info"]["features"]
+    ref_hf = _metadata(REFERENCE / path, b"huggingface")["info"]["features"]
+    assert hf["observation.synergy_coefficients"] == dict(ref_hf["log_utime"], dtype="float64")
