@@ -47,7 +47,7 @@ def test_round_trip_preserves_every_value(pyarrow, drake_models_dir, tmp_path):
         assert np.array_equal(got["index"], np.arange(total, total + n))
         assert got["next.done"][-1] and not got["next.done"][:-1].any()
         assert sorted(got) == sorted(info["features"])
-        for name, feature in info["features"].items():
+        for feature in info["features"].values():
             if feature["names"]:
                 assert len(feature["names"]) == feature["shape"][0]
         total += n

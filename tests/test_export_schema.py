@@ -120,7 +120,10 @@ def test_width_one_feature_is_a_scalar_column(drake_models_dir, tmp_path, monkey
     path = export.DATA_PATH.format(chunk_index=0, file_index=0)
     ours = dict(_schema(tmp_path / "d" / path))
     ref = dict(_schema(REFERENCE / path))
-    assert ours["observation.synergy_coefficients"] == "double" and ours["valid.observation.synergy_coefficients"] == ref["next.done"]
+    assert (
+        ours["observation.synergy_coefficients"] == "double"
+        and ours["valid.observation.synergy_coefficients"] == ref["next.done"]
+    )
     hf = _metadata(tmp_path / "d" / path, b"huggingface")["info"]["features"]
     ref_hf = _metadata(REFERENCE / path, b"huggingface")["info"]["features"]
     assert hf["observation.synergy_coefficients"] == dict(ref_hf["log_utime"], dtype="float64")

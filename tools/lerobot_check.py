@@ -5,7 +5,9 @@ the standard library, never synteleop). For each dataset folder: builds
 `LeRobotDataset(repo_id, root=DIR)` with `delta_timestamps` on the action (this
 frame and the next DELTA_STEPS) and the state (the previous frame and this one),
 iterates a whole epoch of a torch DataLoader, and prints the frame and episode
-counts and one batch's keys, shapes and dtypes. Exits non-zero on any failure.
+counts and one batch's keys, shapes and dtypes; then checks that LeRobot's
+action and state of the first frame are the float32 of the file's float64
+values. Exits non-zero on any failure.
 """
 
 from __future__ import annotations
@@ -36,11 +38,27 @@ def check(root: Path) -> None:
     print(f"{root.name}: {dataset.num_frames} frames, {dataset.num_episodes} episodes, fps {meta.fps}, "
           f"{batches} batches of {BATCH_SIZE}")  # fmt: skip
     print(f"  success per episode: {list(meta.episodes['success'])}")
+    _check_values(root, dataset)
     for key, value in first.items():
         if isinstance(value, torch.Tensor):
             print(f"  {key}: {tuple(value.shape)} {str(value.dtype).removeprefix('torch.')}")
         else:
             print(f"  {key}: {type(value).__name__} of {len(value)}")
+
+
+def _check_values(root: Path, dataset) -> None:
+    """LeRobot's frame 0 (action, state) == float32 of the Parquet file's float64 values of that frame."""
+    import numpy as np
+    import pyarrow.parquet as pq
+
+    table = pq.read_table(next(iter(sorted(root.glob("data/chunk-*/file-*.parquet")))))
+    item = dataset[0]
+    for key in ("action", "observation.state"):
+        stored = np.asarray(table.column(key)[0].as_py())
+        loaded = item[key][-1 if key == "observation.state" else 0].numpy()
+        if stored.dtype != np.float64 or not np.array_equal(loaded, stored.astype(np.float32)):
+            raise SystemExit(f"{root.name}: {key} of frame 0 is not the float32 of the stored float64 values")
+    print(f"  frame 0: action and observation.state are the float32 of the stored float64 values ({loaded.dtype})")
 
 
 def main(argv: list[str]) -> int:
