@@ -163,7 +163,9 @@ def test_export_counts_invalid_hand_angles(tmp_path):
     writer.close()
     episode = build_episode(tmp_path / "a.lcmlog")
     assert episode.meta["hand_angles_invalid"] == len(BAD)
-    assert np.isnan(episode.columns["observation.hand_angles"]).any(axis=1).sum() == len(BAD)
+    invalid = ~episode.columns["valid.observation.hand_angles"]
+    assert invalid.any(axis=1).sum() == len(BAD)
+    assert not episode.columns["observation.hand_angles"][invalid].any()  # filled with 0.0, never NaN
 
 
 def _track_with_bad_frames(n: int) -> TrackResult:
