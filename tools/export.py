@@ -267,16 +267,14 @@ def build_episode(
 
 
 def palm_positions(iiwa_q: np.ndarray, sim_config=None) -> np.ndarray:
-    """Palm centre in W [m], (n, 3), for iiwa joint positions [rad] (n, 7), through the scene's plant."""
+    """Palm centre in W [m], (n, 3), for iiwa joint positions [rad] (n, 7); sim_config: the scene's YAML path."""
     from synteleop.sim import measures
     from synteleop.sim.config import load_sim_config
     from synteleop.sim.controllers import make_control_plant
 
-    iiwa_names, _ = _joint_names()
-    config = sim_config if sim_config is not None and not isinstance(sim_config, str | Path) else None
-    plant = make_control_plant(config or load_sim_config(sim_config))
+    plant = make_control_plant(load_sim_config(sim_config))
     context = plant.CreateDefaultContext()
-    joints = [plant.GetJointByName(name) for name in iiwa_names]
+    joints = [plant.GetJointByName(name) for name in _joint_names()[0]]
     hand = plant.GetFrameByName("hand_root")
     out = np.empty((len(iiwa_q), 3))
     for k, q in enumerate(iiwa_q):
@@ -287,31 +285,27 @@ def palm_positions(iiwa_q: np.ndarray, sim_config=None) -> np.ndarray:
 
 
 def lift_label(columns: dict, objects: list[str], sim_config=None) -> dict:
-    """`success` (measures.lifted of any object, or None), lift heights [m] and the criterion used."""
+    """`success` (measures.lifted of any object, or None), each object's rise [m] and the criterion used."""
     from synteleop.sim import measures
 
+    pose, pose_ok = columns["observation.object_pose"], columns[VALID_PREFIX + "observation.object_pose"]
+    if not objects or not pose_ok.any():
+        return {"success": None, "success_criterion": "not judged: no OBJECT_STATE in the log", "lift_height_m": {}}
+    if not columns[VALID_PREFIX + "observation.state"][:, :7].all():
+        return {"success": None, "success_criterion": "not judged: no IIWA_STATUS (no palm position)",
+                "lift_height_m": {}}  # fmt: skip
+    palm = palm_positions(columns["observation.state"][:, :7], sim_config)
+    rise = slice(int(np.argmin(palm[:, 2])), None)
+    heights, verdicts = {}, []
+    for i, name in enumerate(objects):
+        ok, p = pose_ok[:, 7 * i], pose[:, 7 * i : 7 * i + 3]
+        if ok.any():
+            heights[name] = float(p[ok][-1, 2] - p[ok][0, 2])
+            distance = np.linalg.norm(p - palm, axis=1)[rise][ok[rise]]
+            verdicts.append(measures.lifted(heights[name], distance))
     criterion = (f"synteleop.sim.measures.lifted: final rise > {measures.LIFT_MIN_RISE_M} m and within "
                  f"{measures.HOLD_MAX_PALM_DISTANCE_M} m of the palm centre on every frame from the palm's "
                  "lowest point to the end (palm from IIWA_STATUS through the scene's plant)")  # fmt: skip
-    pose, pose_ok = columns["observation.object_pose"], columns[VALID_PREFIX + "observation.object_pose"]
-    arm_ok = columns[VALID_PREFIX + "observation.state"][:, :7].all(axis=1)
-    if not objects or not pose_ok.any():
-        return {"success": None, "success_criterion": "not judged: no OBJECT_STATE in the log", "lift_height_m": {}}
-    if not arm_ok.any():
-        return {"success": None, "success_criterion": "not judged: no IIWA_STATUS (no palm position)",
-                "lift_height_m": {}}  # fmt: skip
-    palm = palm_positions(columns["observation.state"][arm_ok, :7], sim_config)
-    rise_start = int(np.argmin(palm[:, 2]))
-    heights, verdicts = {}, []
-    for i, name in enumerate(objects):
-        ok = pose_ok[:, 7 * i] & arm_ok
-        if not ok.any():
-            continue
-        z = pose[pose_ok[:, 7 * i], 7 * i + 2]
-        heights[name] = float(z[-1] - z[0])
-        p = pose[arm_ok, 7 * i : 7 * i + 3][rise_start:]
-        during = ok[arm_ok][rise_start:]
-        verdicts.append(measures.lifted(heights[name], np.linalg.norm(p - palm[rise_start:], axis=1)[during]))
     return {"success": any(verdicts), "success_criterion": criterion, "lift_height_m": heights}
 
 
