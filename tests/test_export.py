@@ -128,3 +128,10 @@ def test_export_without_pyarrow_says_what_to_add(monkeypatch, tmp_path, capsys):
 
     assert cli.main(["export", str(LOGS[1]), "--out", str(tmp_path / "d")]) == 1
     assert "pyarrow" in capsys.readouterr().out
+
+
+def test_export_refuses_a_folder_with_files(pyarrow, tmp_path):
+    (tmp_path / "d").mkdir()
+    (tmp_path / "d" / "old.parquet").write_bytes(b"")
+    with pytest.raises(ValueError, match="not empty"):
+        export.export_logs(LOGS[1:], tmp_path / "d")

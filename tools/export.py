@@ -433,6 +433,45 @@ def shared_shapes(logs) -> tuple[int, list[str]]:
     return width, objects
 
 
+def _write_frames(episodes: list[Episode], features: dict, out_dir: Path, task: str, config: dict) -> list[dict]:
+    """The data files (episodes in order, a new file past DATA_FILE_SIZE_MB); returns the episode rows."""
+    import pyarrow as pa
+
+    rows, pending, file_number, start = [], [], 0, 0
+    for ep_index, episode in enumerate(episodes):
+        columns = _episode_columns(episode, ep_index, start)
+        n = len(columns["frame_index"])
+        pending.append(_data_table(columns, features))
+        chunk, file = divmod(file_number, CHUNKS_SIZE)
+        rows.append({"episode_index": ep_index, "tasks": [task], "length": n, "data/chunk_index": chunk,
+                     "data/file_index": file, "dataset_from_index": start, "dataset_to_index": start + n,
+                     "stats": {name: _stats(columns[name]) for name in features}, "columns": columns,
+                     "success": episode.meta["success"], "synteleop": dict(episode.meta, config=config)})  # fmt: skip
+        start += n
+        if sum(t.nbytes for t in pending) > DATA_FILE_SIZE_MB * 1e6 or ep_index == len(episodes) - 1:
+            _write_parquet(pa.concat_tables(pending), out_dir, DATA_PATH, file_number)
+            pending, file_number = [], file_number + 1
+    return rows
+
+
+def _info(episodes: int, frames: int, fps: int, features: dict) -> dict:
+    return {
+        "codebase_version": CODEBASE_VERSION,
+        "robot_type": ROBOT_TYPE,
+        "total_episodes": episodes,
+        "total_frames": frames,
+        "total_tasks": 1,
+        "chunks_size": CHUNKS_SIZE,
+        "data_files_size_in_mb": DATA_FILE_SIZE_MB,
+        "video_files_size_in_mb": VIDEO_FILE_SIZE_MB,
+        "fps": fps,
+        "splits": {"train": f"0:{episodes}"},
+        "data_path": DATA_PATH,
+        "video_path": None,
+        "features": features,
+    }
+
+
 def export_logs(
     logs,
     out_dir,
@@ -442,55 +481,26 @@ def export_logs(
     config: dict | None = None,
     sim_config=None,
 ) -> dict:
-    """Write the dataset (see the module docstring); returns info.json's content."""
+    """Write the dataset into a new or empty out_dir (see the module docstring); returns info.json's content."""
     require_pyarrow()
-    import pyarrow as pa
     import pyarrow.parquet as pq
 
     if int(fps) != fps or fps <= 0:
         raise ValueError(f"fps must be a positive integer (LeRobot v3.0), got {fps}")
-    fps = int(fps)
     out_dir = Path(out_dir)
+    if out_dir.exists() and any(out_dir.iterdir()):
+        raise ValueError(f"{out_dir} is not empty (an export writes a whole dataset)")
     width, objects = shared_shapes(logs)
-    episodes = [build_episode(p, fps=fps, synergy_width=width, object_names=objects, sim_config=sim_config)
+    episodes = [build_episode(p, fps=int(fps), synergy_width=width, object_names=objects, sim_config=sim_config)
                 for p in logs]  # fmt: skip
     features = feature_spec(episodes[0])
-    rows, pending, file_number, start = [], [], 0, 0
-    all_columns = []
-    for ep_index, episode in enumerate(episodes):
-        columns = _episode_columns(episode, ep_index, start)
-        n = len(columns["frame_index"])
-        all_columns.append(columns)
-        pending.append(_data_table(columns, features))
-        chunk, file = divmod(file_number, CHUNKS_SIZE)
-        rows.append({"episode_index": ep_index, "tasks": [task], "length": n, "data/chunk_index": chunk,
-                     "data/file_index": file, "dataset_from_index": start, "dataset_to_index": start + n,
-                     "stats": {name: _stats(columns[name]) for name in features},
-                     "success": episode.meta["success"], "synteleop": dict(episode.meta, config=config or {})})  # fmt: skip
-        start += n
-        if sum(t.nbytes for t in pending) > DATA_FILE_SIZE_MB * 1e6 or ep_index == len(episodes) - 1:
-            _write_parquet(pa.concat_tables(pending), out_dir, DATA_PATH, file_number)
-            pending, file_number = [], file_number + 1
+    rows = _write_frames(episodes, features, out_dir, task, config or {})
     _write_parquet(_episodes_table(rows, features), out_dir, EPISODES_PATH, 0)
     pq.write_table(_tasks_table([task]), out_dir / TASKS_PATH)
-    stats = {name: _stats(np.concatenate([c[name] for c in all_columns])) for name in features}
+    stats = {name: _stats(np.concatenate([r["columns"][name] for r in rows])) for name in features}
     (out_dir / STATS_PATH).write_text(json.dumps({k: {s: v.tolist() for s, v in d.items()} for k, d in stats.items()},
                                                  indent=4) + "\n")  # fmt: skip
-    info = {
-        "codebase_version": CODEBASE_VERSION,
-        "robot_type": ROBOT_TYPE,
-        "total_episodes": len(episodes),
-        "total_frames": start,
-        "total_tasks": 1,
-        "chunks_size": CHUNKS_SIZE,
-        "data_files_size_in_mb": DATA_FILE_SIZE_MB,
-        "video_files_size_in_mb": VIDEO_FILE_SIZE_MB,
-        "fps": fps,
-        "splits": {"train": f"0:{len(episodes)}"},
-        "data_path": DATA_PATH,
-        "video_path": None,
-        "features": features,
-    }
+    info = _info(len(rows), rows[-1]["dataset_to_index"], int(fps), features)
     (out_dir / INFO_PATH).write_text(json.dumps(info, indent=4) + "\n")
     return info
 
