@@ -1,16 +1,18 @@
-"""`synteleop export LOG... --out DIR [--fps 20] [--task TEXT]`: LCM logs -> a LeRobot v3.0 dataset.
+"""`synteleop export LOG... --out DIR [--fps 20] [--task TEXT] [--sim-config FILE]`: LCM logs -> LeRobot v3.0.
 
 Format: the LeRobot dataset layout, codebase version v3.0 (Hugging Face
 LeRobot 0.4 and newer load it with `LeRobotDataset(repo_id, root=DIR)`), in
 the files and Parquet schemas that LeRobot's own writer produces
-(`tests/lerobot_reference/` is such a dataset, written by LeRobot from our
-frames; `tests/test_export_schema.py` compares with it). One log is one
-episode. Layout:
+(`tests/lerobot_reference/` is such a dataset, written by LeRobot 0.7.1 from
+our frames; `tests/test_export_schema.py` compares with it; LeRobot 0.4.4
+loads it too). One log is one episode. Layout:
 
     DIR/meta/info.json                         codebase_version "v3.0", fps (int), features {name: dtype, shape,
                                                names}, totals, path templates
     DIR/meta/stats.json                        per feature over all frames: min, max, mean, std, count,
-                                               q01, q10, q50, q90, q99
+                                               q01, q10, q50, q90, q99 (float64, bools as 0/1; quantiles
+                                               exact, numpy's linear rule, where LeRobot interpolates a
+                                               histogram)
     DIR/meta/tasks.parquet                     task_index, the task text as the (pandas) index
     DIR/meta/episodes/chunk-000/file-000.parquet  per episode: index, tasks, length, where its frames are,
                                                the same stats per episode (stats/FEATURE/STAT), and ours:
