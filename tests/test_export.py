@@ -71,17 +71,21 @@ def test_missing_values_are_zero_and_flagged_invalid(pyarrow, drake_models_dir):
     assert "valid.observation.object_pose" not in export.feature_spec(postures)
 
 
-def test_success_is_the_lift_verdict_with_the_palm(pyarrow, drake_models_dir, monkeypatch):
-    """The cube grasp is lifted; the same rise with the palm far from the object is not (measures.lifted)."""
+def test_success_is_the_lift_verdict_with_the_palm(pyarrow, drake_models_dir):
+    """The cube grasp is lifted; the same rise with the palm 0.5 m away from the object is not (measures.lifted)."""
+    from pydrake.math import RigidTransform
+
+    from synteleop.sim.config import load_sim_config
+    from synteleop.tools.trial_log import robot_hand_pose
+
     episode = export.build_episode(LOGS[0], fps=20)
     assert episode.meta["success"] is True and episode.meta["lift_height_m"]["cube"] > 0.15
-    pose = episode.columns["observation.object_pose"]
-    palm = export.palm_positions(episode.columns["observation.state"][:, :7])
-    start = int(np.argmin(palm[:, 2]))
-    assert np.linalg.norm(pose[start:, :3] - palm[start:], axis=1).max() < 0.1
-    far = palm + np.array([0.0, 0.5, 0.0])
-    monkeypatch.setattr(export, "palm_positions", lambda q, sim_config=None: far)
-    assert export.lift_label(episode.columns, ["cube"])["success"] is False
+    near = robot_hand_pose(load_sim_config(None))
+    assert export.lift_label(LOGS[0], ["cube"], hand_pose=near)["success"] is True
+    away = RigidTransform([0.0, 0.5, 0.0])
+    far = export.lift_label(LOGS[0], ["cube"], hand_pose=lambda q: away @ near(q))
+    assert far["success"] is False and far["lift_height_m"] == episode.meta["lift_height_m"]
+    assert export.lift_label(LOGS[1], [], None)["success"] is None
 
 
 def test_fps_must_be_an_integer(pyarrow, tmp_path):

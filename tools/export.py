@@ -56,15 +56,16 @@ stream present has a message, until the last message; each stream's value is
 its newest message at or before t_k (zero-order hold: what a policy could
 have seen then).
 
-Success label: the experiment's lift verdict, `synteleop.sim.measures.lifted`
-(final rise, palm distance through the rise), on the exported frames: the
-rise of each object from its first to its last frame, and its distance to
-the palm centre (`measures.palm_center_W` of the hand pose, from the logged
-IIWA_STATUS joint positions through the scene's plant, `--sim-config`) on
-every frame from the palm's lowest point to the end (a log does not say when
-the arm's rise began; its start is taken as the palm's lowest point). True
-when an object is lifted. Null, with the reason in the episode metadata's
-`success_criterion`, when the log has no OBJECT_STATE or no IIWA_STATUS.
+Success label: the experiment's lift verdict, `synteleop.sim.measures.lifted`,
+measured on the log itself by `synteleop.tools.trial_log` (the module that
+also measures the experiment's live camera trials): each object's rise from
+its first to its last OBJECT_STATE sample, and its distance to the palm
+centre (from the logged IIWA_STATUS joints through the scene's plant,
+`--sim-config`) on every sample from the palm's lowest point to the end (a
+log does not say when the arm's rise began; its start is taken as the
+palm's lowest point). True when an object is lifted. Null, with the reason
+in the episode metadata's `success_criterion`, when the log has no
+OBJECT_STATE or no IIWA_STATUS.
 
 Cameras are not recorded: no image or video feature. A user who wants one
 would add `observation.images.meshcat` (rendered Meshcat frames of the scene,
@@ -255,7 +256,7 @@ def build_episode(
         "basis_id": sorted({m.basis_id for m in syn_msgs}),
         "synergy_k": sorted({int(m.k) for m in syn_msgs}),
         "projection": sorted({"centred" if m.projection == 1 else "linear" for m in syn_msgs}),
-        **lift_label(columns, objects, sim_config),
+        **lift_label(path, objects, sim_config),
         "channels_missing": sorted(set(CHANNELS) - set(present)),
         "messages": {c: len(s[c][0]) for c in present},
         # HAND_ANGLES messages the service sent without angles (its landmarks were lost or unusable).
@@ -268,47 +269,27 @@ def build_episode(
 # Success label ------------------------------------------------------------------------------
 
 
-def palm_positions(iiwa_q: np.ndarray, sim_config=None) -> np.ndarray:
-    """Palm centre in W [m], (n, 3), for iiwa joint positions [rad] (n, 7); sim_config: the scene's YAML path."""
+def lift_label(path, objects: list[str], sim_config=None, hand_pose=None) -> dict:
+    """`success` (the experiment's lift verdict for any object, or None), each object's rise [m] and the
+    criterion used: synteleop.tools.trial_log on the log itself (every OBJECT_STATE sample, the palm from
+    IIWA_STATUS, the rise from the palm's lowest point); sim_config: the scene's YAML path (None: default)."""
     from synteleop.sim import measures
     from synteleop.sim.config import load_sim_config
-    from synteleop.sim.controllers import make_control_plant
 
-    plant = make_control_plant(load_sim_config(sim_config))
-    context = plant.CreateDefaultContext()
-    joints = [plant.GetJointByName(name) for name in _joint_names()[0]]
-    hand = plant.GetFrameByName("hand_root")
-    out = np.empty((len(iiwa_q), 3))
-    for k, q in enumerate(iiwa_q):
-        for joint, angle in zip(joints, q, strict=True):
-            joint.set_angle(context, float(angle))
-        out[k] = measures.palm_center_W(hand.CalcPoseInWorld(context))
-    return out
+    from .trial_log import TrialLogError, measure
 
-
-def lift_label(columns: dict, objects: list[str], sim_config=None) -> dict:
-    """`success` (measures.lifted of any object, or None), each object's rise [m] and the criterion used."""
-    from synteleop.sim import measures
-
-    pose, pose_ok = columns["observation.object_pose"], columns[VALID_PREFIX + "observation.object_pose"]
-    if not objects or not pose_ok.any():
+    if not objects:
         return {"success": None, "success_criterion": "not judged: no OBJECT_STATE in the log", "lift_height_m": {}}
-    if not columns[VALID_PREFIX + "observation.state"][:, :7].all():
-        return {"success": None, "success_criterion": "not judged: no IIWA_STATUS (no palm position)",
-                "lift_height_m": {}}  # fmt: skip
-    palm = palm_positions(columns["observation.state"][:, :7], sim_config)
-    rise = slice(int(np.argmin(palm[:, 2])), None)
-    heights, verdicts = {}, []
-    for i, name in enumerate(objects):
-        ok, p = pose_ok[:, 7 * i], pose[:, 7 * i : 7 * i + 3]
-        if ok.any():
-            heights[name] = float(p[ok][-1, 2] - p[ok][0, 2])
-            distance = np.linalg.norm(p - palm, axis=1)[rise][ok[rise]]
-            verdicts.append(measures.lifted(heights[name], distance))
+    config = load_sim_config(sim_config)
+    try:
+        verdicts = {name: measure([path], config, None, object_name=name, hand_pose=hand_pose) for name in objects}
+    except TrialLogError as exc:
+        return {"success": None, "success_criterion": f"not judged: {exc}", "lift_height_m": {}}
     criterion = (f"synteleop.sim.measures.lifted: final rise > {measures.LIFT_MIN_RISE_M} m and within "
-                 f"{measures.HOLD_MAX_PALM_DISTANCE_M} m of the palm centre on every frame from the palm's "
-                 "lowest point to the end (palm from IIWA_STATUS through the scene's plant)")  # fmt: skip
-    return {"success": any(verdicts), "success_criterion": criterion, "lift_height_m": heights}
+                 f"{measures.HOLD_MAX_PALM_DISTANCE_M} m of the palm centre on every OBJECT_STATE sample from the "
+                 "palm's lowest point to the end (palm from IIWA_STATUS through the scene's plant)")  # fmt: skip
+    return {"success": any(v["lifted"] for v in verdicts.values()), "success_criterion": criterion,
+            "lift_height_m": {name: v["lift_height_m"] for name, v in verdicts.items()}}  # fmt: skip
 
 
 # Writing ------------------------------------------------------------------------------------

@@ -9,7 +9,9 @@ definitions (`synteleop.sim.measures`):
 - the palm centre, by forward kinematics of the IIWA_STATUS joint positions
   on the robot-only plant, and its distance to the object [m];
 - the rise starts `TrajectoryConfig.rise_start` seconds after the first
-  IIWA_COMMAND (the scripted arm publishes trajectory(0) first);
+  IIWA_COMMAND (the scripted arm publishes trajectory(0) first), or, for a
+  log whose arm was not scripted (sliders, a dataset to export), at the
+  sample where the palm is lowest;
 - grasped: the CONTACT_SUMMARY verdict for the object at the first sample at
   or after the rise start (None when the log has no contact summary);
 - lifted: `measures.lifted` on the final rise and the distances through the rise.
@@ -57,10 +59,13 @@ def _streams(paths, lcm) -> _Streams:
     return streams
 
 
-def _require(streams: _Streams, lcm, object_name: str | None) -> str:
-    """The object measured (the first in the object state when None); raises TrialLogError for a missing channel."""
-    for channel, items in ((lcm.object_state_channel, streams.objects), (lcm.iiwa_status_channel, streams.status),
-                           (lcm.iiwa_command_channel, streams.commands)):  # fmt: skip
+def _require(streams: _Streams, lcm, object_name: str | None, scripted: bool) -> str:
+    """The object measured (the first in the object state when None); raises TrialLogError for a missing channel
+    (the arm's commands are needed only for a scripted rise start)."""
+    needed = [(lcm.object_state_channel, streams.objects), (lcm.iiwa_status_channel, streams.status)]
+    if scripted:
+        needed.append((lcm.iiwa_command_channel, streams.commands))
+    for channel, items in needed:
         if not items:
             raise TrialLogError(f"the log has no {channel} messages")
     names = list(streams.objects[0][1].name)
@@ -71,43 +76,46 @@ def _require(streams: _Streams, lcm, object_name: str | None) -> str:
     return object_name
 
 
-def _latest(items: list, t: float):
-    """The newest message at or before t [s] (the first one before any)."""
-    times = [time for time, _ in items]
-    return items[max(0, int(np.searchsorted(times, t, side="right")) - 1)][1]
+def _joints_at(status: list, times: np.ndarray) -> np.ndarray:
+    """The newest measured iiwa joints [rad] at or before each time [s] (the first status before any), (n, 7)."""
+    status_times = np.array([t for t, _ in status])
+    index = np.maximum(np.searchsorted(status_times, times, side="right") - 1, 0)
+    return np.array([status[i][1].joint_position_measured for i in index], dtype=float)
 
 
-def measure(paths, sim_config, rise_start_s: float, object_name: str | None = None, hand_pose=None) -> dict:
+def measure(paths, sim_config, rise_start_s: float | None, object_name: str | None = None, hand_pose=None) -> dict:
     """Verdicts of one trial log (its files `paths`, e.g. lcm-logger's NAME.00, NAME.01) of a run of the
-    scene `sim_config` (its robot and channels); rise_start_s [s] is when the rise starts after the arm's
-    first command. hand_pose(q_iiwa) -> X_WH overrides the scene's forward kinematics (robot_hand_pose).
+    scene `sim_config` (its robot and channels). rise_start_s [s]: when the rise starts after the arm's
+    first command; None: at the palm's lowest sample. hand_pose(q_iiwa) -> X_WH overrides the scene's
+    forward kinematics (robot_hand_pose).
     """
     from synteleop.sim import measures
 
     streams = _streams(paths, sim_config.lcm)
-    name = _require(streams, sim_config.lcm, object_name)
+    name = _require(streams, sim_config.lcm, object_name, rise_start_s is not None)
     hand_pose = hand_pose or robot_hand_pose(sim_config)
-    t_rise = streams.commands[0][0] + rise_start_s
-    t0 = streams.objects[0][0]
-    times, heights, distances = [], [], []
-    z0 = None
-    for t, msg in streams.objects:
-        p = np.asarray(msg.position[list(msg.name).index(name)], dtype=float)
-        z0 = p[2] if z0 is None else z0
-        X_WH = hand_pose(np.asarray(_latest(streams.status, t).joint_position_measured, dtype=float))
-        times.append(t)
-        heights.append(float(p[2] - z0))
-        distances.append(float(np.linalg.norm(p - measures.palm_center_W(X_WH))))
-    times_a, dist_a = np.array(times), np.array(distances)
+    times = np.array([t for t, _ in streams.objects])
+    p_WO = np.array([msg.position[list(msg.name).index(name)] for _, msg in streams.objects], dtype=float)
+    palm = np.array([measures.palm_center_W(hand_pose(q)) for q in _joints_at(streams.status, times)])
+    t_rise = times[int(np.argmin(palm[:, 2]))] if rise_start_s is None else streams.commands[0][0] + rise_start_s
+    heights = p_WO[:, 2] - p_WO[0, 2]
+    distances = np.linalg.norm(p_WO - palm, axis=1)
+    t0 = times[0]
     return {
         "object": name,
         "grasped": _grasped_at(streams.contacts, name, t_rise),
-        "lifted": measures.lifted(heights[-1], dist_a[times_a >= t_rise]),
-        "lift_height_m": heights[-1],
-        "final_palm_distance_m": distances[-1],
-        "rise_start_s": t_rise - t0,
-        "trace": {"t": (times_a - t0).tolist(), "height": heights, "palm_distance": distances},
+        "lifted": measures.lifted(float(heights[-1]), distances[times >= t_rise]),
+        "lift_height_m": float(heights[-1]),
+        "final_palm_distance_m": float(distances[-1]),
+        "rise_start_s": float(t_rise - t0),
+        "trace": {"t": (times - t0).tolist(), "height": heights.tolist(), "palm_distance": distances.tolist()},
     }
+
+
+def object_names(paths, sim_config) -> list[str]:
+    """The objects of a log's first object-state message ([] without one)."""
+    streams = _streams(paths, sim_config.lcm)
+    return list(streams.objects[0][1].name) if streams.objects else []
 
 
 def _grasped_at(contacts: list, name: str, t_rise: float) -> bool | None:
