@@ -81,7 +81,7 @@ mutation: $(MUTATION_STAMP)
 	tr '\r' '\n' < out/mutation-run.log | grep -v -e 'Generating mutants' -e 'Running' | grep . | tail -n 2
 	$(PY) -m synteleop.tools.mutation_score --mutmut $(VENV)/bin/mutmut --min $(MUTATION_MIN)
 
-# `make lerobot-check [LEROBOT_PYTHON=/root/.pyenv/versions/3.12.1/bin/python3.12]` (not part of `make test`): exports the golden demo logs and
+# `make lerobot-check [LEROBOT_PYTHON=python3.12]` (not part of `make test`): exports the golden demo logs and
 # a small experiment's trial logs, then loads both with LeRobot itself (tools/lerobot_check.py) in a venv of
 # its own per Python, with the newest LeRobot that installs there: 0.4.x is the last for Python 3.11, 0.5+
 # needs 3.12. LeRobot's torch comes from PyPI (a CUDA build of several GB: the CPU build on this disk is
@@ -89,7 +89,8 @@ mutation: $(MUTATION_STAMP)
 # LeRobot's own writer (see tools/lerobot_reference.py); it was written with Python 3.12
 # (LeRobot 0.7.1, the current release).
 LEROBOT_PYTHON ?= python3.11
-LEROBOT_TAG := $(shell $(LEROBOT_PYTHON) -c 'import sys; print("%d%d" % sys.version_info[:2])' 2>/dev/null)
+LEROBOT_PYTHON_EXE := $(shell .ci/find-python $(LEROBOT_PYTHON) 2>/dev/null)
+LEROBOT_TAG := $(shell $(LEROBOT_PYTHON_EXE) -c 'import sys; print("%d%d" % sys.version_info[:2])' 2>/dev/null)
 LEROBOT_SPEC_311 := lerobot==0.4.4
 LEROBOT_SPEC_312 := lerobot[dataset]==0.7.1
 LEROBOT_SPEC ?= $(LEROBOT_SPEC_$(LEROBOT_TAG))
@@ -101,7 +102,7 @@ LEROBOT_DEMO_LOGS := tests/golden/cube_grasp.lcmlog tests/golden/postures.lcmlog
 
 $(LEROBOT_STAMP):
 	@test -n "$(LEROBOT_SPEC)" || { echo "no LeRobot release set for $(LEROBOT_PYTHON) (Python '$(LEROBOT_TAG)'): set LEROBOT_SPEC"; exit 1; }
-	test -x $(LEROBOT_VENV)/bin/python || $(LEROBOT_PYTHON) -m venv $(LEROBOT_VENV)
+	test -x $(LEROBOT_VENV)/bin/python || $(LEROBOT_PYTHON_EXE) -m venv $(LEROBOT_VENV)
 	$(LEROBOT_VENV)/bin/python -m pip install --quiet --upgrade pip
 	$(LEROBOT_VENV)/bin/python -m pip install --quiet '$(LEROBOT_SPEC)'
 	touch $@
