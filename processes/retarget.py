@@ -170,23 +170,25 @@ class RetargetProcess:
 
 
 def apply_mode(core: RetargetCore, msg: teleop_mode_t) -> None:
-    """Apply a TELEOP_MODE message (fields at their UNCHANGED value are left alone)."""
-    k = core.projector.k if msg.k == teleop_mode_t.UNCHANGED else int(msg.k)
-    if msg.projection == teleop_mode_t.UNCHANGED:
-        mode = core.projector.mode
-    elif msg.projection in (teleop_mode_t.LINEAR, teleop_mode_t.CENTRED):
-        mode = PROJECTION_MODES[msg.projection]
-    else:
-        raise ValueError(f"unknown projection {msg.projection}")
-    if msg.retargeter:
-        core.set_retargeter(msg.retargeter)
-    if msg.map_variant:
-        core.set_map(None if msg.map_variant == "published" else msg.map_variant)
-    core.set_projection(k, mode)
-    if msg.pause in (0, 1):
-        core.paused = bool(msg.pause)
-    elif msg.pause != teleop_mode_t.UNCHANGED:
-        raise ValueError(f"pause must be 0, 1 or -1, got {msg.pause}")
+    """Apply a TELEOP_MODE message (fields at their UNCHANGED value are left alone), all of it or, when any
+    field is invalid (ValueError), none of it (RetargetCore.atomically)."""
+    with core.atomically():
+        k = core.projector.k if msg.k == teleop_mode_t.UNCHANGED else int(msg.k)
+        if msg.projection == teleop_mode_t.UNCHANGED:
+            mode = core.projector.mode
+        elif msg.projection in (teleop_mode_t.LINEAR, teleop_mode_t.CENTRED):
+            mode = PROJECTION_MODES[msg.projection]
+        else:
+            raise ValueError(f"unknown projection {msg.projection}")
+        if msg.pause not in (0, 1, teleop_mode_t.UNCHANGED):
+            raise ValueError(f"pause must be 0, 1 or -1, got {msg.pause}")
+        if msg.retargeter:
+            core.set_retargeter(msg.retargeter)
+        if msg.map_variant:
+            core.set_map(None if msg.map_variant == "published" else msg.map_variant)
+        core.set_projection(k, mode)
+        if msg.pause in (0, 1):
+            core.paused = bool(msg.pause)
 
 
 def build_core(config: RetargetConfig) -> RetargetCore:

@@ -17,6 +17,7 @@ of an Allegro basis (synteleop/task_synergies.py), clamped to the joint
 limits; the human angles are used unprojected.
 """
 
+import contextlib
 import dataclasses
 import logging
 from dataclasses import dataclass
@@ -131,6 +132,18 @@ class RetargetCore:
     def basis_id(self) -> str:
         """Id of the basis whose coefficients `step` reports for the direct retargeter."""
         return (self.allegro_basis or self.basis).basis_id
+
+    @contextlib.contextmanager
+    def atomically(self):
+        """Mode changes made inside take effect together or not at all: on an exception the core's
+        attributes (projector, map, retargeter, pause, ...) are restored and the exception re-raised."""
+        saved = dict(self.__dict__)
+        try:
+            yield self
+        except BaseException:
+            self.__dict__.clear()
+            self.__dict__.update(saved)
+            raise
 
     def set_projection(self, k: int, mode: str) -> None:
         """k synergies: of the human basis for "direct" (of the Allegro basis in synergy space "allegro",

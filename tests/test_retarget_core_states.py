@@ -361,3 +361,31 @@ def test_vector_rejecting_the_world_landmarks_is_a_loss(models):
     assert outs[0].angles is None
     np.testing.assert_array_equal(outs[0].command, before)
     assert 0 < biggest_step(outs[1].command, outs[2].command) <= 0.5 / 16 + 1e-12
+
+
+def test_a_rejected_mode_request_changes_nothing(models):
+    """TELEOP_MODE is applied all or nothing: a bad k after a valid retargeter and map leaves every setting."""
+    from synteleop.processes.retarget import apply_mode
+    from synteleop_lcm import teleop_mode_t
+
+    c = core(drake_models=models, k=2)
+    before = (c.config.retargeter, c.map_variant, c.projector.k, c.projector.mode, c.paused)
+    bad = teleop_mode_t()
+    bad.k, bad.projection, bad.retargeter, bad.map_variant, bad.pause = (
+        99,
+        teleop_mode_t.UNCHANGED,
+        "vector",
+        "calibrated",
+        1,
+    )
+    with pytest.raises(ValueError):
+        apply_mode(c, bad)
+    assert (c.config.retargeter, c.map_variant, c.projector.k, c.projector.mode, c.paused) == before
+    assert c.step(sample(0.0, "fist")).state == "tracking"  # the direct retargeter still runs
+    bad.k, bad.pause = 1, 7  # a bad pause value, everything else valid
+    with pytest.raises(ValueError, match="pause"):
+        apply_mode(c, bad)
+    assert (c.config.retargeter, c.map_variant, c.projector.k, c.paused) == before[:3] + (before[4],)
+    bad.pause = 1
+    apply_mode(c, bad)
+    assert (c.config.retargeter, c.map_variant, c.projector.k, c.paused) == ("vector", "calibrated", 1, True)
