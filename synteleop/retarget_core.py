@@ -130,7 +130,10 @@ class RetargetCore:
     # Mode changes -------------------------------------------------------------------------
     @property
     def basis_id(self) -> str:
-        """Id of the basis whose coefficients `step` reports for the direct retargeter."""
+        """Id of the basis whose coefficients `step` reports: the vector retargeter's Allegro basis ("" at
+        k = 0, where it reports none), else the Allegro-space basis or the human basis."""
+        if self._vector is not None:
+            return self._vector.basis.basis_id if self._vector.basis is not None else ""
         return (self.allegro_basis or self.basis).basis_id
 
     @contextlib.contextmanager

@@ -389,3 +389,17 @@ def test_a_rejected_mode_request_changes_nothing(models):
     bad.pause = 1
     apply_mode(c, bad)
     assert (c.config.retargeter, c.map_variant, c.projector.k, c.paused) == ("vector", "calibrated", 1, True)
+
+
+def test_the_reported_basis_is_the_one_the_coefficients_belong_to(models):
+    """SYNERGY_STATE's basis_id: the human basis for the direct map, the Allegro basis for vector/dexpilot."""
+    from synteleop.vector_retarget import load_allegro_basis
+
+    c = core(drake_models=models, k=2)
+    assert c.basis_id == default_basis().basis_id
+    c.set_retargeter("vector")
+    assert c.basis_id == load_allegro_basis().basis_id != default_basis().basis_id
+    c.set_projection(0, "linear")
+    assert c.basis_id == ""  # all DOF: no coefficients, no basis
+    c.set_retargeter("direct")
+    assert c.basis_id == default_basis().basis_id
