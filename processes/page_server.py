@@ -28,6 +28,13 @@ log = logging.getLogger("synteleop.arm")
 
 # Width of the controls panel [px]: room for the status rows (dat.GUI's default is 245).
 PANEL_WIDTH_PX = 400
+# Meshcat runs a button's key on any keydown that reaches `window`, also while the operator types a
+# number into a slider's box (typing 0.35 into z would send k = 0, then k = 3). Keys typed into a text
+# field stop at `document`, after the field's own handlers (Enter still commits the value).
+TYPING_GUARD_JS = (
+    "document.addEventListener('keydown', (e) => { const t = e.target;"
+    " if (t && (t.tagName === 'INPUT' || t.tagName === 'TEXTAREA' || t.isContentEditable)) e.stopPropagation(); });"
+)
 _WS_LINE = "url = location.toString();"
 _END = "</body>"
 
@@ -46,7 +53,8 @@ def patch_page(html: str, ws_url: str) -> str | None:
     html = html.replace(_WS_LINE, f"url = {json.dumps(ws_url)};")
     opener = (
         "<script>viewer.gui.open(); viewer.gui.__folders['Scene'].close();"
-        f" viewer.gui.width = {PANEL_WIDTH_PX}; document.body.style.overflow = 'hidden';</script>\n"
+        f" viewer.gui.width = {PANEL_WIDTH_PX}; document.body.style.overflow = 'hidden';"
+        f" {TYPING_GUARD_JS}</script>\n"
     )
     return html.replace(_END, opener + _END)
 

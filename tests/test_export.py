@@ -131,7 +131,26 @@ def test_export_without_pyarrow_says_what_to_add(monkeypatch, tmp_path, capsys):
     from synteleop import cli
 
     assert cli.main(["export", str(LOGS[1]), "--out", str(tmp_path / "d")]) == 1
-    assert "pyarrow" in capsys.readouterr().out
+    assert "pyarrow" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    "case, message",
+    [("missing_log", "no such log"), ("out_is_a_file", "is a file"), ("missing_sim_config", "No such file")],
+)
+def test_export_bad_paths_are_one_line_errors(pyarrow, tmp_path, capsys, case, message):
+    from synteleop import cli
+
+    argv = ["export", str(LOGS[1]), "--out", str(tmp_path / "d")]
+    if case == "missing_log":
+        argv[1] = str(tmp_path / "absent.lcmlog")
+    elif case == "out_is_a_file":
+        (tmp_path / "d").write_text("")
+    else:
+        argv += ["--sim-config", str(tmp_path / "absent.yaml")]
+    assert cli.main(argv) == 1
+    err = capsys.readouterr().err
+    assert err.startswith("export: ") and message in err and len(err.strip().splitlines()) == 1
 
 
 def test_export_refuses_a_folder_with_files(pyarrow, tmp_path):

@@ -97,6 +97,7 @@ def test_mode_command_without_a_service_fails_clearly(lcm_url, listener, capsys)
         (["--retargeter", "gripper"], "retargeter must be one of"),
         (["--projection", "diagonal"], "projection must be one of"),
         (["--map", "no_such_map.yaml"], "not a named map"),
+        (["--k", "2", "--timeout", "0"], "--timeout must be > 0 s, got 0.0"),
     ],
 )
 def test_bad_requests_are_one_line_and_send_nothing(lcm_url, listener, capsys, args, message):
@@ -187,3 +188,27 @@ def test_contact_row():
     msg.num_digits = [0, 0]
     assert panel.contact_row(msg) == "contact: none"
     assert panel.contact_row(None) == "contact: no data"
+
+
+def test_mode_takes_only_its_own_options():
+    """No --config, --duration or --log-level: options that would do nothing are not offered."""
+    import argparse
+
+    from synteleop.tools import mode
+
+    parser = argparse.ArgumentParser()
+    mode.add_arguments(parser)
+    options = {o for a in parser._actions for o in a.option_strings}
+    assert {"--k", "--lcm-url", "--timeout"} <= options
+    assert not options & {"--config", "--duration", "--log-level"}
+
+
+def test_page_shot_size_is_checked_by_the_parser():
+    import argparse
+
+    from synteleop.tools.page_shot import window_size
+
+    assert window_size("1400x1000") == (1400, 1000)
+    for bad in ("abc", "1400", "10x10", "1400x1000x3", "-5x100"):
+        with pytest.raises(argparse.ArgumentTypeError, match="WIDTHxHEIGHT"):
+            window_size(bad)

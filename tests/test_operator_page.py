@@ -294,6 +294,18 @@ class Bus:
             thread.join(timeout=2)
 
 
+# Focus the z slider's number box (dat.GUI) and select its text, keeping the text to restore.
+FOCUS_Z_BOX_JS = """(() => {
+  for (const row of document.querySelectorAll('.dg li')) {
+    const name = row.querySelector('.property-name');
+    const box = row.querySelector('input[type=text]');
+    if (name && box && name.textContent === 'z') { window.__zText = box.value; box.focus(); box.select(); return true; }
+  }
+  return false; })()"""
+# Put the text back before leaving the box, so dat.GUI sees no change and the arm does not move.
+RESTORE_Z_BOX_JS = "(() => { const box = document.activeElement; box.value = window.__zText; box.blur(); })()"
+
+
 def _press(browser, code: str, key: str) -> None:
     """A real key press (keydown, keyup) on the page."""
     for kind in ("keyDown", "keyUp"):
@@ -321,6 +333,14 @@ def test_key_press_switches_k_and_the_commands_follow(arm_page, browser, lcm_url
                          timeout=45, what="the page's mode row with k=0")  # fmt: skip
         assert wait_until(lambda: any(r.startswith("tracking: ok") for r in _rows(browser)), 10), _rows(browser)
         assert bus.received[MODE] == [], "a TELEOP_MODE before any key was pressed"
+
+        # Keys typed into a slider's number box edit the number and switch nothing.
+        assert browser.evaluate(FOCUS_Z_BOX_JS), "no number box for the z slider"
+        _press(browser, "Digit3", "3")
+        time.sleep(1.5)
+        assert browser.evaluate("document.activeElement.value") == "3", "the key did not reach the number box"
+        browser.evaluate(RESTORE_Z_BOX_JS)
+        assert bus.received[MODE] == [], "typing into a slider's box sent a TELEOP_MODE"
 
         _press(browser, "Digit2", "2")
         assert wait_until(lambda: bus.received[MODE], 10), "no TELEOP_MODE after the key press"

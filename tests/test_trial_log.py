@@ -66,6 +66,22 @@ def test_camera_verdict_comes_from_the_log_or_says_why_not(lifted_trial, tmp_pat
     missing = experiment.camera_verdict(tmp_path / "absent.lcmlog", scene, summary)
     assert missing["verdict"].startswith("simulation summary (no log")
     assert missing["lifted"] is True and missing["grasped"] is None and missing["lift_height_m"] == 0.2
+    assert set(missing) == set(verdict)  # the same columns: a session mixing both writes one table
+
+
+def test_any_failure_of_the_log_measure_falls_back_with_its_reason(tmp_path, monkeypatch):
+    log = tmp_path / "t.lcmlog"
+    log.write_bytes(b"")
+    scene = tmp_path / "scene.yaml"
+    scene.write_text("objects: []\n")
+
+    def broken(*args, **kwargs):
+        raise KeyError("joint_position_measured")
+
+    monkeypatch.setattr(trial_log, "measure", broken)
+    got = experiment.camera_verdict(log, scene, {"objects": {"cube": {"lifted": False, "rise_m": 0.01}}})
+    assert got["verdict"] == "simulation summary (KeyError: 'joint_position_measured')"
+    assert got["lifted"] is False and np.isnan(got["final_palm_distance_m"])
 
 
 def test_a_log_without_a_needed_channel_is_an_error_naming_it(tmp_path):

@@ -536,6 +536,7 @@ def summarise(rows: list[dict], objects: list[str], conditions: list[str]) -> di
             ng = sum(bool(r["grasped"]) for r in sel)
             lift[o][c], grasp[o][c] = nl / n, (ng / n if all(r["grasped"] is not None for r in sel) else None)
             table.append({"object": o, "condition": c, "n": n, "grasped": ng, "lifted": nl,
+                          "grasp_measured": grasp[o][c] is not None,
                           "grasp_ci": wilson(ng, n), "lift_ci": wilson(nl, n),
                           "errors": len(cell) - n})  # fmt: skip
     return {"lift_rate": lift, "grasp_rate": grasp, "table": table, "conditions": conditions}
@@ -575,8 +576,9 @@ def write_outputs(out: Path, rows: list[dict], summary: dict, objects: list[str]
         "| --- | --- | ---: | --- | --- |",
     ]
     for t in summary["table"]:
-        lines.append(f"| {t['object']} | {t['condition']} | {t['n']} | {t['grasped'] / t['n']:.0%} "
-                     f"[{t['grasp_ci'][0]:.2f}, {t['grasp_ci'][1]:.2f}] | {t['lifted'] / t['n']:.0%} "
+        grasp = (f"{t['grasped'] / t['n']:.0%} [{t['grasp_ci'][0]:.2f}, {t['grasp_ci'][1]:.2f}]"
+                 if t.get("grasp_measured", True) else "not measured")  # fmt: skip
+        lines.append(f"| {t['object']} | {t['condition']} | {t['n']} | {grasp} | {t['lifted'] / t['n']:.0%} "
                      f"[{t['lift_ci'][0]:.2f}, {t['lift_ci'][1]:.2f}] |")  # fmt: skip
     (out / "summary.md").write_text("\n".join(lines) + "\n")
     _plots(out, rows, summary, objects)
@@ -687,6 +689,8 @@ def _run_camera(args, objects: list[str], conditions: list[str], out: Path) -> i
         if not args.no_wait:
             input("Press Enter to start the trial... ")
         summary_file = out / "trials" / f"{name}.json"
+        for stale in (out / "logs").glob(f"{name}.lcmlog*"):
+            stale.unlink()  # lcm-logger -i would write NAME.01 beside an old NAME.00: one log per trial
         argv = [sys.executable, "-m", "synteleop.cli", "up", "--script", "trial", "-q",
                 "--set", f"LCM_URL=udpm://239.255.76.67:{port}?ttl=0", "--set", f"SIM_CONFIG={scene.resolve()}",
                 "--set", f"K={CONDITIONS[c]}", "--set", f"CAMERA={args.camera}", "--set", f"PROMPT={prompt}",
@@ -701,6 +705,7 @@ def _run_camera(args, objects: list[str], conditions: list[str], out: Path) -> i
                "log": str(out / "logs" / name) + ".lcmlog*", "error": "" if code == 0 else f"synteleop up exited {code}"}  # fmt: skip
         row.update(camera_verdict(out / "logs" / f"{name}.lcmlog", scene, sim))
         rows.append(row)
+        write_outputs(out, rows, summarise(rows, objects, conditions), objects)  # nothing lost if a later trial fails
         grasp = {True: "grasped", False: "not grasped", None: "grasp not measured"}[rows[-1]["grasped"]]
         print(
             f"-> {'LIFTED' if rows[-1]['lifted'] else 'not lifted'} (rose {rows[-1]['lift_height_m']:.3f} m; {grasp})"
@@ -713,8 +718,9 @@ def _run_camera(args, objects: list[str], conditions: list[str], out: Path) -> i
 
 def camera_verdict(log_stem: Path, scene: Path, sim_summary: dict) -> dict:
     """A live trial's grasped, lifted, lift height and height trace, measured from its log with the
-    experiment's definitions (tools.trial_log); the simulation's end-of-run summary (lift only, from
-    the final palm distance) when the log cannot give them, with the reason in `verdict`."""
+    experiment's definitions (tools.trial_log; the rise start is the default ArmConfig's, which the
+    trial's arm runs: procman's trial-arm passes no --config); the simulation's end-of-run summary
+    (lift only, from the final palm distance) when the log cannot give them, with the reason in `verdict`."""
     from synteleop.processes.arm import ArmConfig
     from synteleop.sim.config import load_sim_config
 
@@ -727,11 +733,13 @@ def camera_verdict(log_stem: Path, scene: Path, sim_summary: dict) -> dict:
         measured = measure(files, load_sim_config(str(scene)), ArmConfig().trajectory.rise_start)
         keys = ("grasped", "lifted", "lift_height_m", "final_palm_distance_m")
         return {**{k: measured[k] for k in keys}, "trace": row_trace(measured["trace"]), "verdict": "log"}
-    except (TrialLogError, OSError) as exc:
+    except Exception as exc:  # noqa: BLE001 - a log that cannot be measured must not end a live session
         found = next(iter(sim_summary.get("objects", {}).values()), {})
+        reason = str(exc) if isinstance(exc, TrialLogError | OSError) else f"{type(exc).__name__}: {exc}"
         return {"grasped": None, "lifted": bool(found.get("lifted", False)),
-                "lift_height_m": float(found.get("rise_m", float("nan"))), "trace": {"t": [], "height": []},
-                "verdict": f"simulation summary ({exc})"}  # fmt: skip
+                "lift_height_m": float(found.get("rise_m", float("nan"))),
+                "final_palm_distance_m": float(found.get("palm_distance_m", float("nan"))),
+                "trace": {"t": [], "height": []}, "verdict": f"simulation summary ({reason})"}  # fmt: skip
 
 
 def _fit_jitter(source: str) -> int:

@@ -78,6 +78,7 @@ import argparse
 import dataclasses
 import hashlib
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -471,6 +472,8 @@ def export_logs(
     if int(fps) != fps or fps <= 0:
         raise ValueError(f"fps must be a positive integer (LeRobot v3.0), got {fps}")
     out_dir = Path(out_dir)
+    if out_dir.exists() and not out_dir.is_dir():
+        raise ValueError(f"{out_dir} is a file, not a folder for the dataset")
     if out_dir.exists() and any(out_dir.iterdir()):
         raise ValueError(f"{out_dir} is not empty (an export writes a whole dataset)")
     width, objects = shared_shapes(logs)
@@ -554,15 +557,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    config = {}
-    for key, value in (("retarget_config", args.retarget_config), ("sim_config", args.sim_config)):
-        if value:
-            config[key] = {"file": str(value), "text": Path(value).read_text()}
     try:
+        config = {}
+        for key, value in (("retarget_config", args.retarget_config), ("sim_config", args.sim_config)):
+            if value:
+                config[key] = {"file": str(value), "text": Path(value).read_text()}
+        missing = [str(p) for p in args.logs if not Path(p).is_file()]
+        if missing:
+            raise ValueError(f"no such log: {', '.join(missing)}")
         info = export_logs(args.logs, args.out, fps=args.fps, task=args.task, config=config,
                            sim_config=args.sim_config)  # fmt: skip
-    except (RuntimeError, ValueError) as exc:
-        print(f"export: {exc}")
+    except (RuntimeError, ValueError, OSError) as exc:
+        print(f"export: {exc}", file=sys.stderr)
         return 1
     print(f"wrote {args.out}: {info['total_episodes']} episodes, {info['total_frames']} frames at {info['fps']} Hz "
           f"(LeRobot {CODEBASE_VERSION} layout)")  # fmt: skip

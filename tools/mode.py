@@ -17,12 +17,13 @@ logs why), 2 for a bad request (one line, and nothing is sent).
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from pathlib import Path
 
 from synteleop.processes.retarget import SYNERGY
-from synteleop.processes.runtime import add_common_arguments, now_utime
+from synteleop.processes.runtime import DEFAULT_LCM_URL, now_utime
 from synteleop.processes.teleop_mode import (
     MAP_VARIANTS,
     MODE,
@@ -43,8 +44,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     pause = parser.add_mutually_exclusive_group()
     pause.add_argument("--pause", dest="pause", action="store_const", const=True, help="hold the last command")
     pause.add_argument("--resume", dest="pause", action="store_const", const=False, help="follow the hand again")
-    parser.add_argument("--timeout", type=float, default=2.0, help="wait this long for the service's answer [s]")
-    add_common_arguments(parser)
+    parser.add_argument("--timeout", type=float, default=2.0, help="wait this long for the service's answer [s] (> 0)")
+    parser.add_argument(
+        "--lcm-url",
+        default=os.environ.get("LCM_DEFAULT_URL", DEFAULT_LCM_URL),
+        help="LCM provider URL (default: host-local multicast, ttl=0)",
+    )
 
 
 def map_argument(value: str | None) -> str | None:
@@ -65,6 +70,8 @@ def build_request(args: argparse.Namespace) -> teleop_mode_t:
     """The TELEOP_MODE request of the arguments; ValueError for a bad one."""
     from synteleop.synergies import default_basis
 
+    if not args.timeout > 0:
+        raise ValueError(f"--timeout must be > 0 s, got {args.timeout}")
     return mode_request(k=args.k, projection=args.projection, retargeter=args.retargeter,
                         map_variant=map_argument(args.map_variant), pause=args.pause,
                         basis_size=default_basis().V.shape[1], utime=now_utime())  # fmt: skip

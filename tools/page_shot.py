@@ -83,14 +83,22 @@ def status_rows(labels: list[str]) -> list[str]:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=Path, default=REPO / "docs" / "operator_page.png", help="PNG to write")
-    parser.add_argument("--size", default="1400x1000", help="browser window WIDTHxHEIGHT [px]")
+    parser.add_argument("--size", type=window_size, default="1400x1000", help="browser window WIDTHxHEIGHT [px]")
     parser.add_argument("--script", default="power", help="the synthetic operator's script (a held posture)")
     parser.add_argument("--timeout", type=float, default=90.0, help="wait this long for the status rows [s]")
     parser.add_argument("--lcm-port", type=int, default=0, help="LCM multicast port (0: one from the PID)")
 
 
+def window_size(text: str) -> tuple[int, int]:
+    """WIDTHxHEIGHT [px], both 100..10000; argparse.ArgumentTypeError otherwise."""
+    parts = text.lower().split("x")
+    if len(parts) != 2 or not all(p.isdigit() and 100 <= int(p) <= 10000 for p in parts):
+        raise argparse.ArgumentTypeError(f"{text!r} is not WIDTHxHEIGHT with both in 100..10000 px")
+    return int(parts[0]), int(parts[1])
+
+
 def run(args: argparse.Namespace) -> int:
-    width, height = (int(v) for v in args.size.lower().split("x"))
+    width, height = args.size
     port = args.lcm_port or 20000 + os.getpid() % 20000
     url = f"udpm://239.255.76.67:{port}?ttl=0"
     env = dict(os.environ)
@@ -112,6 +120,10 @@ def run(args: argparse.Namespace) -> int:
             return 1
         browser = Chromium(exe, Path(tmp.name), size=(width, height))
         rows = _shoot(browser, page, args.out, args.timeout)
+        if rows is None:
+            print(f"synteleop page-shot: the status rows had no data within {args.timeout} s; "
+                  f"{args.out} not written", file=sys.stderr)  # fmt: skip
+            return 1
         browser.close()
         browser = None
         for child in reversed(children):
@@ -132,8 +144,9 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _shoot(browser: Chromium, page: str, out: Path, timeout: float) -> list[str]:
-    """Open the page, wait for the status rows to have data (and the robot's meshes), save the PNG."""
+def _shoot(browser: Chromium, page: str, out: Path, timeout: float) -> list[str] | None:
+    """Open the page, wait for the status rows to have data (and the robot's meshes), save the PNG;
+    None (nothing written) when the rows have no data within timeout [s]."""
     devtools = browser.devtools
     devtools.call("Page.enable")
     devtools.call("Page.navigate", url=page)
@@ -147,6 +160,8 @@ def _shoot(browser: Chromium, page: str, out: Path, timeout: float) -> list[str]
         if rows and all("no data" not in row for row in rows[:4]):
             break
         time.sleep(0.5)
+    else:
+        return None
     time.sleep(3.0)  # the meshes arrive after the controls; let three.js draw them
     for _ in range(3):  # a screenshot between two equal readings of the rows shows those rows
         before = status_rows(json.loads(devtools.evaluate(PANEL_LABELS_JS)))

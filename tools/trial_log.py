@@ -69,6 +69,8 @@ def _require(streams: _Streams, lcm, object_name: str | None, scripted: bool) ->
         if not items:
             raise TrialLogError(f"the log has no {channel} messages")
     names = list(streams.objects[0][1].name)
+    if not names:
+        raise TrialLogError(f"the log's {lcm.object_state_channel} has no objects")
     if object_name is None:
         return names[0]
     if object_name not in names:
