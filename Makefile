@@ -81,13 +81,14 @@ mutation: $(MUTATION_STAMP)
 	tr '\r' '\n' < out/mutation-run.log | grep -v -e 'Generating mutants' -e 'Running' | grep . | tail -n 2
 	$(PY) -m synteleop.tools.mutation_score --mutmut $(VENV)/bin/mutmut --min $(MUTATION_MIN)
 
-# `make lerobot-check [LEROBOT_PYTHON=python3.12]` (not part of `make test`): exports the golden demo logs and
-# a small experiment's trial logs, then loads both with LeRobot itself (tools/lerobot_check.py) in a venv of
-# its own per Python, with the newest LeRobot that installs there: 0.4.x is the last for Python 3.11, 0.5+
-# needs 3.12. LeRobot's torch comes from PyPI (a CUDA build of several GB: the CPU build on this disk is
-# outside LeRobot 0.4.4's torch<2.11). `make lerobot-reference` rewrites tests/lerobot_reference with
-# LeRobot's own writer (see tools/lerobot_reference.py); it was written with Python 3.12
-# (LeRobot 0.7.1, the current release).
+# `make lerobot-check [LEROBOT_PYTHON=python3.12]` (not part of `make test`): exports a fresh `synteleop demo`
+# recording (lcm-logger, live processes) with the golden hand-only postures log, and the logs of a small
+# experiment of the scripted top grasp (lifted with all DOF, not with 2 synergies), then loads both with
+# LeRobot itself (tools/lerobot_check.py) in a venv of its own per Python, with the newest LeRobot that
+# installs there: 0.4.x is the last for Python 3.11, 0.5+ needs 3.12. LeRobot's torch comes from PyPI (a
+# CUDA build of several GB: the CPU build on this disk is outside LeRobot 0.4.4's torch<2.11).
+# `make lerobot-reference` rewrites tests/lerobot_reference with LeRobot 0.7.1's own writer (Python 3.12,
+# whatever LEROBOT_PYTHON says: the exporter follows 0.7.1's schema; see tools/lerobot_reference.py).
 LEROBOT_PYTHON ?= python3.11
 LEROBOT_PYTHON_EXE := $(shell .ci/find-python $(LEROBOT_PYTHON) 2>/dev/null)
 LEROBOT_TAG := $(shell $(LEROBOT_PYTHON_EXE) -c 'import sys; print("%d%d" % sys.version_info[:2])' 2>/dev/null)
@@ -98,7 +99,9 @@ LEROBOT_VENV ?= .venv-lerobot$(LEROBOT_TAG)
 LEROBOT_STAMP := $(LEROBOT_VENV)/.installed
 LEROBOT_OUT ?= out/lerobot-check
 LEROBOT_EXPERIMENT := $(LEROBOT_OUT)/experiment-run
-LEROBOT_DEMO_LOGS := tests/golden/cube_grasp.lcmlog tests/golden/postures.lcmlog
+LEROBOT_DEMO := $(LEROBOT_OUT)/demo-run
+LEROBOT_REFERENCE_PYTHON := python3.12
+LEROBOT_REFERENCE_VENV := .venv-lerobot312
 
 $(LEROBOT_STAMP):
 	@test -n "$(LEROBOT_SPEC)" || { echo "no LeRobot release set for $(LEROBOT_PYTHON) (Python '$(LEROBOT_TAG)'): set LEROBOT_SPEC"; exit 1; }
@@ -112,19 +115,25 @@ lerobot-venv: $(LEROBOT_STAMP)
 $(LEROBOT_EXPERIMENT)/results.csv: $(STAMP)
 	rm -rf $(LEROBOT_EXPERIMENT)
 	mkdir -p $(LEROBOT_OUT)
-	$(VENV)/bin/synteleop experiment --objects cube_mu0.8 --conditions all,2 --trials 1 --jobs 1 --out $(LEROBOT_EXPERIMENT) > $(LEROBOT_EXPERIMENT).log 2>&1 \
-		|| { tail -n 20 $(LEROBOT_EXPERIMENT).log; exit 1; }
+	$(VENV)/bin/synteleop experiment --operator top_grasp --objects cube_mu0.8 --conditions all,2 --trials 1 --jobs 1 \
+		--out $(LEROBOT_EXPERIMENT) > $(LEROBOT_EXPERIMENT).log 2>&1 || { tail -n 20 $(LEROBOT_EXPERIMENT).log; exit 1; }
 
-lerobot-check: $(STAMP) $(LEROBOT_STAMP) $(LEROBOT_EXPERIMENT)/results.csv
+$(LEROBOT_DEMO)/demo.lcmlog.00: $(STAMP)
+	rm -rf $(LEROBOT_DEMO)
+	$(VENV)/bin/synteleop demo --meshcat off --out $(LEROBOT_DEMO) > $(LEROBOT_DEMO).log 2>&1 \
+		|| { tail -n 20 $(LEROBOT_DEMO).log; exit 1; }
+
+lerobot-check: $(STAMP) $(LEROBOT_STAMP) $(LEROBOT_EXPERIMENT)/results.csv $(LEROBOT_DEMO)/demo.lcmlog.00
 	rm -rf $(LEROBOT_OUT)/demo $(LEROBOT_OUT)/experiment
-	$(VENV)/bin/synteleop export $(LEROBOT_DEMO_LOGS) --out $(LEROBOT_OUT)/demo > /dev/null
+	$(VENV)/bin/synteleop export $(LEROBOT_DEMO)/demo.lcmlog.00 tests/golden/postures.lcmlog --out $(LEROBOT_OUT)/demo > /dev/null
 	$(VENV)/bin/synteleop export $(LEROBOT_EXPERIMENT)/logs/*.lcmlog --out $(LEROBOT_OUT)/experiment > /dev/null
 	$(LEROBOT_VENV)/bin/python tools/lerobot_check.py $(LEROBOT_OUT)/demo $(LEROBOT_OUT)/experiment
 
-lerobot-reference: $(STAMP) $(LEROBOT_STAMP)
+lerobot-reference: $(STAMP)
+	$(MAKE) lerobot-venv LEROBOT_PYTHON=$(LEROBOT_REFERENCE_PYTHON) LEROBOT_VENV=$(LEROBOT_REFERENCE_VENV)
 	mkdir -p out
 	$(PY) tools/lerobot_reference.py frames --out out/lerobot-reference-frames.npz
-	$(LEROBOT_VENV)/bin/python tools/lerobot_reference.py write out/lerobot-reference-frames.npz --out tests/lerobot_reference
+	$(LEROBOT_REFERENCE_VENV)/bin/python tools/lerobot_reference.py write out/lerobot-reference-frames.npz --out tests/lerobot_reference
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
