@@ -83,7 +83,8 @@ mutation: $(MUTATION_STAMP)
 
 # `make lerobot-check [LEROBOT_PYTHON=python3.12]` (not part of `make test`): exports a fresh `synteleop demo`
 # recording (lcm-logger, live processes) with the golden hand-only postures log, and the logs of a small
-# experiment of the scripted top grasp (lifted with all DOF, not with 2 synergies), then loads both with
+# experiment of the scripted top grasp through the published map (lifted with all DOF, not with 2
+# synergies; through the calibrated map this trial is not lifted), then loads both with
 # LeRobot itself (tools/lerobot_check.py) in a venv of its own per Python, with the newest LeRobot that
 # installs there: 0.4.x is the last for Python 3.11, 0.5+ needs 3.12. LeRobot's torch comes from PyPI (a
 # CUDA build of several GB: the CPU build on this disk is outside LeRobot 0.4.4's torch<2.11).
@@ -115,7 +116,7 @@ lerobot-venv: $(LEROBOT_STAMP)
 $(LEROBOT_EXPERIMENT)/results.csv: $(STAMP)
 	rm -rf $(LEROBOT_EXPERIMENT)
 	mkdir -p $(LEROBOT_OUT)
-	$(VENV)/bin/synteleop experiment --operator top_grasp --objects cube_mu0.8 --conditions all,2 --trials 1 --jobs 1 \
+	$(VENV)/bin/synteleop experiment --operator top_grasp --map published --objects cube_mu0.8 --conditions all,2 --trials 1 --jobs 1 \
 		--out $(LEROBOT_EXPERIMENT) > $(LEROBOT_EXPERIMENT).log 2>&1 || { tail -n 20 $(LEROBOT_EXPERIMENT).log; exit 1; }
 
 $(LEROBOT_DEMO)/demo.lcmlog.00: $(STAMP)
