@@ -94,6 +94,16 @@ class TrialSpec:
     allegro_basis: str = ""
 
 
+# The direct map by operator: the calibrated map is fitted to the human glove postures the human operator
+# plays; the scripted grasps (top_grasp, ...) were designed as Allegro postures through the published map.
+CALIBRATED_MAP_OPERATORS = ("human",)
+
+
+def default_map(operator: str) -> str:
+    """The --map an operator gets when none is given."""
+    return "calibrated" if operator in CALIBRATED_MAP_OPERATORS else "published"
+
+
 # Result rows keep every TRACE_STRIDE-th sample of a trial's height trace (10 Hz of the 100 Hz status).
 TRACE_STRIDE = 10
 
@@ -360,9 +370,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--operator-config", help=f"--feedback visual: the operator's parameters (default config/{OPERATOR_CONFIG})"
     )
     parser.add_argument(
-        "--map", default="calibrated",
-        help="direct retargeter: calibrated (the default, config/allegro_map_calibrated.yaml), published "
-             "(config/allegro_map.yaml, the published protocol's), or a map YAML",
+        "--map", default=None,
+        help="direct retargeter: calibrated (config/allegro_map_calibrated.yaml, the default for the human "
+             "operator, whose glove postures it is fitted to), published (config/allegro_map.yaml, the "
+             "published protocol's, and the default for the scripted grasps, which were designed through it), "
+             "or a map YAML",
     )  # fmt: skip
     parser.add_argument(
         "--synergy-space", default="human", metavar="human|allegro",
@@ -400,6 +412,7 @@ def run(args: argparse.Namespace) -> int:
     except (ObjectSpecError, RuntimeError, ValueError, FileNotFoundError) as exc:
         print(f"synteleop experiment: {exc}", file=sys.stderr)
         return 2
+    args.map = args.map or default_map(args.operator)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     if args.operator == "camera":
