@@ -10,6 +10,7 @@ did not run for each missing thing.
 
 import os
 import shutil
+import threading
 import time
 import zlib
 from collections import Counter
@@ -127,3 +128,25 @@ def pytest_terminal_summary(terminalreporter):
     terminalreporter.write_sep("=", f"{sum(reasons.values())} of {ran} tests {verb} for want of:", yellow=True)
     for reason, n in reasons.most_common():
         terminalreporter.write_line(f"  {n:4d}  {reason}")
+
+
+class BackgroundLcm:
+    """An lcm-python client on `lcm_url`, handled on a daemon thread: subscribe, then start(); close() stops it."""
+
+    def __init__(self, lcm_url: str):
+        import lcm
+
+        self._lcm = lcm.LCM(lcm_url)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._loop, daemon=True)
+
+    def start(self):
+        self._thread.start()
+
+    def _loop(self):
+        while not self._stop.is_set():
+            self._lcm.handle_timeout(50)
+
+    def close(self):
+        self._stop.set()
+        self._thread.join(timeout=2)

@@ -3,8 +3,6 @@ staleness rules of the operator page (processes/operator_panel.py) on a fake clo
 
 from __future__ import annotations
 
-import threading
-
 import pytest
 
 from synteleop.cli import main
@@ -13,30 +11,18 @@ from synteleop.processes.teleop_mode import MODE, MODE_APPLIED, differences, mod
 from synteleop.tools.page_shot import Child, synteleop
 from synteleop_lcm import hand_landmarks_t, process_status_t, synergy_state_t, teleop_mode_t
 
-from .conftest import wait_until
+from .conftest import BackgroundLcm, wait_until
 
 
-class ModeListener:
+class ModeListener(BackgroundLcm):
     """Every TELEOP_MODE and TELEOP_MODE_APPLIED on the test's bus, from a background LCM handle."""
 
     def __init__(self, lcm_url: str):
-        import lcm
-
-        self._lcm = lcm.LCM(lcm_url)
+        super().__init__(lcm_url)
         self.received = {MODE: [], MODE_APPLIED: []}
         for channel in self.received:
             self._lcm.subscribe(channel, lambda c, data: self.received[c].append(teleop_mode_t.decode(data)))
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._loop, daemon=True)
-        self._thread.start()
-
-    def _loop(self):
-        while not self._stop.is_set():
-            self._lcm.handle_timeout(50)
-
-    def close(self):
-        self._stop.set()
-        self._thread.join(timeout=2)
+        self.start()
 
 
 @pytest.fixture

@@ -36,7 +36,7 @@ from synteleop.processes.operator_panel import MODE_BUTTONS
 from synteleop.tools.headless_chromium import Chromium
 from synteleop.tools.page_shot import PANEL_LABELS_JS, Child, page_url, status_rows, synteleop
 
-from .conftest import require_program, wait_until
+from .conftest import BackgroundLcm, require_program, wait_until
 
 SLIDERS = ("x", "y", "z", "roll", "pitch", "yaw")
 
@@ -81,33 +81,22 @@ def arm_page(lcm_url, drake_models_dir, tmp_path):
         (tmp_path / "arm.log").write_text("".join(arm.lines))
 
 
-class CommandListener:
+class CommandListener(BackgroundLcm):
     """The latest IIWA_COMMAND joint positions, from a background LCM handle."""
 
     def __init__(self, lcm_url: str):
-        import lcm
         from drake import lcmt_iiwa_command
 
-        self._lcm = lcm.LCM(lcm_url)
+        super().__init__(lcm_url)
         self._type = lcmt_iiwa_command
         self.count = 0
         self.latest: np.ndarray | None = None
         self._lcm.subscribe("IIWA_COMMAND", self._on)
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._loop, daemon=True)
-        self._thread.start()
+        self.start()
 
     def _on(self, _channel, data):
         self.latest = np.array(self._type.decode(data).joint_position)
         self.count += 1
-
-    def _loop(self):
-        while not self._stop.is_set():
-            self._lcm.handle_timeout(50)
-
-    def close(self):
-        self._stop.set()
-        self._thread.join(timeout=2)
 
 
 PAGE_STATE = """JSON.stringify((() => {

@@ -83,6 +83,8 @@ from pathlib import Path
 
 import numpy as np
 
+from synteleop.synergies import PROJECTION_MODES
+
 from .logio import Decoder, read_log
 
 CODEBASE_VERSION = "v3.0"
@@ -256,7 +258,7 @@ def build_episode(
         "start_log_utime": int(frames[0]),
         "basis_id": sorted({m.basis_id for m in syn_msgs}),
         "synergy_k": sorted({int(m.k) for m in syn_msgs}),
-        "projection": sorted({"centred" if m.projection == 1 else "linear" for m in syn_msgs}),
+        "projection": sorted({PROJECTION_MODES[m.projection] for m in syn_msgs}),
         **lift_label(path, objects, sim_config),
         "channels_missing": sorted(set(CHANNELS) - set(present)),
         "messages": {c: len(s[c][0]) for c in present},
