@@ -114,12 +114,6 @@ def measure(paths, sim_config, rise_start_s: float | None, object_name: str | No
     }
 
 
-def object_names(paths, sim_config) -> list[str]:
-    """The objects of a log's first object-state message ([] without one)."""
-    streams = _streams(paths, sim_config.lcm)
-    return list(streams.objects[0][1].name) if streams.objects else []
-
-
 def _grasped_at(contacts: list, name: str, t_rise: float) -> bool | None:
     """The contact summary's grasp verdict for `name` at the first sample at or after t_rise [s]."""
     after = [msg for t, msg in contacts if t >= t_rise]
