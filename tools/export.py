@@ -85,7 +85,7 @@ import numpy as np
 
 from synteleop.synergies import PROJECTION_MODES
 
-from .logio import Decoder, read_log
+from .logio import Decoder, channel_stream, read_log
 
 CODEBASE_VERSION = "v3.0"
 ROBOT_TYPE = "kuka_iiwa14_allegro_right"
@@ -135,18 +135,6 @@ class Episode:
     columns: dict[str, np.ndarray]  # name -> (n,) or (n, width)
     names: dict[str, list[str]]  # feature -> element names
     meta: dict
-
-
-def _stream(events, decoder, channel):
-    """(event timestamps [us], messages) of a channel."""
-    times, msgs = [], []
-    for event in events:
-        if event.channel == channel:
-            msg = decoder.decode(event)
-            if msg is not None:
-                times.append(event.timestamp)
-                msgs.append(msg)
-    return np.array(times, dtype=np.int64), msgs
 
 
 def _hold(times: np.ndarray, values: np.ndarray, frames: np.ndarray) -> np.ndarray:
@@ -225,7 +213,7 @@ def build_episode(
     iiwa_names, allegro_names = _joint_names()
     from synteleop.joints import HUMAN_JOINT_NAMES
 
-    s = {c: _stream(events, decoder, c) for c in CHANNELS}
+    s = {c: channel_stream(events, decoder, c) for c in CHANNELS}
     frames = _frame_times(s, fps, path)
     n = len(frames)
     syn_msgs = s["SYNERGY_STATE"][1]
@@ -279,11 +267,12 @@ def lift_label(path, objects: list[str], sim_config=None, hand_pose=None) -> dic
     from synteleop.sim import measures
     from synteleop.sim.config import load_sim_config
 
-    from .trial_log import TrialLogError, measure
+    from .trial_log import TrialLogError, measure, robot_hand_pose
 
     if not objects:
         return {"success": None, "success_criterion": "not judged: no OBJECT_STATE in the log", "lift_height_m": {}}
     config = load_sim_config(sim_config)
+    hand_pose = hand_pose or robot_hand_pose(config)  # one plant for every object of the log
     try:
         verdicts = {name: measure([path], config, None, object_name=name, hand_pose=hand_pose) for name in objects}
     except TrialLogError as exc:
@@ -414,8 +403,8 @@ def shared_shapes(logs) -> tuple[int, list[str]]:
     decoder = Decoder()
     for path in logs:
         events, _ = read_log(path)
-        width = max([width] + [m.num_coefficients for m in _stream(events, decoder, "SYNERGY_STATE")[1]])
-        objects += [o for o in _object_names(_stream(events, decoder, "OBJECT_STATE")[1]) if o not in objects]
+        width = max([width] + [m.num_coefficients for m in channel_stream(events, decoder, "SYNERGY_STATE")[1]])
+        objects += [o for o in _object_names(channel_stream(events, decoder, "OBJECT_STATE")[1]) if o not in objects]
     return width, objects
 
 

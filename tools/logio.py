@@ -223,3 +223,18 @@ class Decoder:
         except Exception:  # noqa: BLE001 - any failure of a generated decoder is a decode error
             self.stats.errors[event.channel] += 1
             return None
+
+
+def channel_stream(events: Iterable[Event], decoder: Decoder, channel: str):
+    """(event timestamps [us] as an int64 array, decoded messages) of one channel, in event order;
+    messages the decoder cannot decode are counted by it and left out."""
+    import numpy as np
+
+    times, msgs = [], []
+    for event in events:
+        if event.channel == channel:
+            msg = decoder.decode(event)
+            if msg is not None:
+                times.append(event.timestamp)
+                msgs.append(msg)
+    return np.array(times, dtype=np.int64), msgs

@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .logio import Decoder, read_log
+from .logio import Decoder, channel_stream, read_log
 
 
 class TrialLogError(ValueError):
@@ -43,20 +43,16 @@ class _Streams:
 
 
 def _streams(paths, lcm) -> _Streams:
-    """The four streams, on the channels of the scene's LcmConfig `lcm`."""
-    decoder, streams = Decoder(), _Streams([], [], [], [])
-    wanted = {lcm.object_state_channel: streams.objects, lcm.contact_summary_channel: streams.contacts,
-              lcm.iiwa_status_channel: streams.status, lcm.iiwa_command_channel: streams.commands}  # fmt: skip
-    for path in paths:
-        events, _report = read_log(path)
-        for event in events:
-            target = wanted.get(event.channel)
-            msg = decoder.decode(event) if target is not None else None
-            if msg is not None:
-                target.append((event.timestamp * 1e-6, msg))
-    for target in wanted.values():
-        target.sort(key=lambda item: item[0])
-    return streams
+    """The four streams, on the channels of the scene's LcmConfig `lcm`, over all files in event-time order."""
+    events = sorted((e for path in paths for e in read_log(path)[0]), key=lambda e: e.timestamp)
+    decoder = Decoder()
+
+    def stream(channel: str) -> list:
+        times, msgs = channel_stream(events, decoder, channel)
+        return list(zip((times * 1e-6).tolist(), msgs, strict=True))
+
+    return _Streams(stream(lcm.object_state_channel), stream(lcm.contact_summary_channel),
+                    stream(lcm.iiwa_status_channel), stream(lcm.iiwa_command_channel))  # fmt: skip
 
 
 def _require(streams: _Streams, lcm, object_name: str | None, scripted: bool) -> str:
