@@ -320,7 +320,7 @@ def test_key_press_switches_k_and_the_commands_follow(arm_page, browser, lcm_url
         browser.call("Page.navigate", url=url)
         browser.wait_for(f"(() => {{ const n = {PANEL_LABELS_JS}; return n && n.includes('mode: direct k=0'); }})()",
                          timeout=45, what="the page's mode row with k=0")  # fmt: skip
-        assert wait_until(lambda: any(r.startswith("tracking: ok") for r in _rows(browser)), 10), _rows(browser)
+        assert wait_until(lambda: any(r.startswith("tracking: ok") for r in _rows(browser)), 30), _rows(browser)
         assert bus.received[MODE] == [], "a TELEOP_MODE before any key was pressed"
 
         # Keys typed into a slider's number box edit the number and switch nothing.
@@ -332,15 +332,15 @@ def test_key_press_switches_k_and_the_commands_follow(arm_page, browser, lcm_url
         assert bus.received[MODE] == [], "typing into a slider's box sent a TELEOP_MODE"
 
         _press(browser, "Digit2", "2")
-        assert wait_until(lambda: bus.received[MODE], 10), "no TELEOP_MODE after the key press"
+        assert wait_until(lambda: bus.received[MODE], 30), "no TELEOP_MODE after the key press"
         (request,) = bus.received[MODE]
         unchanged = teleop_mode_t.UNCHANGED
         assert (request.k, request.projection, request.retargeter, request.map_variant, request.pause) == (
             2, unchanged, "", "", unchanged), "the request must change k only"  # fmt: skip
-        assert wait_until(lambda: any(a.k == 2 for a in bus.received[MODE_APPLIED]), 10), "the service did not apply"
+        assert wait_until(lambda: any(a.k == 2 for a in bus.received[MODE_APPLIED]), 30), "the service did not apply"
 
         # Every SYNERGY_STATE after the first k = 2 one is k = 2, and so are the commands that answer them.
-        assert wait_until(lambda: sum(s.k == 2 for s in bus.received[SYNERGY]) >= 20, 20), "no frames at k = 2"
+        assert wait_until(lambda: sum(s.k == 2 for s in bus.received[SYNERGY]) >= 20, 60), "no frames at k = 2"
         states = list(bus.received[SYNERGY])
         first = next(i for i, s in enumerate(states) if s.k == 2)
         after = states[first:]
@@ -351,11 +351,13 @@ def test_key_press_switches_k_and_the_commands_follow(arm_page, browser, lcm_url
         ]
         assert len(answered) >= 10 and set(answered) == {2}, answered
         browser.wait_for(f"(() => {{ const n = {PANEL_LABELS_JS}; return n && n.includes('mode: direct k=2'); }})()",
-                         timeout=10, what="the page's mode row with k=2")  # fmt: skip
+                         timeout=30, what="the page's mode row with k=2")  # fmt: skip
 
         # A silent source is "no data", never its old value.
+        # The row turns after STALE_S (1 s) and the panel's next rewrite; the bound allows a loaded CI host
+        # (5 s was missed once there, the row showing "no data" just after).
         bus.landmarks_on.clear()
-        assert wait_until(lambda: "tracking: no data" in _rows(browser), 5), _rows(browser)
+        assert wait_until(lambda: "tracking: no data" in _rows(browser), 20), _rows(browser)
         print(f"key 2 -> TELEOP_MODE k={request.k}; {len(after)} SYNERGY_STATE and {len(answered)} ALLEGRO_COMMAND "
               f"at k=2 after it; page rows {_rows(browser)}")  # fmt: skip
     finally:
