@@ -22,7 +22,7 @@ latency, contacts): processes/operator_panel.py. The scripted mode's page has
 the status rows but no mode buttons (the experiment sets the mode).
 
 The scripted approach is `trajectory.approach` (or --approach): top, side or
-auto (synteleop.arm_plan). Side and auto need the object's visible bounding
+auto (synteleop.sim.arm_plan). Side and auto need the object's visible bounding
 box: unless `trajectory.object_size` is set, it is measured on the scene
 config's object of the name OBJECT_STATE reports (its first object with
 --aim-at-config).
@@ -36,7 +36,8 @@ import time
 import numpy as np
 from drake import lcmt_allegro_status, lcmt_iiwa_command, lcmt_iiwa_status
 
-from synteleop.arm_plan import (
+from synteleop.config import load_config
+from synteleop.sim.arm_plan import (
     DEFAULT_SEED,
     IIWA_JOINTS,
     R_WH_PALM_DOWN,
@@ -45,7 +46,6 @@ from synteleop.arm_plan import (
     ScriptedTrajectory,
     TrajectoryConfig,
 )
-from synteleop.config import load_config
 from synteleop_lcm import object_state_t
 
 from .operator_panel import ModeButtons, PanelChannels, StatusPanel, StatusSources, status_rows

@@ -1,6 +1,6 @@
 """The task's measures, defined once: hand-object contacts, grasped, lifted, slip.
 
-Used by the trial loop (synteleop.deterministic), the experiment, the live
+Used by the trial loop (synteleop.tools.deterministic), the experiment, the live
 simulation's summary and contact message, and the dataset export's success
 label. Frames: W world (z up), H the Allegro `hand_root`. Metres, newtons.
 

@@ -1,8 +1,9 @@
 """An object spec (synteleop.object_spec) as a scene object and where the hand grasps it.
 
-The five presets are sim/check.py's `object_preset`, unchanged. Every other object rests on the
+The five presets are `object_preset`'s three shapes (the published protocol's objects, with where
+the hand grasps them and sim-check's finger and thumb targets). Every other object rests on the
 table in its model orientation (rpy 0; z_on_table), its bounding box centred at the presets'
-x, y (check.OBJECT_XY), and is grasped by the one rule of `grasp_center_in_hand`.
+x, y (OBJECT_XY), and is grasped by the one rule of `grasp_center_in_hand`.
 """
 
 import dataclasses as dc
@@ -11,12 +12,58 @@ import numpy as np
 
 from synteleop.object_spec import PRESETS, ObjectSpec
 
-from .check import OBJECT_XY, object_preset
 from .config import ObjectConfig
 from .scene import resting_box
 
+# The published protocol's objects stand here in W [m] (the experiment offsets them per trial).
+OBJECT_XY = (0.55, 0.0)
+PRESET_SHAPES = ("sphere", "cube", "mustard")
+# Fingers (index, middle, ring: joint_1..3 etc.) closing targets of sim-check's scripted grasp [rad];
+# the PD saturates at the 0.7 N m effort limit long before reaching them.
+FINGER_CLOSE = (1.3, 1.2, 1.0)
+
+
+@dc.dataclass(frozen=True)
+class GraspSpec:
+    """Object preset and where its centre sits in the hand frame H at the grasp."""
+
+    object: ObjectConfig
+    # Object centre in H at the grasp pose [m]: x below the palm, z along the fingers.
+    center_in_hand: tuple[float, float, float]
+    # Where the opposed thumb's tip point goes, in H [m].
+    thumb_tip_in_hand: tuple[float, float, float]
+    # Finger flexion targets (MCP, PIP, DIP) [rad] of index/middle/ring, or a
+    # middle-fingertip target in H [m] solved by FK (the target lies inside the
+    # object so the saturated PD squeezes it).
+    finger_close: tuple[float, float, float] | None = FINGER_CLOSE
+    finger_tip_in_hand: tuple[float, float, float] | None = None
+
+
+def object_preset(name: str, mu: float) -> GraspSpec:
+    """The test objects of the issue; mu is the object's Coulomb friction [-]."""
+    xyz = [OBJECT_XY[0], OBJECT_XY[1], 0.0]
+    if name == "sphere":
+        # Palm 1 mm above the top; fingertips and thumb reach below the equator.
+        obj = ObjectConfig(name="sphere", shape="sphere", size=0.04, mass=0.1, mu=mu, xyz=xyz)
+        return GraspSpec(obj, (0.052, 0.0, 0.105), (0.068, 0.0, 0.055))
+    if name == "cube":
+        # Palm 1.2 cm above the top face so the fingertips stay off the table (the
+        # table's friction would pin them); the middle fingertip's target lies
+        # 0.8 cm inside the cube's centre line so the saturated PD squeezes it.
+        obj = ObjectConfig(name="cube", shape="cube", size=0.055, mass=0.1, mu=mu, xyz=xyz)
+        return GraspSpec(obj, (0.05, 0.0, 0.082), (0.058, 0.0, 0.047), None, (0.055, 0.0, 0.074))
+    if name == "mustard":
+        # Lying on its side: its 0.09 m width vertical, its 0.052 m thickness
+        # across the fingers' wrap, its length along the finger row.
+        obj = ObjectConfig(
+            name="mustard", shape="mustard", mu=mu, xyz=[xyz[0], xyz[1] - 0.015, 0.0], rpy_deg=[0.0, 90.0, 0.0]
+        )
+        return GraspSpec(obj, (0.059, 0.0, 0.082), (0.075, 0.0, 0.046))
+    raise ValueError(f"unknown object {name!r}; choose from {PRESET_SHAPES}")
+
+
 # Height of hand_root's palm plane (x_H = 0) above the object's top [m]: the cube preset's
-# (0.05 - 0.0275), i.e. the palm's front face (check.PALM_CENTER_H, x_H = 0.011) 11.5 mm above.
+# (0.05 - 0.0275), i.e. the palm's front face (measures.PALM_CENTER_H, x_H = 0.011) 11.5 mm above.
 PALM_ABOVE_TOP = 0.0225
 # Where the bounding box's centre sits along the fingers (z_H) [m]: the cube's and mustard's value.
 ALONG_FINGERS = 0.082

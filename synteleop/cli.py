@@ -33,7 +33,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "experiment": ("synteleop.tools.experiment", "the grasp-and-lift experiment: objects x synergy conditions"),
     "bench": ("synteleop.tools.bench", "speed benchmarks (printed, never asserted)"),
     "calibrate-map": ("synteleop.tools.calibrate_map", "fit the calibrated human-to-Allegro map (--map calibrated)"),
-    "sim-check": ("synteleop.sim.check", "scripted grasp-and-lift check of the Drake simulation"),
+    "sim-check": ("synteleop.tools.sim_check", "scripted grasp-and-lift check of the Drake simulation"),
     "finger-contacts": ("synteleop.tools.finger_contacts", "finger-finger contact in the sim over the real video"),
     "up": ("synteleop.tools.up", "start the processes of procman.yaml"),
     "spy": ("synteleop.tools.spy", "lcm-spy with every type on our channels"),

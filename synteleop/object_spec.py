@@ -2,7 +2,7 @@
 
 Grammar (lengths m, masses kg, friction dimensionless, every value finite and > 0):
 
-    sphere_mu0.2 | sphere_mu0.8 | cube_mu0.2 | cube_mu0.8 | mustard   the five presets (sim/check.py)
+    sphere_mu0.2 | sphere_mu0.8 | cube_mu0.2 | cube_mu0.8 | mustard   the five presets (sim/objects.py)
     ycb:NAME[,mu=M]                   a model drake_models/ycb/NAME.sdf (its mass and inertia;
                                       its own friction unless mu is given)
     sphere:r=R,mu=M,mass=KG           radius R
@@ -19,7 +19,7 @@ import zlib
 from collections.abc import Iterable
 from pathlib import Path
 
-# The published protocol's objects: key -> (sim/check.py object_preset name, mu; < 0 = the model's).
+# The published protocol's objects: key -> (sim/objects.py object_preset name, mu; < 0 = the model's).
 PRESETS: dict[str, tuple[str, float]] = {
     "sphere_mu0.2": ("sphere", 0.2),
     "sphere_mu0.8": ("sphere", 0.8),

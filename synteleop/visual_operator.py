@@ -1,6 +1,6 @@
 """A closed-loop human operator: one recorded reach-and-grasp movement, replayed by a person watching the robot.
 
-Pure numpy: no Drake, no LCM, no I/O. The trial loop (synteleop.deterministic)
+Pure numpy: no Drake, no LCM, no I/O. The trial loop (synteleop.tools.deterministic)
 feeds it, every status period, what the operator page shows (`Seen`); it
 answers 20 human joint angles [rad] for each camera frame, which the synthetic
 hand renders as landmarks. It reads the page only after a visuomotor delay

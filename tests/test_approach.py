@@ -38,7 +38,7 @@ def _control_plant():
 
 def top_samples(plant, **extra) -> dict:
     """Joint targets [rad] of the experiment's top trajectory at 41 times, for each of TOP_CASES."""
-    from synteleop.arm_plan import ArmIK, ScriptedTrajectory, TrajectoryConfig
+    from synteleop.sim.arm_plan import ArmIK, ScriptedTrajectory, TrajectoryConfig
 
     out = {}
     for i, (p_HG, xyz) in enumerate(TOP_CASES):
@@ -71,8 +71,8 @@ def _scene(shape: str):
     """Robot, table and the preset object: (plant, scene graph, diagram context, object centre at rest in W)."""
     from pydrake.systems.framework import DiagramBuilder
 
-    from synteleop.sim.check import object_preset
     from synteleop.sim.config import load_sim_config
+    from synteleop.sim.objects import object_preset
     from synteleop.sim.scene import add_scene
 
     config = load_sim_config()
@@ -88,7 +88,7 @@ def _scene(shape: str):
 
 def _robot_table_distance(handles, context, q_arm) -> float:
     """Smallest signed distance [m] between any iiwa or Allegro collision geometry and the table."""
-    from synteleop.arm_plan import IIWA_JOINTS
+    from synteleop.sim.arm_plan import IIWA_JOINTS
 
     plant, scene_graph = handles.plant, handles.scene_graph
     plant_context = plant.GetMyMutableContextFromRoot(context)
@@ -104,10 +104,10 @@ def _robot_table_distance(handles, context, q_arm) -> float:
 
 
 def _side_trajectory(key: str, offset, ik_cache={}):  # noqa: B006 - one IK per preset
-    from synteleop.arm_plan import ArmIK, ScriptedTrajectory
-    from synteleop.sim.check import object_preset
+    from synteleop.sim.arm_plan import ArmIK, ScriptedTrajectory, protocol_trajectory
+    from synteleop.sim.objects import object_preset
     from synteleop.sim.scene import visible_box
-    from synteleop.tools.experiment import OBJECTS, experiment_trajectory
+    from synteleop.tools.experiment import OBJECTS
 
     shape, mu = OBJECTS[key]
     preset = object_preset(shape, mu)
@@ -115,7 +115,7 @@ def _side_trajectory(key: str, offset, ik_cache={}):  # noqa: B006 - one IK per 
     if key not in ik_cache:
         ik_cache[key] = ArmIK(_control_plant(), preset.center_in_hand)
     xyz = p_WO + [offset[0], offset[1], 0.0]
-    trajectory_config = dataclasses.replace(experiment_trajectory(), approach="side", object_xyz=list(xyz))
+    trajectory_config = dataclasses.replace(protocol_trajectory(), approach="side", object_xyz=list(xyz))
     trajectory_config = trajectory_config.with_object_box(*visible_box(preset.object))
     box_center = xyz + trajectory_config.object_box_offset
     return ScriptedTrajectory(ik_cache[key], trajectory_config), ik_cache[key], handles, context, box_center
@@ -124,7 +124,7 @@ def _side_trajectory(key: str, offset, ik_cache={}):  # noqa: B006 - one IK per 
 @pytest.mark.parametrize("offset", OFFSETS, ids=lambda o: f"{o[0]:+.2f},{o[1]:+.2f}")
 @pytest.mark.parametrize("key", ["sphere_mu0.2", "sphere_mu0.8", "cube_mu0.2", "cube_mu0.8", "mustard"])
 def test_side_approach_reaches_the_grasp_beside_the_object(key, offset, drake_models_dir):
-    from synteleop.arm_plan import FINGER_BASE_Z, HAND_LOW_Y, PALM_FACE_X, TABLE_MARGIN, side_center_in_hand
+    from synteleop.sim.arm_plan import FINGER_BASE_Z, HAND_LOW_Y, PALM_FACE_X, TABLE_MARGIN, side_center_in_hand
 
     trajectory, ik, handles, context, box_center = _side_trajectory(key, offset)
     config = trajectory.config
@@ -163,7 +163,7 @@ def test_side_approach_reaches_the_grasp_beside_the_object(key, offset, drake_mo
 
 def test_side_approach_phases_and_pre_grasp(drake_models_dir):
     """Start above the pre-grasp, descend to it (back along the palmar normal), approach horizontally."""
-    from synteleop.arm_plan import R_WH_SIDE
+    from synteleop.sim.arm_plan import R_WH_SIDE
 
     trajectory, ik, *_ = _side_trajectory("cube_mu0.8", (0.0, 0.0))
     c = trajectory.config
@@ -181,7 +181,7 @@ def test_side_approach_phases_and_pre_grasp(drake_models_dir):
 
 
 def test_side_approach_out_of_reach_is_a_clear_error(drake_models_dir):
-    from synteleop.arm_plan import ArmIK, ArmIKError, ScriptedTrajectory, TrajectoryConfig
+    from synteleop.sim.arm_plan import ArmIK, ArmIKError, ScriptedTrajectory, TrajectoryConfig
 
     config = TrajectoryConfig(approach="side", object_xyz=[1.6, 0.0, 0.03], object_size=[0.06, 0.06, 0.06])
     with pytest.raises(ArmIKError, match=r"side approach unreachable at the grasp \(object at \[1.6, 0.0, 0.03\]\)"):
@@ -189,7 +189,14 @@ def test_side_approach_out_of_reach_is_a_clear_error(drake_models_dir):
 
 
 def test_side_center_in_hand_rule():
-    from synteleop.arm_plan import FINGER_BASE_Z, HAND_LOW_Y, PALM_FACE_X, SIDE_GAP, TABLE_MARGIN, side_center_in_hand
+    from synteleop.sim.arm_plan import (
+        FINGER_BASE_Z,
+        HAND_LOW_Y,
+        PALM_FACE_X,
+        SIDE_GAP,
+        TABLE_MARGIN,
+        side_center_in_hand,
+    )
 
     # Tall bottle, 6 x 7 cm footprint: centred on the middle finger and on the finger bases, near face
     # SIDE_GAP from the palm (depth along the palmar normal -y_W: 0.07).
@@ -203,9 +210,9 @@ def test_side_center_in_hand_rule():
 
 
 def test_auto_chooses_side_for_tall_objects_only(drake_models_dir):
-    from synteleop.arm_plan import TrajectoryConfig, choose_approach
-    from synteleop.sim.check import object_preset
+    from synteleop.sim.arm_plan import TrajectoryConfig, choose_approach
     from synteleop.sim.config import ObjectConfig
+    from synteleop.sim.objects import object_preset
     from synteleop.sim.scene import visible_box
 
     def size(obj):
@@ -235,9 +242,9 @@ def test_auto_chooses_side_for_tall_objects_only(drake_models_dir):
 
 
 def test_approach_is_validated(tmp_path):
-    from synteleop.arm_plan import TrajectoryConfig
     from synteleop.config import ConfigError, load_config
     from synteleop.processes.arm import ArmConfig
+    from synteleop.sim.arm_plan import TrajectoryConfig
 
     with pytest.raises(ValueError, match="approach must be one of"):
         TrajectoryConfig(approach="diagonal").validate()
@@ -254,10 +261,10 @@ def test_approach_is_validated(tmp_path):
 
 
 def test_arm_commander_measures_the_scene_object(drake_models_dir):
-    from synteleop.arm_plan import TrajectoryConfig
     from synteleop.processes.arm import add_arguments, with_scene_object_box
-    from synteleop.sim.check import object_preset
+    from synteleop.sim.arm_plan import TrajectoryConfig
     from synteleop.sim.config import load_sim_config
+    from synteleop.sim.objects import object_preset
 
     sim_config = load_sim_config()
     sim_config.objects = [object_preset("cube", 0.8).object]
@@ -279,8 +286,9 @@ def test_arm_commander_measures_the_scene_object(drake_models_dir):
 def test_experiment_threads_the_approach(drake_models_dir):
     import argparse
 
-    from synteleop.sim.check import object_preset
+    from synteleop.sim.arm_plan import protocol_trajectory
     from synteleop.sim.config import load_sim_config
+    from synteleop.sim.objects import object_preset
     from synteleop.tools import experiment
 
     parser = argparse.ArgumentParser()
@@ -288,7 +296,7 @@ def test_experiment_threads_the_approach(drake_models_dir):
     assert parser.parse_args([]).approach == "top"
     assert parser.parse_args(["--approach", "auto"]).approach == "auto"
     mustard = object_preset("mustard", -1.0).object
-    trajectory = experiment.experiment_trajectory()
+    trajectory = protocol_trajectory()
     auto = experiment._approach_trajectory(trajectory, "auto", mustard, load_sim_config())
     assert auto.approach == "auto" and len(auto.object_size) == 3
     assert experiment._approach_label("auto", auto) == "auto:side"

@@ -152,8 +152,8 @@ def test_retarget_service_replay_counts_and_answers_every_frame(drake_models_dir
 
 
 def test_export_counts_invalid_hand_angles(tmp_path):
-    from synteleop.deterministic import LogWriter
     from synteleop.processes.retarget import angles_message
+    from synteleop.tools.deterministic import LogWriter
     from synteleop.tools.export import build_episode
 
     writer = LogWriter(tmp_path / "a.lcmlog")

@@ -118,7 +118,7 @@ def test_cli_bad_spec_exits_2_with_one_line_before_any_trial(tmp_path, argv, fie
 
 
 def test_the_five_keys_are_the_unchanged_presets():
-    from synteleop.sim.check import object_preset
+    from synteleop.sim.objects import object_preset
     from synteleop.tools.experiment import OBJECTS, object_setup, trial_rng
 
     assert list(OBJECTS) == ["sphere_mu0.2", "sphere_mu0.8", "cube_mu0.2", "cube_mu0.8", "mustard"]

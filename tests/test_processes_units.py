@@ -72,7 +72,7 @@ def test_operator_noise_and_dropout_are_seeded():
 
 @pytest.mark.slow
 def test_arm_ik_and_scripted_trajectory_reach_their_poses(drake_models_dir):
-    from synteleop.arm_plan import R_WH_PALM_DOWN, ArmIK, ArmIKError, ScriptedTrajectory, TrajectoryConfig
+    from synteleop.sim.arm_plan import R_WH_PALM_DOWN, ArmIK, ArmIKError, ScriptedTrajectory, TrajectoryConfig
     from synteleop.sim.config import load_sim_config
     from synteleop.sim.controllers import make_control_plant
 

@@ -8,9 +8,10 @@ import pytest
 
 @pytest.mark.slow
 def test_recorded_command_log_replays_bit_identically(drake_models_dir):
-    from synteleop.sim.check import object_preset, run_check
     from synteleop.sim.config import load_sim_config
+    from synteleop.sim.objects import object_preset
     from synteleop.sim.server import build_simulation
+    from synteleop.tools.sim_check import run_check
 
     first, second = {}, {}
     run_check("sphere", 0.8, record=first)

@@ -10,7 +10,7 @@ PD_CASES = [("sphere", 0.2), ("sphere", 0.8), ("cube", 0.2), ("cube", 0.8), ("mu
 @pytest.mark.slow
 @pytest.mark.parametrize("object_name,mu", PD_CASES)
 def test_default_controller_grasps_and_lifts(drake_models_dir, object_name, mu):
-    from synteleop.sim.check import run_check
+    from synteleop.tools.sim_check import run_check
 
     result = run_check(object_name, mu, "pd")
     assert result["grasped"], result
@@ -23,10 +23,10 @@ def test_default_controller_grasps_and_lifts(drake_models_dir, object_name, mu):
 @pytest.mark.slow
 def test_published_inverse_dynamics_controller_fails_to_lift(drake_models_dir):
     """kp=20, kd=5, ki=1 are accelerations: M(q) of a finger is ~1e-4 kg m^2, so the grip is weak."""
-    from synteleop.sim.check import run_check
+    from synteleop.tools.sim_check import run_check
 
     result = run_check("sphere", 0.8, "inverse_dynamics")
     assert not result["lifted"], result
     # The fingers neither reach their targets nor squeeze: torque far below 0.7 N m.
     assert result["finger_tracking_error_rad"] > 0.3, result
-    assert result["finger_torque_at_hold_Nm"] < 0.05, result
+    assert result["finger_torque_at_rise_Nm"] < 0.05, result

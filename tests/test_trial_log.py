@@ -11,6 +11,7 @@ import dataclasses
 import numpy as np
 import pytest
 
+from synteleop.sim.arm_plan import protocol_trajectory
 from synteleop.tools import experiment, trial_log
 from synteleop.tools.experiment import TrialSpec, run_one
 
@@ -30,7 +31,7 @@ def test_log_verdict_matches_the_stepped_trial(lifted_trial):
     row, files, _ = lifted_trial
     assert files, "the trial wrote no log"
     config = experiment._base_sim_config()
-    got = trial_log.measure(files, config, experiment.experiment_trajectory().rise_start)
+    got = trial_log.measure(files, config, protocol_trajectory().rise_start)
     assert row["lifted"] and row["grasped"]  # the case is one that lifts, so agreement is not trivially False
     assert (got["grasped"], got["lifted"]) == (row["grasped"], row["lifted"])
     assert got["lift_height_m"] == pytest.approx(row["lift_height_m"], abs=1e-12)
@@ -39,7 +40,7 @@ def test_log_verdict_matches_the_stepped_trial(lifted_trial):
     np.testing.assert_allclose(trace["t"], row["trace"]["t"], atol=1e-9)
     np.testing.assert_allclose(trace["height"], row["trace"]["height"], atol=1e-12)
     assert got["final_palm_distance_m"] == pytest.approx(row["final_palm_distance_m"], abs=1e-6)
-    assert got["rise_start_s"] == pytest.approx(experiment.experiment_trajectory().rise_start, abs=1e-6)
+    assert got["rise_start_s"] == pytest.approx(protocol_trajectory().rise_start, abs=1e-6)
 
 
 @pytest.mark.slow

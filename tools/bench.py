@@ -169,9 +169,9 @@ def sim_row(sim_seconds: float) -> dict:
     running as processes at the same time (on their own LCM URL; the measured simulation is this process's)."""
     import tempfile
 
-    from synteleop.deterministic import TrialConfig, run_trial
-    from synteleop.sim.check import object_preset
     from synteleop.sim.config import load_sim_config
+    from synteleop.sim.objects import object_preset
+    from synteleop.tools.deterministic import TrialConfig, run_trial
 
     row = {}
     cases = [("no_meshcat", False, False), ("meshcat", True, False)]

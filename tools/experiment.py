@@ -21,7 +21,7 @@ bounding box centred where the presets stand and is grasped by one rule from
 that box (sim/objects.py grasp_center_in_hand); results are keyed by the spec
 as given. Conditions: all DOF, 1..4
 synergies (default basis, linear projection). Each trial is the whole
-pipeline in simulation time (synteleop.deterministic.run_trial): the
+pipeline in simulation time (synteleop.tools.deterministic.run_trial): the
 operator's landmarks go through the retargeting service's code into the
 simulation, the arm follows the published trajectory (start high above the
 object, descend, hold, rise), and every message is written to an LCM log.
@@ -38,7 +38,7 @@ height trace from the trial's log (OBJECT_STATE, CONTACT_SUMMARY, IIWA_STATUS:
 synteleop.tools.trial_log, the same definitions as the simulated trials).
 `--control-row` adds the published controller (inverse dynamics,
 kp 20, kd 5, ki 1) with all DOF. `--approach` is the arm's approach
-(synteleop.arm_plan): top (palm down, the default), side (palm beside the
+(synteleop.sim.arm_plan): top (palm down, the default), side (palm beside the
 object, thumb up) or auto (side for objects whose visible bounding box is
 taller than 1.2x its narrowest horizontal extent, else top); each row
 records the approach flown ("auto:side" when auto chose side).
@@ -66,7 +66,7 @@ import numpy as np
 
 from synteleop.object_spec import PRESETS, ObjectSpecError, parse_object_spec, ycb_names
 
-# The published protocol's five objects: key -> (sim/check.py preset, mu).
+# The published protocol's five objects: key -> (sim/objects.py object_preset, mu).
 OBJECTS = PRESETS
 CONDITIONS = {"all": 0, "1": 1, "2": 2, "3": 3, "4": 4}
 CONTROL = "all_published_controller"
@@ -133,20 +133,14 @@ def object_setup(object_key: str):
     return object_grasp(parse_object_spec(object_key), _base_sim_config().drake_models)
 
 
-def experiment_trajectory():
-    from synteleop.arm_plan import TrajectoryConfig
-
-    # Start 0.6 m above (the highest the arm reaches palm down), descend, hold 3 s, rise 0.2 m.
-    return TrajectoryConfig(wait_s=0.3, descend_s=3.0, approach_s=1.0, hold_s=3.0, rise_s=2.5)
-
-
 def run_one(spec: TrialSpec) -> dict:
     """Run one trial in this process; returns its result row (with the height trace)."""
     from synteleop import shared
-    from synteleop.deterministic import TrialConfig, run_trial
     from synteleop.human_grasps import default_jitter, movement_script
     from synteleop.retarget_core import RetargetConfig
+    from synteleop.sim.arm_plan import protocol_trajectory
     from synteleop.synthetic_operator import SyntheticOperator, make_script
+    from synteleop.tools.deterministic import TrialConfig, run_trial
 
     preset = object_setup(spec.object_key)
     rng = trial_rng(spec.seed, spec.object_key, spec.index)
@@ -158,7 +152,7 @@ def run_one(spec: TrialSpec) -> dict:
     config.plant = dataclasses.replace(config.plant, time_step=spec.time_step)
     config.controller = dataclasses.replace(config.controller, type=spec.controller)
     config.objects = [obj]
-    trajectory = _approach_trajectory(experiment_trajectory(), spec.approach, obj, config)
+    trajectory = _approach_trajectory(protocol_trajectory(), spec.approach, obj, config)
     close_at = trajectory.wait_s + trajectory.descend_s + trajectory.approach_s + 0.2
     noise_seed = int(rng.integers(2**31))
     movement_id = None

@@ -23,7 +23,7 @@ Two ways:
   lcm-logger recorded (wall-clock timestamps, not byte-reproducible), plus the
   processes' SYNTELEOP_STATUS heartbeats (their counters show stale drops).
 
-Time bases for the simulation: logs written in sim time (synteleop.deterministic,
+Time bases for the simulation: logs written in sim time (synteleop.tools.deterministic,
 this tool) have utimes from 0 and are applied as they are. A log recorded live
 (utimes are wall-clock microseconds, > 1e12) is mapped to sim time relative to
 its first command: t_sim = (utime - first command utime) * 1e-6 s, and the
@@ -681,8 +681,8 @@ def replay_realtime(log_path, through: str, out_path, *, speed: float = 1.0, sim
 
 def golden_trial_config():
     """The short scripted cube grasp of tests/golden/cube_grasp.lcmlog."""
-    from synteleop.arm_plan import TrajectoryConfig
-    from synteleop.deterministic import TrialConfig
+    from synteleop.sim.arm_plan import TrajectoryConfig
+    from synteleop.tools.deterministic import TrialConfig
 
     traj = TrajectoryConfig(wait_s=0.5, descend_s=2.5, approach_s=1.0, hold_s=2.5, rise_s=1.5)
     close_at = traj.wait_s + traj.descend_s + traj.approach_s + 0.3
@@ -728,9 +728,9 @@ def record_postures(path) -> Path:
 
 
 def record_cube_grasp(path) -> dict:
-    """The deterministic pipeline (synteleop.deterministic.run_trial) on the short cube grasp, with status."""
-    from synteleop.deterministic import run_trial
+    """The deterministic pipeline (synteleop.tools.deterministic.run_trial) on the short cube grasp, with status."""
     from synteleop.sim.config import load_sim_config
+    from synteleop.tools.deterministic import run_trial
 
     status = []
 

@@ -266,7 +266,7 @@ def trial_rows(logs: list[Path], results: Path) -> list[dict]:
 
 def _fit_logs(args: argparse.Namespace) -> int:
     from synteleop.allegro_map import ALLEGRO_JOINT_NAMES
-    from synteleop.tools.experiment import experiment_trajectory
+    from synteleop.sim.arm_plan import protocol_trajectory
 
     logs = [Path(p) for p in args.logs]
     for p in logs:
@@ -278,7 +278,7 @@ def _fit_logs(args: argparse.Namespace) -> int:
     used, counts = select_trials(trial_rows(logs, results), hold_out=hold_out, conditions=conditions)
     if len(used) < 2:
         raise ValueError(f"{len(used)} lifted trials to fit (need >= 2); per object: {counts}")
-    t_grasp = experiment_trajectory().rise_start
+    t_grasp = protocol_trajectory().rise_start
     commands = [allegro_commands(r["path"]) for r in used]
     postures = np.array([posture_at(t, q, t_grasp) for t, q in commands]).reshape(-1, len(ALLEGRO_JOINT_NAMES))
     origin = _origin(args.origin, [q[0] for _, q in commands])

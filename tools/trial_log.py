@@ -2,7 +2,7 @@
 
 A live (camera) trial runs as processes (`synteleop up --script trial`); its
 log holds what the simulation published. From it this module measures what
-`synteleop.deterministic.run_trial` measures while it steps, with the same
+`synteleop.tools.deterministic.run_trial` measures while it steps, with the same
 definitions (`synteleop.sim.measures`):
 
 - the object's height above its first OBJECT_STATE sample, per sample [m];
@@ -131,7 +131,7 @@ def robot_hand_pose(sim_config):
     """hand_pose(q_iiwa) -> X_WH on the robot-only plant of a scene config (the hand's joints at rest)."""
     from pydrake.math import RigidTransform, RotationMatrix
 
-    from synteleop.arm_plan import ArmIK
+    from synteleop.sim.arm_plan import ArmIK
     from synteleop.sim.controllers import make_control_plant
 
     ik = ArmIK(make_control_plant(sim_config))

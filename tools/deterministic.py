@@ -20,11 +20,10 @@ from pathlib import Path
 import numpy as np
 from drake import lcmt_allegro_command
 
+from synteleop.retarget_core import RetargetConfig, RetargetCore
+from synteleop.sim.arm_plan import ArmIK, ScriptedTrajectory, TrajectoryConfig
+from synteleop.synergies import default_basis
 from synteleop_lcm import hand_landmarks_t
-
-from .arm_plan import ArmIK, ScriptedTrajectory, TrajectoryConfig
-from .retarget_core import RetargetConfig, RetargetCore
-from .synergies import default_basis
 
 
 @dataclasses.dataclass
@@ -85,6 +84,7 @@ def run_trial(
     `log_status`: also write the simulation's status channels (IIWA_STATUS, ALLEGRO_STATUS, OBJECT_STATE,
     CONTACT_SUMMARY, as configured) to the log every status period, as lcm-logger records them live.
     """
+    from synteleop.allegro_map import AllegroLimits
     from synteleop.processes.arm import iiwa_command
     from synteleop.processes.retarget import command_message, sample_from_message
     from synteleop.processes.tracker import landmarks_message
@@ -92,8 +92,6 @@ def run_trial(
     from synteleop.sim.scene import ALLEGRO_JOINT_NAMES, joint_limits
     from synteleop.sim.server import build_simulation
     from synteleop.synthetic_operator import IMAGE_SIZE, SyntheticOperator, make_script
-
-    from .allegro_map import AllegroLimits
 
     wall0 = time.perf_counter()
     if server is None:
@@ -224,8 +222,7 @@ def page_state(server, object_name: str, X_WH, arm_phase: str, t: float):
     """What the operator page shows now (visual_operator.Seen): arm phase, digits touching, their drawn
     normal force [N], the object's position in the hand frame [m]."""
     from synteleop.sim.measures import object_in_hand
-
-    from .visual_operator import Seen
+    from synteleop.visual_operator import Seen
 
     contacts = object_contacts(server, object_name)
     p_HO = object_in_hand(X_WH, server.object_pose(object_name).translation())

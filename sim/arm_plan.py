@@ -69,7 +69,9 @@ class ArmIK:
         self._arm_index = np.array([j.position_start() for j in self._joints])
         self.lower = np.array([j.position_lower_limits()[0] for j in self._joints])
         self.upper = np.array([j.position_upper_limits()[0] for j in self._joints])
+        self._velocity_index = np.array([j.velocity_start() for j in self._joints])
         self._context = plant.CreateDefaultContext()
+        self._dls_context = plant.CreateDefaultContext()
         # The hand's joints stay put during IK; start them inside their limits.
         q0 = plant.GetPositions(self._context)
         plant.SetPositions(self._context, np.clip(q0, plant.GetPositionLowerLimits(), plant.GetPositionUpperLimits()))
@@ -102,21 +104,37 @@ class ArmIK:
         ik.prog().SetInitialGuess(q, full_seed)
         result = Solve(ik.prog())
         if not result.is_success():
-            # SNOPT can stall from a poor seed: seed it with a damped-least-squares solution
-            # (synteleop.sim.ik) started from the arm's standard posture.
-            from pydrake.math import RigidTransform
-            from pydrake.math import RotationMatrix as _R
-
-            from synteleop.sim.ik import ArmIK as DlsIK
-
-            dls = DlsIK(self.plant, RigidTransform(self.p_HG))
-            q_dls, _ = dls.solve(RigidTransform(_R(np.asarray(R_WG)), p), DEFAULT_SEED)
+            # SNOPT can stall from a poor seed (the lying mustard's grasp from DEFAULT_SEED): seed it
+            # with a damped-least-squares solution started from the arm's standard posture.
             fallback = full_seed.copy()
-            fallback[self._arm_index] = q_dls
+            fallback[self._arm_index] = self._damped_least_squares(np.asarray(R_WG), p, DEFAULT_SEED)
             result = Solve(ik.prog(), fallback)
         if not result.is_success():
             raise ArmIKError(f"IK failed for p_WG={np.round(p, 3).tolist()} ({result.get_solver_id().name()})")
         return result.GetSolution(q)[self._arm_index]
+
+    def _damped_least_squares(self, R_WG, p_WG, seed, iterations: int = 300, tol: float = 1e-6) -> np.ndarray:
+        """Arm joints [rad] from damped-least-squares steps on G's pose error, inside the joint limits."""
+        from pydrake.math import RigidTransform, RotationMatrix
+        from pydrake.multibody.tree import JacobianWrtVariable
+
+        plant, context, world = self.plant, self._dls_context, self.plant.world_frame()
+        X_target, X_HG = RigidTransform(RotationMatrix(R_WG), p_WG), RigidTransform(self.p_HG)
+        q = np.clip(np.asarray(seed, float).copy(), self.lower, self.upper)
+        for _ in range(iterations):
+            for joint, value in zip(self._joints, q, strict=True):
+                joint.set_angle(context, float(value))
+            X = plant.CalcRelativeTransform(context, world, self.frame_H) @ X_HG
+            dR = (X_target.rotation() @ X.rotation().inverse()).ToAngleAxis()
+            err = np.concatenate([dR.axis() * dR.angle(), X_target.translation() - X.translation()])
+            if float(np.linalg.norm(err)) < tol:
+                break
+            J = plant.CalcJacobianSpatialVelocity(
+                context, JacobianWrtVariable.kQDot, self.frame_H, self.p_HG, world, world
+            )[:, self._velocity_index]
+            step = J.T @ np.linalg.solve(J @ J.T + 1e-3 * np.eye(6), err)
+            q = np.clip(q + np.clip(step, -0.2, 0.2), self.lower, self.upper)
+        return q
 
     def pose_of(self, q_arm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(R_WG, p_WG) for arm joints q_arm [rad]."""
@@ -216,6 +234,13 @@ class TrajectoryConfig:
         names = ("wait", "descend", "approach", "hold", "rise")
         i = int(np.searchsorted(ends, t, side="right"))
         return names[i] if i < len(names) else "done"
+
+
+def protocol_trajectory() -> TrajectoryConfig:
+    """The published protocol's arm path as the experiment and sim-check fly it (object_xyz still to set):
+    G starts 0.6 m above the object (the highest the arm reaches palm down), descends 3 s, approaches
+    1 s, holds 3 s while the hand closes and rises 0.2 m in 2.5 s."""
+    return TrajectoryConfig(wait_s=0.3, descend_s=3.0, approach_s=1.0, hold_s=3.0, rise_s=2.5)
 
 
 def _smoothstep(s: np.ndarray) -> np.ndarray:
