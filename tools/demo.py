@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from synteleop import cli, shared
+from synteleop import shared
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -131,6 +131,15 @@ def run(args: argparse.Namespace) -> int:
     return 0 if result["up_exit_code"] == 0 else 1
 
 
+def _run_angles(words: list[str]) -> int:
+    """`synteleop angles WORDS...` in this process."""
+    from synteleop.tools import angles_tool
+
+    parser = argparse.ArgumentParser(prog="synteleop angles")
+    angles_tool.add_arguments(parser)
+    return int(angles_tool.run(parser.parse_args(words)) or 0)
+
+
 def _hand_core(out: Path, *, synthetic: bool) -> int:
     out.mkdir(parents=True, exist_ok=True)
     video = None if synthetic else shared.real_video()
@@ -142,10 +151,10 @@ def _hand_core(out: Path, *, synthetic: bool) -> int:
         source = str(out / "synthetic_landmarks.npz")
         synthetic_track().save(source)
     plot = out / "hand_core.png"
-    words = ["angles", source, "--plot", str(plot)]
+    words = [source, "--plot", str(plot)]
     if video is not None:
         words += ["--save-landmarks", str(out / "landmarks.npz")]
-    code = cli.main(words)
+    code = _run_angles(words)
     if code == 0:
         print(json.dumps({"input": source, "plot": str(plot)}))
     return code
