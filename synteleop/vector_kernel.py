@@ -267,12 +267,23 @@ def linearise(st, has_prev, model, frame, params, newton, H, Hgn, g):
     m^2/rad^2], without the damping: Newton (the vector residuals' exact curvature) if newton, else
     Gauss-Newton; Gauss-Newton for the distance rows. Hgn: the chain blocks' Gauss-Newton part. Returns
     whether any row couples the chains (else H is block diagonal)."""
-    A, t, axis, local, link, col, cmin, lower, upper, swv = model
-    Tv, pairs, pw, Tp, pinch_f, pinch_w, pinch_t = frame
-    P, O, W, e, a, ep, pwh, pdiff, pdist, pres, near, ndiff, ndist, nclear, d, info = st
+    pairs, pwh = frame[1], st[6]
     H[:, :] = 0.0
     Hgn[:, :] = 0.0
     g[:] = 0.0
+    J = np.empty((4, 3))
+    Jtip = np.empty((4, 4, 3))
+    _chain_rows(st, has_prev, model, frame, params, newton, H, Hgn, g, J, Jtip)
+    if pairs.shape[0] > 0:
+        _pair_block(pairs, pwh, Jtip, H)
+    return _distance_rows(st, model, frame, params, H, g, J) or pairs.shape[0] > 0
+
+
+@njit(cache=_CACHE)
+def _chain_rows(st, has_prev, model, frame, params, newton, H, Hgn, g, J, Jtip):
+    """Each chain's vector rows (and the pair forces on its tip) into its diagonal block; Jtip: tip Jacobians."""
+    P, O, W, e, a, ep, pwh, d = st[0], st[1], st[2], st[3], st[4], st[5], st[6], st[14]
+    pairs = frame[1]
     n_pairs = pairs.shape[0]
     forces = np.zeros((4, 3))
     for k in range(n_pairs):
@@ -280,8 +291,6 @@ def linearise(st, has_prev, model, frame, params, newton, H, Hgn, g):
         for x in range(3):
             forces[ia, x] += pwh[k, 0] * ep[k, x]
             forces[ib, x] += pwh[k, 1] * ep[k, x]
-    J = np.empty((4, 3))
-    Jtip = np.empty((4, 4, 3))
     kv = e.shape[1]
     ws = params[_WS]
     for c in range(4):
@@ -318,25 +327,38 @@ def linearise(st, has_prev, model, frame, params, newton, H, Hgn, g):
         if has_prev:
             for i in range(4):
                 g[b + i] += ws * d[b + i]
-    coupled = n_pairs > 0
-    if n_pairs > 0:
-        WtW = np.zeros((4, 4))
-        for k in range(n_pairs):
-            ia, ib = pairs[k, 0], pairs[k, 1]
-            wa, wb = pwh[k, 0], pwh[k, 1]
-            WtW[ia, ia] += wa * wa
-            WtW[ib, ib] += wb * wb
-            WtW[ia, ib] += wa * wb
-            WtW[ib, ia] += wa * wb
-        for ca in range(4):
-            for cb in range(4):
-                if WtW[ca, cb] == 0.0:
-                    continue
-                for i in range(4):
-                    for m in range(4):
-                        v = Jtip[ca, i, 0] * Jtip[cb, m, 0] + Jtip[ca, i, 1] * Jtip[cb, m, 1]
-                        v += Jtip[ca, i, 2] * Jtip[cb, m, 2]
-                        H[4 * ca + i, 4 * cb + m] += WtW[ca, cb] * v
+
+
+@njit(cache=_CACHE)
+def _pair_block(pairs, pwh, Jtip, H):
+    """The Gauss-Newton coupling of the fingertip-pair rows between chains, added to H."""
+    WtW = np.zeros((4, 4))
+    for k in range(pairs.shape[0]):
+        ia, ib = pairs[k, 0], pairs[k, 1]
+        wa, wb = pwh[k, 0], pwh[k, 1]
+        WtW[ia, ia] += wa * wa
+        WtW[ib, ib] += wb * wb
+        WtW[ia, ib] += wa * wb
+        WtW[ib, ia] += wa * wb
+    for ca in range(4):
+        for cb in range(4):
+            if WtW[ca, cb] == 0.0:
+                continue
+            for i in range(4):
+                for m in range(4):
+                    v = Jtip[ca, i, 0] * Jtip[cb, m, 0] + Jtip[ca, i, 1] * Jtip[cb, m, 1]
+                    v += Jtip[ca, i, 2] * Jtip[cb, m, 2]
+                    H[4 * ca + i, 4 * cb + m] += WtW[ca, cb] * v
+
+
+@njit(cache=_CACHE)
+def _distance_rows(st, model, frame, params, H, g, J):
+    """The pinch and collision-margin distance rows (Gauss-Newton) into H and g; whether there were any."""
+    link, col = model[4], model[5]
+    pinch_f, pinch_w = frame[4], frame[5]
+    P, O, W, pdiff, pdist, pres = st[0], st[1], st[2], st[7], st[8], st[9]
+    near, ndiff, ndist, nclear, info = st[10], st[11], st[12], st[13], st[15]
+    any_rows = False
     row = np.empty(8)
     for r in range(pinch_f.shape[0]):
         s = pinch_w[r] / max(pdist[r], 1e-12)
@@ -344,7 +366,7 @@ def linearise(st, has_prev, model, frame, params, newton, H, Hgn, g):
             P, O, W, link, THUMB, P_SPHERE, pinch_f[r], P_SPHERE,
             pdiff[r, 0] * s, pdiff[r, 1] * s, pdiff[r, 2] * s, pres[r], H, g, J, row,
         )  # fmt: skip
-        coupled = True
+        any_rows = True
     if params[_COLW] > 0.0:
         sw = math.sqrt(params[_COLW])
         for n in range(int(info[2])):
@@ -354,8 +376,8 @@ def linearise(st, has_prev, model, frame, params, newton, H, Hgn, g):
                 P, O, W, link, col[k, 0], col[k, 1], col[k, 2], col[k, 3],
                 ndiff[n, 0] * s, ndiff[n, 1] * s, ndiff[n, 2] * s, sw * (nclear[n] - PENALTY_BUFFER_M), H, g, J, row,
             )  # fmt: skip
-            coupled = True
-    return coupled
+            any_rows = True
+    return any_rows
 
 
 @njit(cache=_CACHE)

@@ -135,59 +135,14 @@ def object_setup(object_key: str):
 
 def run_one(spec: TrialSpec) -> dict:
     """Run one trial in this process; returns its result row (with the height trace)."""
-    from synteleop import shared
-    from synteleop.human_grasps import default_jitter, movement_script
-    from synteleop.retarget_core import RetargetConfig
-    from synteleop.sim.arm_plan import protocol_trajectory
-    from synteleop.synthetic_operator import SyntheticOperator, make_script
-    from synteleop.tools.deterministic import TrialConfig, run_trial
+    from synteleop.tools.deterministic import run_trial
 
-    preset = object_setup(spec.object_key)
     rng = trial_rng(spec.seed, spec.object_key, spec.index)
-    offset = rng.uniform(-spec.offset_m, spec.offset_m, 2)
-    obj = dataclasses.replace(
-        preset.object, xyz=[preset.object.xyz[0] + offset[0], preset.object.xyz[1] + offset[1], preset.object.xyz[2]]
-    )
-    config = _base_sim_config()
-    config.plant = dataclasses.replace(config.plant, time_step=spec.time_step)
-    config.controller = dataclasses.replace(config.controller, type=spec.controller)
-    config.objects = [obj]
-    trajectory = _approach_trajectory(protocol_trajectory(), spec.approach, obj, config)
+    preset, offset, config, trajectory = _trial_scene(spec, rng)
     close_at = trajectory.wait_s + trajectory.descend_s + trajectory.approach_s + 0.2
     noise_seed = int(rng.integers(2**31))
-    movement_id = None
-    if spec.operator == "human":
-        path = shared.west_hogan_file("X_R2G_bySubject.mat")
-        if path is None:
-            raise FileNotFoundError("the human operator needs X_R2G_bySubject.mat in the shared folder")
-        movements = _movements(str(path))
-        subject, movement = int(rng.integers(movements.shape[0])), int(rng.integers(movements.shape[1]))
-        movement_id = f"s{subject}m{movement}"
-        if spec.feedback == "visual":
-            script = _visual_operator(movements, movements[subject, movement], spec)
-        else:
-            script = movement_script(
-                movements[subject, movement], close_at_s=close_at, grasp_s=2.0, amplitude=spec.amplitude
-            )
-        noise = default_jitter()
-    else:
-        script = make_script(spec.operator, close_at_s=close_at)
-        noise = 0.0
-    operator = SyntheticOperator(script, noise_m=noise, dropout=0.0, seed=noise_seed)
-    trial = TrialConfig(
-        operator_script=spec.operator,
-        close_at_s=close_at,
-        trajectory=trajectory,
-        retarget=RetargetConfig(
-            k=CONDITIONS[spec.condition.split("_")[0]],
-            retargeter=spec.retargeter,
-            map_file=spec.map_file,
-            synergy_space=spec.synergy_space,
-            allegro_basis=spec.allegro_basis,
-        ),
-        p_HG=list(preset.center_in_hand),
-        seed=noise_seed,
-    )
+    operator, movement_id = _trial_operator(spec, rng, close_at, noise_seed)
+    trial = _trial_config(spec, trajectory, close_at, preset, noise_seed)
     log_path = (
         Path(spec.out_dir) / "logs" / f"{spec.object_key}_{spec.condition}_{spec.index:03d}.lcmlog"
         if spec.record
@@ -202,6 +157,68 @@ def run_one(spec: TrialSpec) -> dict:
         result = {"grasped": False, "lifted": False, "lift_height_m": float("nan"), "max_object_speed": float("nan"),
                   "sim_time_s": 0.0, "landmarks_rejected": 0, "trace": {"t": [], "height": []}}  # fmt: skip
         error = f"{type(exc).__name__}: {exc}"
+    run = {"wall_time_s": time.perf_counter() - start, "log": str(log_path) if log_path else "", "error": error}
+    return _row(spec, result, movement_id, trajectory, offset, run)
+
+
+def _trial_scene(spec: TrialSpec, rng: np.random.Generator):
+    """(preset, xy offset [m], SimConfig, TrajectoryConfig) of the trial; draws the offset from rng."""
+    from synteleop.sim.arm_plan import protocol_trajectory
+
+    preset = object_setup(spec.object_key)
+    offset = rng.uniform(-spec.offset_m, spec.offset_m, 2)
+    obj = dataclasses.replace(
+        preset.object, xyz=[preset.object.xyz[0] + offset[0], preset.object.xyz[1] + offset[1], preset.object.xyz[2]]
+    )
+    config = _base_sim_config()
+    config.plant = dataclasses.replace(config.plant, time_step=spec.time_step)
+    config.controller = dataclasses.replace(config.controller, type=spec.controller)
+    config.objects = [obj]
+    return preset, offset, config, _approach_trajectory(protocol_trajectory(), spec.approach, obj, config)
+
+
+def _trial_operator(spec: TrialSpec, rng: np.random.Generator, close_at: float, noise_seed: int):
+    """(SyntheticOperator, movement id or None); a human operator draws its subject and movement from rng."""
+    from synteleop import shared
+    from synteleop.human_grasps import default_jitter, movement_script
+    from synteleop.synthetic_operator import SyntheticOperator, make_script
+
+    if spec.operator != "human":
+        return SyntheticOperator(make_script(spec.operator, close_at_s=close_at), noise_m=0.0, dropout=0.0,
+                                 seed=noise_seed), None  # fmt: skip
+    path = shared.west_hogan_file("X_R2G_bySubject.mat")
+    if path is None:
+        raise FileNotFoundError("the human operator needs X_R2G_bySubject.mat in the shared folder")
+    movements = _movements(str(path))
+    subject, movement = int(rng.integers(movements.shape[0])), int(rng.integers(movements.shape[1]))
+    if spec.feedback == "visual":
+        script = _visual_operator(movements, movements[subject, movement], spec)
+    else:
+        script = movement_script(
+            movements[subject, movement], close_at_s=close_at, grasp_s=2.0, amplitude=spec.amplitude
+        )
+    operator = SyntheticOperator(script, noise_m=default_jitter(), dropout=0.0, seed=noise_seed)
+    return operator, f"s{subject}m{movement}"
+
+
+def _trial_config(spec: TrialSpec, trajectory, close_at: float, preset, noise_seed: int):
+    """The deterministic trial's TrialConfig: the condition's retargeting, the arm path, the grasp point."""
+    from synteleop.retarget_core import RetargetConfig
+    from synteleop.tools.deterministic import TrialConfig
+
+    retarget = RetargetConfig(
+        k=CONDITIONS[spec.condition.split("_")[0]],
+        retargeter=spec.retargeter,
+        map_file=spec.map_file,
+        synergy_space=spec.synergy_space,
+        allegro_basis=spec.allegro_basis,
+    )
+    return TrialConfig(operator_script=spec.operator, close_at_s=close_at, trajectory=trajectory, retarget=retarget,
+                       p_HG=list(preset.center_in_hand), seed=noise_seed)  # fmt: skip
+
+
+def _row(spec: TrialSpec, result: dict, movement_id, trajectory, offset, run: dict) -> dict:
+    """The result row of one trial; `run` holds its wall time, log path and error."""
     return {
         "object": spec.object_key,
         "condition": spec.condition,
@@ -224,9 +241,7 @@ def run_one(spec: TrialSpec) -> dict:
         "max_object_speed": float(result["max_object_speed"]),
         "sim_time_s": float(result["sim_time_s"]),
         "landmarks_rejected": int(result["landmarks_rejected"]),
-        "wall_time_s": time.perf_counter() - start,
-        "log": str(log_path) if log_path else "",
-        "error": error,
+        **run,
         "final_palm_distance_m": float(result.get("final_palm_distance_m", float("nan"))),
         "trace": row_trace(result["trace"]),
     }
