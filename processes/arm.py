@@ -37,9 +37,9 @@ import numpy as np
 from drake import lcmt_allegro_status, lcmt_iiwa_command, lcmt_iiwa_status
 
 from synteleop.config import load_config
+from synteleop.robot import ALLEGRO_JOINT_NAMES, IIWA_JOINT_NAMES
 from synteleop.sim.arm_plan import (
     DEFAULT_SEED,
-    IIWA_JOINTS,
     R_WH_PALM_DOWN,
     ArmIK,
     ArmIKError,
@@ -94,7 +94,7 @@ class ArmConfig:
 def iiwa_command(utime: int, q: np.ndarray) -> lcmt_iiwa_command:
     msg = lcmt_iiwa_command()
     msg.utime = int(utime)
-    msg.num_joints = len(IIWA_JOINTS)
+    msg.num_joints = len(IIWA_JOINT_NAMES)
     msg.joint_position = [float(v) for v in q]
     msg.num_torques = 0
     msg.joint_torque = []
@@ -170,7 +170,7 @@ class OperatorPage:
     def draw(self, iiwa_q, hand_q, objects) -> None:
         """Pose the robot (arm and hand joint positions by name) and objects, and publish."""
         plant, ctx = self.plant, self.plant_context
-        for names, values in ((IIWA_JOINTS, iiwa_q), (tuple(f"joint_{i}" for i in range(16)), hand_q)):
+        for names, values in ((IIWA_JOINT_NAMES, iiwa_q), (ALLEGRO_JOINT_NAMES, hand_q)):
             if values is not None and len(values) == len(names):
                 for name, value in zip(names, values, strict=True):
                     plant.GetJointByName(name).set_angle(ctx, float(value))

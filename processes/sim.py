@@ -205,7 +205,7 @@ def run(args: argparse.Namespace) -> int:
     rt = ProcessRuntime("sim", args.lcm_url, duration=args.duration)
     from drake import lcmt_allegro_command, lcmt_iiwa_command
 
-    from synteleop.sim.scene import ALLEGRO_JOINT_NAMES, IIWA_JOINT_NAMES
+    from synteleop.robot import ALLEGRO_JOINT_NAMES, IIWA_JOINT_NAMES
 
     latency = CommandLatency(
         args.lcm_url,

@@ -35,7 +35,8 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-IIWA_JOINTS = tuple(f"iiwa_joint_{i}" for i in range(1, 8))
+from synteleop.robot import HAND_FRAME, IIWA_JOINT_NAMES
+
 R_WH_PALM_DOWN = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])
 DEFAULT_SEED = np.array([0.0, 0.6, 0.0, -1.6, 0.0, 0.9, 0.0])
 APPROACHES = ("top", "side", "auto")
@@ -64,8 +65,8 @@ class ArmIK:
         self.p_HG = np.asarray(p_HG, dtype=float)
         self.position_tolerance = position_tolerance
         self.angle_tolerance = angle_tolerance
-        self.frame_H = plant.GetFrameByName("hand_root")
-        self._joints = [plant.GetJointByName(n) for n in IIWA_JOINTS]
+        self.frame_H = plant.GetFrameByName(HAND_FRAME)
+        self._joints = [plant.GetJointByName(n) for n in IIWA_JOINT_NAMES]
         self._arm_index = np.array([j.position_start() for j in self._joints])
         self.lower = np.array([j.position_lower_limits()[0] for j in self._joints])
         self.upper = np.array([j.position_upper_limits()[0] for j in self._joints])

@@ -26,8 +26,9 @@ import dataclasses as dc
 
 import numpy as np
 
+from synteleop.robot import HAND_FRAME, PALM_CENTER_H, fingertip_spheres_of
+
 from . import measures
-from .scene import FINGERTIPS
 
 # Sim-time period of both displays [s] (a binary-exact 1/32 s, about the visualizer's 30 Hz).
 PUBLISH_PERIOD_S = 1.0 / 32.0
@@ -79,13 +80,15 @@ def add_contact_display(builder, handles, meshcat):
         radius=FORCE_ARROW_RADIUS_M,
     )
     visualizer = ContactVisualizer.AddToBuilder(builder, handles.plant, meshcat, params)
-    display = builder.AddSystem(ContactStatusDisplay(handles.plant, handles.hand, handles.object_bodies, meshcat))
+    display = builder.AddSystem(
+        ContactStatusDisplay(handles.plant, handles.scene_graph, handles.hand, handles.object_bodies, meshcat)
+    )
     builder.Connect(handles.plant.get_contact_results_output_port(), display.GetInputPort("contact_results"))
     builder.Connect(handles.plant.get_body_poses_output_port(), display.GetInputPort("body_poses"))
     return visualizer, display
 
 
-def ContactStatusDisplay(plant, hand_instance, bodies: dict, meshcat):
+def ContactStatusDisplay(plant, scene_graph, hand_instance, bodies: dict, meshcat):
     """LeafSystem: contact results + body poses (W) -> the status markers on `meshcat` (see the module doc).
 
     Inputs `contact_results` (abstract ContactResults), `body_poses` (abstract,
@@ -97,10 +100,9 @@ def ContactStatusDisplay(plant, hand_instance, bodies: dict, meshcat):
     from pydrake.systems.framework import EventStatus, LeafSystem
 
     # The point of each digit's halo: (body index, point in the body frame [m]).
-    anchors = {
-        d: (plant.GetBodyByName(link, hand_instance).index(), np.asarray(p)) for d, (link, p) in FINGERTIPS.items()
-    }
-    anchors["palm"] = (plant.GetBodyByName("hand_root", hand_instance).index(), np.asarray(measures.PALM_CENTER_H))
+    tips = fingertip_spheres_of(plant, scene_graph.model_inspector(), hand_instance)
+    anchors = {d: (plant.GetBodyByName(s.link, hand_instance).index(), np.asarray(s.center)) for d, s in tips.items()}
+    anchors["palm"] = (plant.GetBodyByName(HAND_FRAME, hand_instance).index(), np.asarray(PALM_CENTER_H))
     palm = anchors["palm"]
 
     class Display(LeafSystem):

@@ -29,14 +29,10 @@ import logging
 
 import numpy as np
 
+from synteleop.robot import ALLEGRO_JOINT_NAMES, IIWA_JOINT_NAMES, ROBOT_JOINT_NAMES
+
 from .config import ControllerConfig, SimConfig
-from .scene import (
-    ALLEGRO_JOINT_NAMES,
-    IIWA_JOINT_NAMES,
-    ROBOT_JOINT_NAMES,
-    SceneHandles,
-    add_robot,
-)
+from .scene import SceneHandles, add_robot
 
 log = logging.getLogger(__name__)
 

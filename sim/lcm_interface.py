@@ -35,7 +35,7 @@ import logging
 
 import numpy as np
 
-from .scene import ALLEGRO_JOINT_NAMES, IIWA_JOINT_NAMES
+from synteleop.robot import ALLEGRO_JOINT_NAMES, IIWA_JOINT_NAMES
 
 log = logging.getLogger(__name__)
 

@@ -18,16 +18,16 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from synteleop.robot import HAND_FRAME, PALM_CENTER_H
+
 LIFT_MIN_RISE_M = 0.1
 HOLD_MAX_PALM_DISTANCE_M = 0.1
 MIN_GRASP_DIGITS = 2
-# Centre of the palm's front (palmar) face in the hand frame H [m].
-PALM_CENTER_H = (0.011, 0.0, 0.0475)
 DIGIT_NAMES = ("index", "middle", "ring", "thumb", "palm")
 # Allegro links by digit: index link_0..3, middle 4..7, ring 8..11, thumb 12..15; the palm is hand_root.
 DIGIT_OF_LINK = {
     **{f"link_{4 * d + i}": name for d, name in enumerate(DIGIT_NAMES[:4]) for i in range(4)},
-    "hand_root": "palm",
+    HAND_FRAME: "palm",
 }
 
 

@@ -18,6 +18,7 @@ import logging
 import numpy as np
 
 from synteleop.drake_models import ALLEGRO_RIGHT_SDF, IIWA14_URDF, MUSTARD_SDF, make_parser, ycb_sdf
+from synteleop.robot import ALLEGRO_JOINT_NAMES, ARM_FLANGE_FRAME, HAND_FRAME, IIWA_JOINT_NAMES
 
 from .config import ObjectConfig, SimConfig
 
@@ -28,18 +29,6 @@ MODEL_SHAPES = ("mustard", "ycb")
 NEW_SHAPES = ("box", "cylinder", "ycb")
 # Rim spheres per end of a cylinder (like a cube's corner spheres: stable resting contact points).
 RIM_SPHERES = 8
-
-IIWA_JOINT_NAMES: tuple[str, ...] = tuple(f"iiwa_joint_{i}" for i in range(1, 8))
-ALLEGRO_JOINT_NAMES: tuple[str, ...] = tuple(f"joint_{i}" for i in range(16))
-ROBOT_JOINT_NAMES: tuple[str, ...] = IIWA_JOINT_NAMES + ALLEGRO_JOINT_NAMES
-
-# Fingertip points in their link frames [m] (the model has no tip bodies).
-FINGERTIPS: dict[str, tuple[str, tuple[float, float, float]]] = {
-    "index": ("link_3", (0.0, 0.0, 0.0267)),
-    "middle": ("link_7", (0.0, 0.0, 0.0267)),
-    "ring": ("link_11", (0.0, 0.0, 0.0267)),
-    "thumb": ("link_15", (0.0, 0.0, 0.0423)),
-}
 
 
 @dc.dataclass
@@ -73,7 +62,7 @@ def add_robot(plant, config: SimConfig):
     (hand,) = parser.AddModels(url=ALLEGRO_RIGHT_SDF)
     plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("base", iiwa))
     X_L7H = mount_transform(config)
-    plant.WeldFrames(plant.GetFrameByName("iiwa_link_7", iiwa), plant.GetFrameByName("hand_root", hand), X_L7H)
+    plant.WeldFrames(plant.GetFrameByName(ARM_FLANGE_FRAME, iiwa), plant.GetFrameByName(HAND_FRAME, hand), X_L7H)
     return iiwa, hand, X_L7H
 
 

@@ -34,6 +34,8 @@ import time
 
 import numpy as np
 
+from synteleop.robot import ALLEGRO_JOINT_NAMES, IIWA_JOINT_NAMES, ROBOT_JOINT_NAMES
+
 from .config import LcmConfig, SimConfig
 from .contact_display import add_contact_display
 from .controllers import add_controller, state_map
@@ -46,14 +48,7 @@ from .lcm_interface import (
     ObjectStateSender,
     tolerant_subscriber,
 )
-from .scene import (
-    ALLEGRO_JOINT_NAMES,
-    IIWA_JOINT_NAMES,
-    ROBOT_JOINT_NAMES,
-    SceneHandles,
-    add_scene,
-    joint_limits,
-)
+from .scene import SceneHandles, add_scene, joint_limits
 
 log = logging.getLogger(__name__)
 

@@ -15,8 +15,8 @@ from pathlib import Path
 import numpy as np
 
 from .joints import HUMAN_JOINT_NAMES, JOINT_INDEX
+from .robot import ALLEGRO_JOINT_NAMES
 
-ALLEGRO_JOINT_NAMES: tuple[str, ...] = tuple(f"joint_{i}" for i in range(16))
 NUM_ALLEGRO_JOINTS = len(ALLEGRO_JOINT_NAMES)
 # What each Allegro joint does, for plots and messages.
 ALLEGRO_JOINT_ROLES: dict[str, str] = {

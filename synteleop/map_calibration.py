@@ -26,7 +26,9 @@ import dataclasses
 
 import numpy as np
 
-from .allegro_map import ALLEGRO_JOINT_NAMES, JointRule
+from synteleop.robot import ALLEGRO_JOINT_NAMES
+
+from .allegro_map import JointRule
 from .joints import HUMAN_JOINT_NAMES, JOINT_INDEX
 
 GRASPS = ("open", "power", "pinch", "tripod", "lateral")

@@ -24,7 +24,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .allegro_map import ALLEGRO_JOINT_NAMES, AllegroLimits, AllegroMap, load_map_rules
+from synteleop.robot import ALLEGRO_JOINT_NAMES
+
+from .allegro_map import AllegroLimits, AllegroMap, load_map_rules
 from .filters import OneEuroFilter, rate_limit
 from .hand_angles import InvalidLandmarksError, landmarks_to_angles
 from .landmarks import image_to_metric

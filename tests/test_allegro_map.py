@@ -6,15 +6,9 @@ import xml.etree.ElementTree as ET
 import numpy as np
 import pytest
 
-from synteleop.allegro_map import (
-    ALLEGRO_JOINT_NAMES,
-    AllegroLimits,
-    AllegroMap,
-    JointRule,
-    allegro_limits_from_model,
-    load_map_rules,
-)
+from synteleop.allegro_map import AllegroLimits, AllegroMap, JointRule, allegro_limits_from_model, load_map_rules
 from synteleop.joints import JOINT_INDEX
+from synteleop.robot import ALLEGRO_JOINT_NAMES
 
 from .conftest import require_shared
 

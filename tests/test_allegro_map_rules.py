@@ -6,16 +6,10 @@ import os
 import numpy as np
 import pytest
 
-from synteleop.allegro_map import (
-    ALLEGRO_JOINT_NAMES,
-    AllegroLimits,
-    AllegroMap,
-    JointRule,
-    allegro_limits_from_model,
-    load_map_rules,
-)
+from synteleop.allegro_map import AllegroLimits, AllegroMap, JointRule, allegro_limits_from_model, load_map_rules
 from synteleop.config import ConfigError
 from synteleop.joints import JOINT_INDEX
+from synteleop.robot import ALLEGRO_JOINT_NAMES
 
 WIDE = AllegroLimits(np.full(16, -10.0), np.full(16, 10.0))
 

@@ -88,11 +88,11 @@ def _scene(shape: str):
 
 def _robot_table_distance(handles, context, q_arm) -> float:
     """Smallest signed distance [m] between any iiwa or Allegro collision geometry and the table."""
-    from synteleop.sim.arm_plan import IIWA_JOINTS
+    from synteleop.robot import IIWA_JOINT_NAMES
 
     plant, scene_graph = handles.plant, handles.scene_graph
     plant_context = plant.GetMyMutableContextFromRoot(context)
-    for name, value in zip(IIWA_JOINTS, q_arm, strict=True):
+    for name, value in zip(IIWA_JOINT_NAMES, q_arm, strict=True):
         plant.GetJointByName(name).set_angle(plant_context, float(value))
     query = scene_graph.get_query_output_port().Eval(scene_graph.GetMyContextFromRoot(context))
     table = set(plant.GetCollisionGeometriesForBody(plant.world_body()))

@@ -32,14 +32,15 @@ def pinch(server) -> None:
     """Index and thumb flexed, the ball between their fingertips; the simulation re-initialized."""
     from pydrake.math import RigidTransform
 
-    from synteleop.sim.scene import FINGERTIPS
+    from synteleop.robot import fingertip_spheres
 
     plant, context = server.plant, server.plant_context
     for i, q in enumerate(INDEX_FLEXION):
         plant.GetJointByName(f"joint_{1 + i}").set_angle(context, q)
     for i, q in enumerate(THUMB):
         plant.GetJointByName(f"joint_{12 + i}").set_angle(context, q)
-    tips = [server.frame_pose(FINGERTIPS[d][0]) @ np.array(FINGERTIPS[d][1]) for d in ("index", "thumb")]
+    spheres = fingertip_spheres()
+    tips = [server.frame_pose(spheres[d].link) @ np.array(spheres[d].center) for d in ("index", "thumb")]
     plant.SetFreeBodyPose(context, server.handles.object_bodies[BALL], RigidTransform((tips[0] + tips[1]) / 2))
     server.simulator.Initialize()
 

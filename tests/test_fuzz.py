@@ -467,9 +467,10 @@ def processes(lcm_url, drake_models_dir, tmp_path):
 
 def _limits():
     from synteleop.allegro_map import allegro_limits_from_model
+    from synteleop.robot import IIWA_JOINT_NAMES
     from synteleop.sim.config import load_sim_config
     from synteleop.sim.controllers import make_control_plant
-    from synteleop.sim.scene import IIWA_JOINT_NAMES, joint_limits
+    from synteleop.sim.scene import joint_limits
 
     allegro = allegro_limits_from_model()
     iiwa_lo, iiwa_hi = joint_limits(make_control_plant(load_sim_config()), IIWA_JOINT_NAMES)

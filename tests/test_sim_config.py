@@ -40,8 +40,8 @@ def test_partial_yaml_keeps_defaults(tmp_path):
 
 
 def test_gain_overrides_are_checked_by_joint_name():
+    from synteleop.robot import ROBOT_JOINT_NAMES
     from synteleop.sim.controllers import robot_gains
-    from synteleop.sim.scene import ROBOT_JOINT_NAMES
 
     cfg = SimConfig().controller
     cfg.gains = {"joint_12": [5.0, 0.2]}

@@ -14,8 +14,8 @@ from drake import (
     lcmt_iiwa_status,
 )
 
+from synteleop.robot import ALLEGRO_JOINT_NAMES
 from synteleop.sim.config import load_sim_config
-from synteleop.sim.scene import ALLEGRO_JOINT_NAMES
 
 
 @pytest.fixture

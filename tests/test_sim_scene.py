@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from drake import lcmt_allegro_command, lcmt_iiwa_command
 
+from synteleop.robot import ALLEGRO_JOINT_NAMES, IIWA_JOINT_NAMES, ROBOT_JOINT_NAMES
 from synteleop.sim.config import ObjectConfig, SimConfig, load_sim_config
-from synteleop.sim.scene import ALLEGRO_JOINT_NAMES, IIWA_JOINT_NAMES, ROBOT_JOINT_NAMES
 
 
 @pytest.fixture

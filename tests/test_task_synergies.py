@@ -7,9 +7,10 @@ import pytest
 from drake import lcmt_allegro_command
 
 from synteleop import cli
-from synteleop.allegro_map import ALLEGRO_JOINT_NAMES, allegro_limits_from_model
+from synteleop.allegro_map import allegro_limits_from_model
 from synteleop.processes.retarget import command_message, synergy_message
 from synteleop.retarget_core import LandmarksSample, RetargetConfig, RetargetCore
+from synteleop.robot import ALLEGRO_JOINT_NAMES
 from synteleop.synergies import SynergyBasis, default_basis
 from synteleop.synthetic_hand import POSTURES, forward_kinematics
 from synteleop.task_synergies import fit_task_synergies, posture_at, select_trials

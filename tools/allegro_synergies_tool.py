@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from synteleop.allegro_map import ALLEGRO_JOINT_NAMES
+from synteleop.robot import ALLEGRO_JOINT_NAMES
 from synteleop.synergies import fit_synergies
 from synteleop.vector_retarget import VectorRetargeter, load_retarget_config, read_allegro_chains, usable_human_points
 

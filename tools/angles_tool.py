@@ -22,10 +22,11 @@ from pathlib import Path
 
 import numpy as np
 
-from synteleop.allegro_map import ALLEGRO_JOINT_NAMES, ALLEGRO_JOINT_ROLES, AllegroMap, allegro_limits_from_model
+from synteleop.allegro_map import ALLEGRO_JOINT_ROLES, AllegroMap, allegro_limits_from_model
 from synteleop.hand_angles import landmarks_to_angles_batch
 from synteleop.joints import HUMAN_JOINT_NAMES
 from synteleop.landmarks import image_to_metric
+from synteleop.robot import ALLEGRO_JOINT_NAMES
 from synteleop.synergies import PROJECTION_MODES, SynergyBasis, default_basis, reconstruction_rmse
 from synteleop.tracking import TrackResult, track_video
 

@@ -88,8 +88,9 @@ def run_trial(
     from synteleop.processes.arm import iiwa_command
     from synteleop.processes.retarget import command_message, sample_from_message
     from synteleop.processes.tracker import landmarks_message
+    from synteleop.robot import ALLEGRO_JOINT_NAMES, IIWA_JOINT_NAMES
     from synteleop.sim import measures
-    from synteleop.sim.scene import ALLEGRO_JOINT_NAMES, joint_limits
+    from synteleop.sim.scene import joint_limits
     from synteleop.sim.server import build_simulation
     from synteleop.synthetic_operator import IMAGE_SIZE, SyntheticOperator, make_script
 
@@ -109,11 +110,9 @@ def run_trial(
 
     # Start the robot where the scripts start, so nothing jumps at t = 0.
     ctx = server.plant_context
-    for name, q in zip(("iiwa_joint_1", "iiwa_joint_2", "iiwa_joint_3", "iiwa_joint_4", "iiwa_joint_5",
-                        "iiwa_joint_6", "iiwa_joint_7"), trajectory(0.0), strict=True):  # fmt: skip
-        plant.GetJointByName(name).set_angle(ctx, float(q))
-    for i, q in enumerate(core.open_command):
-        plant.GetJointByName(f"joint_{i}").set_angle(ctx, float(q))
+    for names, values in ((IIWA_JOINT_NAMES, trajectory(0.0)), (ALLEGRO_JOINT_NAMES, core.open_command)):
+        for name, q in zip(names, values, strict=True):
+            plant.GetJointByName(name).set_angle(ctx, float(q))
     server.simulator.Initialize()
 
     if operator is None:

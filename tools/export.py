@@ -113,7 +113,7 @@ CHANNELS = ("IIWA_STATUS", "ALLEGRO_STATUS", "IIWA_COMMAND", "ALLEGRO_COMMAND", 
 
 
 def _joint_names():
-    from synteleop.sim.scene import ALLEGRO_JOINT_NAMES, IIWA_JOINT_NAMES
+    from synteleop.robot import ALLEGRO_JOINT_NAMES, IIWA_JOINT_NAMES
 
     return list(IIWA_JOINT_NAMES), list(ALLEGRO_JOINT_NAMES)
 

@@ -58,8 +58,9 @@ def run_finger_contacts(
     from synteleop.processes.arm import iiwa_command
     from synteleop.processes.retarget import command_message
     from synteleop.retarget_core import LandmarksSample, RetargetConfig, RetargetCore
+    from synteleop.robot import ALLEGRO_JOINT_NAMES, IIWA_JOINT_NAMES
     from synteleop.sim.config import load_sim_config
-    from synteleop.sim.scene import ALLEGRO_JOINT_NAMES, IIWA_JOINT_NAMES, joint_limits
+    from synteleop.sim.scene import joint_limits
     from synteleop.sim.server import build_simulation
     from synteleop.synergies import default_basis
 

@@ -238,7 +238,7 @@ def _initial_state(server, events, decoder, offset_us, commands):
     from pydrake.common.eigen_geometry import Quaternion
     from pydrake.math import RigidTransform
 
-    from synteleop.sim.scene import ALLEGRO_JOINT_NAMES, IIWA_JOINT_NAMES
+    from synteleop.robot import ALLEGRO_JOINT_NAMES, IIWA_JOINT_NAMES
 
     t_first = min((m.utime for _, m in commands), default=0)
     first: dict[str, object] = {}

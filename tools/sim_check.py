@@ -33,11 +33,11 @@ import time
 
 import numpy as np
 
+from synteleop.robot import ALLEGRO_JOINT_NAMES, IIWA_JOINT_NAMES, fingertip_spheres
 from synteleop.sim import measures
 from synteleop.sim.arm_plan import ArmIK, ScriptedTrajectory, protocol_trajectory
 from synteleop.sim.config import SimConfig, load_sim_config
 from synteleop.sim.objects import PRESET_SHAPES, object_preset
-from synteleop.sim.scene import ALLEGRO_JOINT_NAMES, IIWA_JOINT_NAMES
 
 log = logging.getLogger(__name__)
 
@@ -53,34 +53,34 @@ THUMB_RETRACTED = (0.263, 0.0, 0.0, 0.0)
 THUMB_FLEX_ROTATION = 0.3
 
 
-def solve_thumb(control_plant, tip_in_hand) -> tuple[float, float, float, float]:
-    """Thumb joints joint_12..15 [rad] putting the thumb tip at tip_in_hand (H) [m]."""
+def solve_thumb(control_plant, tip_in_hand, sphere) -> tuple[float, float, float, float]:
+    """Thumb joints joint_12..15 [rad] putting the thumb's fingertip sphere centre (robot.FingertipSphere)
+    at tip_in_hand (H) [m]."""
     return _solve_tip(
         control_plant,
-        "thumb",
+        sphere,
         ("joint_12", "joint_13", "joint_14", "joint_15"),
         tip_in_hand,
         (0.8, 1.0, 1.0, 0.8),
     )
 
 
-def solve_finger(control_plant, tip_in_hand) -> tuple[float, float, float]:
-    """Middle-finger flexion joints joint_5..7 [rad] putting its tip at tip_in_hand (H) [m]."""
-    return _solve_tip(control_plant, "middle", ("joint_5", "joint_6", "joint_7"), tip_in_hand, (1.0, 0.8, 0.6))
+def solve_finger(control_plant, tip_in_hand, sphere) -> tuple[float, float, float]:
+    """Middle-finger flexion joints joint_5..7 [rad] putting its fingertip sphere centre at tip_in_hand (H) [m]."""
+    return _solve_tip(control_plant, sphere, ("joint_5", "joint_6", "joint_7"), tip_in_hand, (1.0, 0.8, 0.6))
 
 
-def _solve_tip(control_plant, finger, names, tip_in_hand, seed):
+def _solve_tip(control_plant, sphere, names, tip_in_hand, seed):
     from scipy.optimize import least_squares
 
-    from synteleop.sim.scene import FINGERTIPS
+    from synteleop.robot import HAND_FRAME
 
     context = control_plant.CreateDefaultContext()
     joints = [control_plant.GetJointByName(n) for n in names]
     lo = [j.position_lower_limits()[0] for j in joints]
     hi = [j.position_upper_limits()[0] for j in joints]
-    link, p_tip = FINGERTIPS[finger]
-    frame_tip = control_plant.GetFrameByName(link)
-    frame_H = control_plant.GetFrameByName("hand_root")
+    frame_tip, p_tip = control_plant.GetFrameByName(sphere.link), sphere.center
+    frame_H = control_plant.GetFrameByName(HAND_FRAME)
 
     def residual(q):
         for joint, value in zip(joints, q, strict=True):
@@ -90,7 +90,7 @@ def _solve_tip(control_plant, finger, names, tip_in_hand, seed):
 
     fit = least_squares(residual, seed, bounds=(lo, hi))
     if np.linalg.norm(fit.fun) > 2e-3:
-        raise RuntimeError(f"{finger} cannot reach {tip_in_hand} (residual {np.linalg.norm(fit.fun):.3f} m)")
+        raise RuntimeError(f"{sphere.link} cannot reach {tip_in_hand} (residual {np.linalg.norm(fit.fun):.3f} m)")
     return tuple(float(v) for v in fit.x)
 
 
@@ -110,11 +110,11 @@ def _hand_posture(fingers: tuple, thumb: tuple) -> np.ndarray:
 class HandScript:
     """The scripted hand q(t) [rad, ALLEGRO_JOINT_NAMES order]: open, then thumb flex, opposition, fingers closed."""
 
-    def __init__(self, control_plant, spec, hold_start_s: float):
-        thumb = solve_thumb(control_plant, spec.thumb_tip_in_hand)
+    def __init__(self, control_plant, spec, hold_start_s: float, spheres: dict):
+        thumb = solve_thumb(control_plant, spec.thumb_tip_in_hand, spheres["thumb"])
         fingers = spec.finger_close
         if spec.finger_tip_in_hand is not None:
-            fingers = solve_finger(control_plant, spec.finger_tip_in_hand)
+            fingers = solve_finger(control_plant, spec.finger_tip_in_hand, spheres["middle"])
         self.thumb, self.fingers = thumb, fingers
         open_, flexed = (
             _hand_posture((0.0, 0.0, 0.0), THUMB_RETRACTED),
@@ -181,7 +181,8 @@ def run_check(
     p_WO0 = server.object_pose(object_name).translation().copy()
     path = dc.replace(protocol_trajectory(), object_xyz=[float(v) for v in p_WO0])
     arm = ScriptedTrajectory(ArmIK(server.control_plant, spec.center_in_hand), path)
-    hand = HandScript(server.control_plant, spec, path.rise_start - path.hold_s)
+    spheres = fingertip_spheres(config.drake_models)
+    hand = HandScript(server.control_plant, spec, path.rise_start - path.hold_s, spheres)
     _start_at(server, arm(0.0), hand(0.0), record)
 
     steps = int(round((path.duration + TAIL_S) / COMMAND_PERIOD))

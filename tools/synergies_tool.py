@@ -265,7 +265,7 @@ def trial_rows(logs: list[Path], results: Path) -> list[dict]:
 
 
 def _fit_logs(args: argparse.Namespace) -> int:
-    from synteleop.allegro_map import ALLEGRO_JOINT_NAMES
+    from synteleop.robot import ALLEGRO_JOINT_NAMES
     from synteleop.sim.arm_plan import protocol_trajectory
 
     logs = [Path(p) for p in args.logs]
