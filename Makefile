@@ -25,7 +25,7 @@ export SYNTELEOP_SHARED ?= $(abspath $(SHARED))
 BENCH_VENV ?= .venv-bench
 BENCH_STAMP := $(BENCH_VENV)/.installed
 
-.PHONY: install demo test lint format clean bench bench-venv mutation lerobot-venv lerobot-check lerobot-reference
+.PHONY: install demo test wheel-check lint format clean bench bench-venv mutation lerobot-venv lerobot-check lerobot-reference
 
 $(STAMP): pyproject.toml
 	@if [ -x $(PY) ] && [ "$$($(PY) -c 'import sys; print("%d.%d" % sys.version_info[:2])')" != $(PYTHON_VERSION) ]; then \
@@ -45,6 +45,12 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	$(PY) -m pytest $(PYTEST_ARGS)
+
+# The package works installed non-editable (.ci/run runs this after `make test`): builds the wheel, installs it
+# into a fresh venv in a temporary folder and, from outside the checkout, runs `synteleop demo --help`,
+# `synteleop up --dry-run` and one experiment trial (.ci/wheel-check; it prints each command and its seconds).
+wheel-check:
+	.ci/wheel-check $(PYTHON_EXE)
 
 # The full benchmark, with the dex-retargeting peer row, in a venv of its own
 # (torch and dex-retargeting stay out of .venv and its `pip check`).

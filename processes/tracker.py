@@ -164,6 +164,22 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
+class StartTrigger:
+    """The frame index at which the synthetic operator's script starts: the first frame a start message arrived at."""
+
+    def __init__(self, index: int | None = None):
+        self.index = index  # None: not started yet
+
+    def fire(self, index: int) -> None:
+        """A start message arrived during frame `index`; only the first one counts (frame 0 included)."""
+        if self.index is None:
+            self.index = index
+
+    def script_time(self, index: int, period: float) -> float:
+        """Script time [s] of frame `index` at `period` seconds a frame: 0 until the start."""
+        return 0.0 if self.index is None else (index - self.index) * period
+
+
 def _synthetic_frames(args, config: TrackerConfig, rt: ProcessRuntime):
     from synteleop.synthetic_operator import IMAGE_SIZE, SyntheticOperator, make_script
 
@@ -174,17 +190,15 @@ def _synthetic_frames(args, config: TrackerConfig, rt: ProcessRuntime):
         seed=config.seed,
     )
     period = 1.0 / config.fps
-    trigger = {"index": None if args.start_on else 0}
+    trigger = StartTrigger(None if args.start_on else 0)
     if args.start_on:
-        rt.lcm.subscribe(args.start_on, lambda _c, _d: trigger.update(index=trigger["index"] or current["index"]))
-    current = {"index": 0}
+        rt.lcm.subscribe(args.start_on, lambda _c, _d: trigger.fire(index))
     t0 = now_utime()
     index = 0
     while True:
-        current["index"] = index
         if args.start_on:
             rt.drain(0.0)
-        script_t = 0.0 if trigger["index"] is None else (index - trigger["index"]) * period
+        script_t = trigger.script_time(index, period)
         # Capture = when the frame is rendered (paced), or its nominal time in --fast mode (reproducible stamps).
         capture = t0 + int(round(index * period * 1e6)) if args.fast else now_utime()
         frame = op.frame(script_t)

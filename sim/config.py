@@ -14,6 +14,10 @@ import dataclasses as dc
 from pathlib import Path
 
 DEFAULT_CONFIG_PATH = Path(__file__).with_name("scene.yaml")
+# The demo's scene (`synteleop demo`, and the golden replays): one cube, the arm at the scripted trajectory's start.
+DEMO_CONFIG_PATH = Path(__file__).with_name("scene_cube.yaml")
+# The key naming the scene an override file changes (see load_sim_config).
+BASE_KEY = "base"
 
 
 @dc.dataclass
@@ -180,7 +184,38 @@ class SimConfig:
 
 
 def load_sim_config(path: str | Path | None = None, child_name: str | None = None) -> SimConfig:
-    """A SimConfig from YAML, loaded strictly (synteleop.config.load_config); None -> sim/scene.yaml."""
-    from synteleop.config import load_config
+    """A SimConfig from YAML, loaded strictly (synteleop.config.load_config); None -> sim/scene.yaml.
 
-    return load_config(SimConfig, DEFAULT_CONFIG_PATH if path is None else path, child_name=child_name)
+    A scene with a `base: FILE` key (FILE relative to it) is a set of overrides: FILE is loaded first, the way this
+    function loads any scene, and the other keys are merged into it (mappings key by key, lists replaced).
+    """
+    return _load_scene(Path(DEFAULT_CONFIG_PATH if path is None else path), child_name, ())
+
+
+def _load_scene(path: Path, child_name: str | None, chain: tuple[Path, ...]) -> SimConfig:
+    from synteleop.config import ConfigError, load_config
+
+    if path.resolve() in chain:
+        raise ConfigError(f"{path}: base cycle {' -> '.join(str(p) for p in (*chain, path.resolve()))}")
+    text, base = _split_base(path, child_name)
+    if base is None:
+        return load_config(SimConfig, path, child_name=child_name)
+    if not isinstance(base, str) or not base:
+        raise ConfigError(f"{path}: {BASE_KEY} must name a scene YAML file, got {base!r}")
+    defaults = _load_scene(path.parent / base, None, (*chain, path.resolve()))
+    return load_config(SimConfig, path, child_name=child_name, text=text, defaults=defaults)
+
+
+def _split_base(path: Path, child_name: str | None) -> tuple[str | None, object]:
+    """(the YAML without its `base` key, the base) of a scene; (None, None) when it names none or does not parse."""
+    import yaml
+
+    try:
+        document = yaml.safe_load(path.read_text())
+    except (OSError, yaml.YAMLError):
+        return None, None  # load_config reports it
+    scene = document.get(child_name) if child_name and isinstance(document, dict) else document
+    if not isinstance(scene, dict) or BASE_KEY not in scene:
+        return None, None
+    base = scene.pop(BASE_KEY)
+    return yaml.safe_dump(document, sort_keys=False), base

@@ -401,22 +401,6 @@ def _set_initial_robot_state(plant, config: SimConfig, iiwa, hand) -> None:
             joint.set_default_angle(q)
 
 
-def joint_selector(plant, names, *, velocities: bool = False) -> np.ndarray:
-    """Matrix S (len(names) x nq or nv) with S @ q_plant = q in the order of `names`."""
-    n = plant.num_velocities() if velocities else plant.num_positions()
-    S = np.zeros((len(names), n))
-    for row, name in enumerate(names):
-        joint = plant.GetJointByName(name)
-        col = joint.velocity_start() if velocities else joint.position_start()
-        S[row, col] = 1.0
-    return S
-
-
-def actuator_order(plant, instance) -> list[str]:
-    """Joint names of the actuators of `instance` in increasing JointActuatorIndex."""
-    return [plant.get_joint_actuator(i).joint().name() for i in plant.GetJointActuatorIndices(instance)]
-
-
 def joint_limits(plant, names) -> tuple[np.ndarray, np.ndarray]:
     """Lower and upper position limits [rad] of the named joints."""
     lo = np.array([plant.GetJointByName(n).position_lower_limits()[0] for n in names])

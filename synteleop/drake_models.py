@@ -15,7 +15,6 @@ ENV_VAR = "SYNTELEOP_DRAKE_MODELS"
 PACKAGE = "drake_models"
 
 ALLEGRO_RIGHT_SDF = "package://drake_models/allegro_hand_description/sdf/allegro_hand_description_right.sdf"
-ALLEGRO_LEFT_SDF = "package://drake_models/allegro_hand_description/sdf/allegro_hand_description_left.sdf"
 IIWA14_URDF = "package://drake_models/iiwa_description/urdf/iiwa14_primitive_collision.urdf"
 MUSTARD_SDF = "package://drake_models/ycb/006_mustard_bottle.sdf"
 

@@ -175,7 +175,7 @@ def _load_shipped(relative: Path):
     from synteleop.visual_operator import VisualFeedbackConfig
 
     path, parts = REPO / relative, relative.parts
-    if parts == ("procman.yaml",):
+    if parts == ("processes", "procman.yaml"):
         return procman.load(path)
     if parts[0] == "sim":
         return load_sim_config(path)
@@ -192,7 +192,7 @@ def _load_shipped(relative: Path):
 
 def test_the_glob_finds_every_kind_of_shipped_yaml():
     names = {str(p) for p in _shipped_yaml()}
-    assert {"procman.yaml", "sim/scene.yaml", "synteleop/config/allegro_map.yaml"} <= names, names
+    assert {"processes/procman.yaml", "sim/scene.yaml", "synteleop/config/allegro_map.yaml"} <= names, names
     assert {"synteleop/config/retarget_vector.yaml", "synteleop/config/retarget_dexpilot.yaml"} <= names, names
 
 

@@ -10,20 +10,19 @@ import psutil
 import pytest
 
 from synteleop.processes.runtime import DEFAULT_LCM_URL
-from synteleop.tools import procman
+from synteleop.tools import procman, up
 
-REPO = Path(__file__).resolve().parent.parent
 SHELLS = {"sh", "bash", "dash", "zsh", "ksh", "csh", "fish"}
 
 
 def test_default_lcm_url_is_host_local():
     assert DEFAULT_LCM_URL.startswith("udpm://239.") and "ttl=0" in DEFAULT_LCM_URL
-    config = procman.load(REPO / "procman.yaml")
+    config = procman.load(up.SHIPPED_CONFIG)
     assert "ttl=0" in config.variables["LCM_URL"]
 
 
 def test_procman_commands_never_start_a_shell():
-    config = procman.load(REPO / "procman.yaml")
+    config = procman.load(up.SHIPPED_CONFIG)
     launches = procman.resolve(config, environ={})
     assert launches
     for name, launch in launches.items():

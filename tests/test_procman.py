@@ -518,7 +518,7 @@ def test_script_through_the_command(tmp_path, capsys):
 
 # ---------------------------------------------------------------- the shipped config
 
-SHIPPED = procman.load(up.REPO_CONFIG)
+SHIPPED = procman.load(up.SHIPPED_CONFIG)
 
 
 def test_shipped_config_has_the_product_processes():
@@ -540,7 +540,7 @@ def test_shipped_config_has_the_product_processes():
     ids=lambda s: " ".join(s),
 )
 def test_shipped_config_resolves(selection, capsys):
-    assert cli.main(["up", "--config", str(up.REPO_CONFIG), "--dry-run", "--headless", *selection]) == 0
+    assert cli.main(["up", "--config", str(up.SHIPPED_CONFIG), "--dry-run", "--headless", *selection]) == 0
     out = capsys.readouterr().out
     assert "program not found" not in out
     assert "${" not in out

@@ -17,13 +17,6 @@ def test_default_yaml_loads_and_matches_documented_defaults():
     assert config.lcm.iiwa_status_period == 0.005
 
 
-@pytest.mark.parametrize("path", sorted(DEFAULT_CONFIG_PATH.parent.glob("*.yaml")), ids=lambda p: p.name)
-def test_every_shipped_yaml_loads_strictly(path):
-    config = load_sim_config(path)
-    assert config.plant.time_step in (0.001, 0.002)
-    assert config.objects, "a shipped scene has at least one object"
-
-
 def test_unknown_key_is_an_error(tmp_path):
     path = tmp_path / "bad.yaml"
     path.write_text("plant:\n  time_stepp: 0.002\n")

@@ -18,15 +18,21 @@ The basis is what `VectorRetargeter` searches when `synergies = k > 0`
 import argparse
 import dataclasses
 import hashlib
-from pathlib import Path
 
 import numpy as np
 
 from synteleop.allegro_map import ALLEGRO_JOINT_NAMES
+from synteleop.data import data_path
 from synteleop.synergies import fit_synergies
-from synteleop.vector_retarget import VectorRetargeter, load_retarget_config, read_allegro_chains, usable_human_points
+from synteleop.vector_retarget import (
+    DEFAULT_BASIS_FILE,
+    VectorRetargeter,
+    load_retarget_config,
+    read_allegro_chains,
+    usable_human_points,
+)
 
-DEFAULT_OUT = Path(__file__).resolve().parent.parent / "synteleop" / "data" / "allegro_synergies.json"
+DEFAULT_OUT = data_path(DEFAULT_BASIS_FILE)
 
 
 def retarget_frames(frames_world: np.ndarray) -> tuple[np.ndarray, int]:

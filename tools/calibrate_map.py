@@ -45,7 +45,7 @@ def run(args: argparse.Namespace) -> int:
     published = load_map_rules()
     share = closing_share(moves)
     fitted = fit_map(human, allegro, published, share, config.min_closing_share)
-    out = Path(args.out) if args.out else Path(__file__).resolve().parent.parent / "synteleop" / "config" / MAP_FILE
+    out = Path(args.out) if args.out else packaged(MAP_FILE)
     out.write_text(_yaml(fitted, human, allegro, config.nearest))
     print(f"wrote {out}")
     for name, (rule, rms) in fitted.items():

@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from synteleop import cli, shared
+from synteleop.sim.config import DEMO_CONFIG_PATH
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -83,7 +84,7 @@ def run_pipeline(out: Path, *, meshcat: str = "on", lcm_port: int | None = None)
         old.unlink(missing_ok=True)
     argv = [sys.executable, "-m", "synteleop.cli", "up", "--script", "demo", "--headless",
             "--set", f"LCM_URL=udpm://239.255.76.67:{port}?ttl=0",
-            "--set", f"SIM_CONFIG={Path(__file__).resolve().parent.parent / 'sim' / 'scene_cube.yaml'}",
+            "--set", f"SIM_CONFIG={DEMO_CONFIG_PATH}",
             "--set", f"LOG_FILE={log_file.resolve()}", "--set", f"LOG_DIR={out.resolve()}",
             "--set", f"SIM_SUMMARY={summary_file.resolve()}", "--set", f"MESHCAT={meshcat}"]  # fmt: skip
     start = time.perf_counter()

@@ -756,12 +756,13 @@ def camera_verdict(log_stem: Path, scene: Path, sim_summary: dict) -> dict:
 
 
 def _fit_jitter(source: str) -> int:
+    from synteleop.data import data_path
     from synteleop.human_grasps import JITTER_FILE, fit_jitter
     from synteleop.tracking import TrackResult, track_video
 
     track = TrackResult.load(source) if source.endswith(".npz") else track_video(source)
     sigma = fit_jitter(track.world)
-    path = Path(__file__).resolve().parent.parent / "synteleop" / "data" / JITTER_FILE
+    path = data_path(JITTER_FILE)
     path.write_text(json.dumps({
         "sigma_m": np.round(sigma, 7).tolist(),
         "model": "iid Gaussian per landmark and axis; sigma = 1.4826 MAD(second difference) / sqrt(6)",

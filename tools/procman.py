@@ -9,6 +9,7 @@ Schema (every mapping is closed: an unknown key is an error naming the key,
 the file, the line and where it sits):
 
     variables: {NAME: value}             # ${NAME} in exec/env/cwd/create_dirs
+    cwd: DIR                             # working directory of commands without one (the config's directory)
     default: [NAME, ...]                 # what `up` starts with no NAME given
     commands: [COMMAND, ...]
     groups:   [{name, include: [NAME], commands: [COMMAND], groups: [GROUP]}]
@@ -32,7 +33,8 @@ Design decisions:
   replacement inside argv items, so no text ever reaches a shell. Lookup
   order: `--set NAME=VALUE`, then the environment, then `variables:`, then
   the built-ins PYTHON (the interpreter running `up`), BIN_DIR (its
-  directory, where the venv's console scripts live) and CONFIG_DIR. The
+  directory, where the venv's console scripts live), CONFIG_DIR and WORK_DIR
+  (the directory `up` was started in). The
   environment never overrides the built-ins (a stray PYTHON=python3 would
   pick an interpreter without the project). Values from `variables:` may
   refer to other variables; `--set` and environment values are used as
@@ -90,7 +92,7 @@ from synteleop.config import ConfigError
 
 log = logging.getLogger("synteleop.procman")
 
-BUILTIN_VARIABLES = ("PYTHON", "BIN_DIR", "CONFIG_DIR")
+BUILTIN_VARIABLES = ("PYTHON", "BIN_DIR", "CONFIG_DIR", "WORK_DIR")
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
 _VARIABLE_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 _PLACEHOLDER = re.compile(r"\$\{([A-Za-z_][A-Za-z0-9_]*)\}")
@@ -173,6 +175,7 @@ class Config:
     groups: dict[str, Group] = field(default_factory=dict)
     scripts: dict[str, Script] = field(default_factory=dict)
     default: tuple[str, ...] = ()
+    cwd: str | None = None  # of commands without one; relative to the config's directory
 
     def expand(self, names: Iterable[str]) -> list[str]:
         """Command names of `names` (commands or groups) in start order, each once."""
@@ -400,8 +403,8 @@ def load_text(text: str, path: str | Path = "procman.yaml") -> Config:
         raise ConfigError(f"{path}: not valid YAML: {e}") from None
     if data is None:
         data = _Map()
-    top = _Reader(path, data, "top level", ("variables", "default", "commands", "groups", "scripts"))
-    config = Config(path=path)
+    top = _Reader(path, data, "top level", ("variables", "default", "cwd", "commands", "groups", "scripts"))
+    config = Config(path=path, cwd=top.get("cwd", str, None))
 
     variables = top.get("variables", dict, {})
     for key, value in variables.items():
@@ -537,6 +540,7 @@ def resolve(
         "PYTHON": sys.executable,
         "BIN_DIR": os.path.dirname(sys.executable),
         "CONFIG_DIR": str(config.path.parent.absolute()),
+        "WORK_DIR": os.getcwd(),
     }
     cache: dict[str, str] = {}
 
@@ -565,13 +569,14 @@ def resolve(
         return _PLACEHOLDER.sub(lambda m: value(m.group(1), where, stack), text)
 
     base = config.path.parent.absolute()
+    default_cwd = base / substitute(config.cwd, f"{config.path}: cwd") if config.cwd else base
     launches = {}
     for c in config.commands.values():
         where = f"{config.path}:{c.line}: command {c.name!r}"
         env = [(k, substitute(v, where)) for k, v in c.env]
         if headless:
             env.append(("SYNTELEOP_HEADLESS", "1"))
-        cwd = base / substitute(c.cwd, where) if c.cwd else base
+        cwd = base / substitute(c.cwd, where) if c.cwd else default_cwd
         launches[c.name] = Launch(
             name=c.name,
             argv=tuple(substitute(a, where) for a in c.exec),

@@ -42,6 +42,11 @@ decode are counted, reported and skipped; they never abort the replay.
     synteleop replay tests/golden/cube_grasp.lcmlog --through sim --out /tmp/sim.lcmlog --compare
     synteleop replay tests/golden/postures.lcmlog --realtime --speed 1
     synteleop replay --record-golden tests/golden
+
+The golden logs are test data of a checkout (tests/golden), not part of the
+installed package: the command replays any log it is given, and
+`--record-golden DIR` writes them anywhere (their simulation scene, the demo's,
+is packaged).
 """
 
 from __future__ import annotations
@@ -62,7 +67,7 @@ from pathlib import Path
 
 import numpy as np
 
-from synteleop.sim.config import LcmConfig
+from synteleop.sim.config import DEMO_CONFIG_PATH, LcmConfig
 
 from .logio import Decoder, Event, ReadReport, read_log, write_log
 
@@ -93,8 +98,7 @@ STAGE_OUTPUTS = {"retarget": RETARGET_OUT, "sim": SIM_OUT, "pipeline": RETARGET_
 CROSS_HOST_TOLERANCE = {**dict.fromkeys(RETARGET_OUT, 1e-12), **dict.fromkeys(SIM_OUT, 1e-9)}
 # utimes below this are sim time [us]; above, wall-clock time (1e12 us = 11.6 days after the epoch).
 SIM_TIME_LIMIT_US = 10**12
-DEFAULT_SIM_CONFIG = Path(__file__).resolve().parent.parent / "sim" / "scene_cube.yaml"
-GOLDEN_DIR = Path(__file__).resolve().parent.parent / "tests" / "golden"
+DEFAULT_SIM_CONFIG = DEMO_CONFIG_PATH  # the golden cube grasp's scene
 
 
 @dataclasses.dataclass

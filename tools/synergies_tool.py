@@ -39,10 +39,11 @@ import numpy as np
 
 from synteleop import joints, shared
 from synteleop.arrays_io import load_table, stack_subjects
-from synteleop.synergies import SynergyBasis, fit_synergies
+from synteleop.data import data_path
+from synteleop.synergies import DEFAULT_BASIS_FILE, SynergyBasis, fit_synergies
 from synteleop.task_synergies import ORIGINS, fit_task_synergies, posture_at, select_trials
 
-DEFAULT_BASIS_PATH = Path(__file__).resolve().parent.parent / "synteleop" / "data" / "default_synergies.json"
+DEFAULT_BASIS_PATH = data_path(DEFAULT_BASIS_FILE)
 DEFAULT_BASIS_SOURCE = "X_R2G_bySubject.mat"
 # The arguments after `synteleop synergies fit <shared>/data/synergies/west_hogan_2024/X_R2G_bySubject.mat`.
 DEFAULT_BASIS_ARGS = ["--convert", "west-hogan", "--center-per-subject", "--name", "west_hogan_r2g"]

@@ -21,23 +21,28 @@ import shutil
 import signal
 import sys
 import threading
+from importlib import resources
 from pathlib import Path
 
 from synteleop.tools import procman
 
-REPO_CONFIG = Path(__file__).resolve().parents[1] / "procman.yaml"
+SHIPPED_CONFIG = Path(str(resources.files("synteleop.processes").joinpath("procman.yaml")))
 
 
 def default_config() -> Path:
-    """./procman.yaml when there is one, else the one at the repository root."""
+    """./procman.yaml when there is one, else the one shipped in the package."""
     local = Path("procman.yaml")
-    return local if local.is_file() else REPO_CONFIG
+    return local if local.is_file() else SHIPPED_CONFIG
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("names", nargs="*", metavar="NAME", help="groups or commands to start (default: `default:`)")
     parser.add_argument(
-        "--config", type=Path, default=None, metavar="FILE", help="procman file (default: ./procman.yaml or the repo's)"
+        "--config",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="procman file (default: ./procman.yaml or the packaged one)",
     )
     parser.add_argument("--script", metavar="NAME", help="run a script of start/stop/wait steps, then stop everything")
     parser.add_argument("--headless", action="store_true", help="SYNTELEOP_HEADLESS=1; skip `headless: skip` commands")

@@ -31,19 +31,29 @@ def packaged(name: str) -> Path:
 
 
 def load_config(
-    schema: type, path: str | Path | None = None, *, child_name: str | None = None, text: str | None = None
+    schema: type,
+    path: str | Path | None = None,
+    *,
+    child_name: str | None = None,
+    text: str | None = None,
+    defaults=None,
 ):
-    """An instance of the dataclass `schema` from the YAML file `path` (or YAML `text`); defaults when both are None."""
+    """An instance of the dataclass `schema` from the YAML file `path` (or YAML `text`); defaults when both are None.
+
+    `text` with `path` reads the text and names the file in messages. `defaults` (an instance of `schema`) is what
+    the YAML is merged into instead of `schema()`: mappings key by key, lists and scalars replaced.
+    """
+    defaults = schema() if defaults is None else defaults
     if path is None and text is None:
-        return schema()
+        return defaults
     from pydrake.common.yaml import yaml_load_typed
 
-    where = "<text>" if text is not None else str(path)
+    where = "<text>" if path is None else str(path)
     if text is None and not Path(path).is_file():
         raise ConfigError(f"{where}: no such config file")
     source = {"data": text} if text is not None else {"filename": str(path)}
     try:
-        config = yaml_load_typed(schema=schema, child_name=child_name, defaults=schema(), **source)
+        config = yaml_load_typed(schema=schema, child_name=child_name, defaults=defaults, **source)
     except yaml.YAMLError as exc:
         raise ConfigError(f"{where}: not valid YAML: {_one_line(exc)}") from None
     except AssertionError as exc:

@@ -1,26 +1,31 @@
 # Processes of synergy-teleop, started by `synteleop up` (see tools/procman.py
 # for the schema). They talk over LCM only, so each one can be restarted alone.
+# Shipped in the package (synteleop/processes/procman.yaml), so an installed
+# `synteleop up` finds it; a ./procman.yaml in the working directory wins.
 #
 #   synteleop up                      # default: the teleop group (camera + sliders)
 #   synteleop up core                 # simulation + retargeting only
-#   synteleop up --script demo --headless --set SIM_CONFIG=sim/scene_cube.yaml   # what `synteleop demo` runs
+#   synteleop up --script demo --headless --set SIM_CONFIG=sim/scene_cube.yaml   # in a checkout: `synteleop demo`
 #   synteleop up --dry-run teleop     # print the argv of every command
 #   synteleop up --set CAMERA=1 --set LOG_FILE=out/logs/trial3.lcmlog
 #
 # ${PYTHON} is the interpreter running `synteleop up` and ${BIN_DIR} its
 # directory (the venv's bin/), so nothing needs an activated venv or PATH.
 # `${PYTHON} -m synteleop.cli NAME` is the `synteleop NAME` console script.
-# Relative paths are relative to this file's directory.
+# Every command runs in the directory `synteleop up` was started in (cwd), so
+# relative paths (out/logs, a --set LOG_FILE) are relative to it; the package's
+# own files are named from ${CONFIG_DIR}, this file's directory.
+
+cwd: ${WORK_DIR}
 
 variables:
   LCM_URL: "udpm://239.255.76.67:7667?ttl=0"  # ttl=0: never leaves this machine
   CAMERA: 0  # OpenCV camera index or a video file
-  SIM_CONFIG: sim/scene.yaml
+  SIM_CONFIG: ${CONFIG_DIR}/../sim/scene.yaml
   LOG_DIR: out/logs
   # lcm-logger -i writes LOG_FILE.00, .01, ...: one file per logger
   # start (each run, each respawn); nothing is overwritten.
   LOG_FILE: ${LOG_DIR}/run.lcmlog
-  DEMO_SCENE: sim/scene_cube.yaml  # the demo's scene: one 55 mm cube on the table
   SYNTHETIC_SCRIPT: top_grasp  # the synthetic operator's script (see synteleop/synthetic_operator.py)
   CLOSE_AT: "8.8"  # when the synthetic operator starts to close the hand, seconds after the arm starts
   MESHCAT: "on"  # the simulation's Meshcat page: on or off
@@ -28,8 +33,9 @@ variables:
   K: 0  # synergies of the trial group's retargeting service (0 = all DOF)
   PROMPT: "Close your hand around the object when the arm stops above it; keep it closed while it rises."
   # Local copy of Drake's drake_models package (the environment variable of the
-  # same name wins): without it Drake would try to download the models.
-  SYNTELEOP_DRAKE_MODELS: ${CONFIG_DIR}/../shared/drake_models
+  # same name wins): without it Drake would try to download the models. The
+  # default is ../shared beside a checkout (processes/ is one level down).
+  SYNTELEOP_DRAKE_MODELS: ${CONFIG_DIR}/../../shared/drake_models
 
 default: [teleop]
 
@@ -77,7 +83,7 @@ groups:
   # starts its script when the arm starts (--start-on IIWA_COMMAND). The arm
   # exits 0 when its trajectory is done (on_failure: respawned only when it
   # crashes or is killed); the script then stops everything. Run it with
-  # `synteleop up --script demo --headless --set SIM_CONFIG=${DEMO_SCENE}` (what `make demo` does).
+  # `synteleop demo`, which sets SIM_CONFIG to the demo's scene (sim/scene_cube.yaml).
   - name: demo
     include: [logger, core]
     commands:
