@@ -38,13 +38,20 @@ def lcm_gen_executable() -> str:
     return found
 
 
+def lcmtypes_dir() -> Path:
+    """lcmtypes/ of the checkout; raises FileNotFoundError where the package is installed without it."""
+    if not LCMTYPES_DIR.is_dir():
+        raise FileNotFoundError(f"no {LCMTYPES_DIR}: the .lcm sources are in a checkout's lcmtypes/, not installed")
+    return LCMTYPES_DIR
+
+
 def our_lcm_files() -> list[Path]:
     """The .lcm files of our own package (Drake's mirrored types are under lcmtypes/drake/)."""
-    return sorted(LCMTYPES_DIR.glob("*.lcm"))
+    return sorted(lcmtypes_dir().glob("*.lcm"))
 
 
 def drake_mirror_files() -> list[Path]:
-    return sorted((LCMTYPES_DIR / "drake").glob("*.lcm"))
+    return sorted((lcmtypes_dir() / "drake").glob("*.lcm"))
 
 
 def lcm_jar() -> Path:

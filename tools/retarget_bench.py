@@ -31,6 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
+from synteleop import shared
 from synteleop.vector_retarget import (
     CHAIN_JOINTS,
     P_TIP,
@@ -40,7 +41,7 @@ from synteleop.vector_retarget import (
     usable_human_points,
 )
 
-DEX_URDF_DIR = Path(__file__).resolve().parents[2] / "shared" / "peers" / "dex-urdf" / "robots" / "hands"
+DEX_URDF_DIR = shared.shared_dir() / "peers" / "dex-urdf" / "robots" / "hands"
 # dex-retargeting's human vector indices (its Allegro configs): vector = wrist -> thumb, index, middle, ring tips.
 DEX_VECTOR_TASK = (4, 8, 12, 16)
 # DexPilot: tip-tip pairs (origin j -> task i for fingers i < j), then wrist -> tips; fingers 1..4 = landmarks 4 i.
@@ -55,7 +56,6 @@ def load_frames(landmarks: str | None) -> np.ndarray:
     if landmarks:
         track = TrackResult.load(landmarks)
     else:
-        from synteleop import shared
         from synteleop.tracking import track_video
 
         video = shared.real_video()
