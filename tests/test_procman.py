@@ -28,6 +28,7 @@ import psutil
 import pytest
 
 from synteleop import cli
+from synteleop.sim.config import DEFAULT_CONFIG_PATH
 from synteleop.tools import procman, up
 
 from .conftest import wait_until
@@ -190,6 +191,17 @@ def test_variables_file_environment_and_set():
     assert a.argv[2] == "env/run.lcmlog"
     a = procman.resolve(config, {"DIR": "set; rm -rf /", "PYTHON": "/x/py"}, {"DIR": "env"})["a"]
     assert a.argv == ("/x/py", "--url=udpm://239.255.76.67:7667?ttl=0", "set; rm -rf //run.lcmlog")
+
+
+def test_top_level_cwd_is_the_default_working_directory(tmp_path, monkeypatch):
+    text = "cwd: ${WORK_DIR}\ncommands:\n  - {name: a, exec: [x], create_dirs: [logs]}\n  - {name: b, exec: [x], cwd: sub}\n"
+    config = procman.load_text(text, "/r/p.yaml")
+    monkeypatch.chdir(tmp_path)
+    launches = procman.resolve(config, {}, {"WORK_DIR": "/elsewhere"})  # a built-in: the environment never wins
+    assert launches["a"].cwd == str(tmp_path) and launches["a"].create_dirs == (str(tmp_path / "logs"),)
+    assert launches["b"].cwd == "/r/sub"  # a command's own cwd stays relative to the config's directory
+    relative = procman.load_text(text.replace("${WORK_DIR}", "run"), "/r/p.yaml")
+    assert procman.resolve(relative, {}, {})["a"].cwd == "/r/run"  # relative to the config's directory
 
 
 def test_undefined_variable_and_unknown_set_are_named():
@@ -550,6 +562,16 @@ def test_shipped_logger_program_exists():
     launches = procman.resolve(SHIPPED, {}, {})
     assert up.find_program(launches["logger"]) == str(Path(PY).parent / "lcm-logger")
     assert launches["sim"].argv[:3] == (PY, "-m", "synteleop.cli")
+
+
+def test_shipped_config_runs_in_the_working_directory_with_the_packaged_scene(tmp_path, monkeypatch):
+    """Installed, the config sits in the package: outputs go where `up` runs, the scene comes from the package."""
+    monkeypatch.chdir(tmp_path)
+    launches = procman.resolve(SHIPPED, {}, {})
+    assert {launch.cwd for launch in launches.values()} == {str(tmp_path)}
+    sim = launches["sim"].argv
+    scene = Path(sim[sim.index("--config") + 1])
+    assert scene.is_file() and scene.samefile(DEFAULT_CONFIG_PATH)
 
 
 def logged(path: Path) -> list[tuple[str, bytes]]:
