@@ -71,32 +71,24 @@ def robot_gains(cfg: ControllerConfig) -> tuple[np.ndarray, np.ndarray]:
     return kp, kd
 
 
+def _joint_indices(plant, names) -> list:
+    return [plant.GetJointByName(name).index() for name in names]
+
+
 def state_map(plant, names=ROBOT_JOINT_NAMES) -> np.ndarray:
-    """S (2n x nq+nv) with S @ x_plant = [q; v] of the named joints in `names` order."""
-    nq, nv, n = plant.num_positions(), plant.num_velocities(), len(names)
-    S = np.zeros((2 * n, nq + nv))
-    for row, name in enumerate(names):
-        joint = plant.GetJointByName(name)
-        S[row, joint.position_start()] = 1.0
-        S[n + row, nq + joint.velocity_start()] = 1.0
-    return S
+    """S (2n x nq+nv) with S @ x_plant = [q; v] of the named joints in `names` order (Drake's state selector)."""
+    return plant.MakeStateSelectorMatrix(_joint_indices(plant, names))
 
 
 def actuation_map(plant, names=ROBOT_JOINT_NAMES) -> np.ndarray:
-    """A (nu x n) with u_plant = A @ tau, tau in `names` order (actuator index order in u)."""
-    A = np.zeros((plant.num_actuated_dofs(), len(names)))
-    for index in plant.GetJointActuatorIndices():
-        actuator = plant.get_joint_actuator(index)
-        A[actuator.input_start(), names.index(actuator.joint().name())] = 1.0
-    return A
+    """A (nu x n) with u_plant = A @ tau, tau in `names` order (Drake's actuator selector)."""
+    return plant.MakeActuatorSelectorMatrix(_joint_indices(plant, names))
 
 
 def generalized_to_names(plant, names=ROBOT_JOINT_NAMES) -> np.ndarray:
-    """G (n x nv) with tau_names = G @ tau_generalized."""
-    G = np.zeros((len(names), plant.num_velocities()))
-    for row, name in enumerate(names):
-        G[row, plant.GetJointByName(name).velocity_start()] = 1.0
-    return G
+    """G (n x nv) with tau_names = G @ tau_generalized: the velocity block of Drake's state selector."""
+    n, nq = len(names), plant.num_positions()
+    return state_map(plant, names)[n:, nq:]
 
 
 def effort_limits(plant, names=ROBOT_JOINT_NAMES) -> np.ndarray:

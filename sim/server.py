@@ -38,7 +38,7 @@ from synteleop.robot import ALLEGRO_JOINT_NAMES, IIWA_JOINT_NAMES, ROBOT_JOINT_N
 
 from .config import LcmConfig, SimConfig
 from .contact_display import add_contact_display
-from .controllers import add_controller, state_map
+from .controllers import actuation_map, add_controller, state_map
 from .lcm_interface import (
     AllegroCommandReceiver,
     AllegroStatusSender,
@@ -67,11 +67,8 @@ def status_ports(lc: LcmConfig) -> dict[str, str]:
 
 def _instance_to_names(plant, instance, names) -> np.ndarray:
     """M (len(names) x nu_instance): actuator-index-ordered vector of `instance` -> `names` order."""
-    order = [plant.get_joint_actuator(i).joint().name() for i in plant.GetJointActuatorIndices(instance)]
-    M = np.zeros((len(names), len(order)))
-    for col, name in enumerate(order):
-        M[names.index(name), col] = 1.0
-    return M
+    starts = [plant.get_joint_actuator(i).input_start() for i in plant.GetJointActuatorIndices(instance)]
+    return actuation_map(plant, names).T[:, starts]
 
 
 @dc.dataclass
