@@ -227,33 +227,25 @@ def IiwaCommandReceiver(lower, upper, *, period=0.001, watchdog_timeout=0.5):
     """lcmt_iiwa_command -> `position` (7, IIWA_JOINT_NAMES order, rad)."""
     from drake import lcmt_iiwa_command
 
-    system = _receiver_class()(
-        lcmt_iiwa_command,
-        IIWA_JOINT_NAMES,
-        lower,
-        upper,
-        period=period,
-        watchdog_timeout=watchdog_timeout,
-        label="IiwaCommandReceiver",
-    )
-    system.set_name("iiwa_command_receiver")
-    return system
+    return _command_receiver(lcmt_iiwa_command, IIWA_JOINT_NAMES, "iiwa", lower, upper, period, watchdog_timeout)
 
 
 def AllegroCommandReceiver(lower, upper, *, period=0.001, watchdog_timeout=0.5):
     """lcmt_allegro_command -> `position` (16, ALLEGRO_JOINT_NAMES order, rad)."""
     from drake import lcmt_allegro_command
 
-    system = _receiver_class()(
-        lcmt_allegro_command,
-        ALLEGRO_JOINT_NAMES,
-        lower,
-        upper,
-        period=period,
-        watchdog_timeout=watchdog_timeout,
-        label="AllegroCommandReceiver",
+    return _command_receiver(
+        lcmt_allegro_command, ALLEGRO_JOINT_NAMES, "allegro", lower, upper, period, watchdog_timeout
     )
-    system.set_name("allegro_command_receiver")
+
+
+def _command_receiver(message_type, names, robot: str, lower, upper, period, watchdog_timeout):
+    """The receiver system of `robot` ("iiwa", "allegro"), named `<robot>_command_receiver`."""
+    label = f"{robot.capitalize()}CommandReceiver"
+    system = _receiver_class()(
+        message_type, names, lower, upper, period=period, watchdog_timeout=watchdog_timeout, label=label
+    )
+    system.set_name(f"{robot}_command_receiver")
     return system
 
 
