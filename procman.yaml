@@ -74,7 +74,7 @@ groups:
         headless: skip  # the slider window needs a display
 
   # Scripted demo: the published arm trajectory and a synthetic operator that
-  # starts its script when the arm starts (--start-on IIWA_COMMAND). The arm
+  # starts its script when the arm starts (--start-on iiwa_command). The arm
   # exits 0 when its trajectory is done (on_failure: respawned only when it
   # crashes or is killed); the script then stops everything. Run it with
   # `synteleop up --script demo --headless --set SIM_CONFIG=${DEMO_SCENE}` (what `make demo` does).
@@ -89,7 +89,7 @@ groups:
         stop_time_allowed: 3
       - name: tracker-synthetic
         exec: ["${PYTHON}", "-m", "synteleop.cli", "tracker", "--lcm-url", "${LCM_URL}",
-               "--synthetic", "${SYNTHETIC_SCRIPT}", "--close-at", "${CLOSE_AT}", "--start-on", "IIWA_COMMAND"]
+               "--synthetic", "${SYNTHETIC_SCRIPT}", "--close-at", "${CLOSE_AT}", "--start-on", "iiwa_command"]
         env: *drake
         auto_respawn: on_failure
         stop_time_allowed: 3

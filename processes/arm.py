@@ -48,13 +48,10 @@ from synteleop.arm_plan import (
 from synteleop.config import load_config
 from synteleop_lcm import object_state_t
 
-from .operator_panel import ModeButtons, PanelChannels, StatusPanel, StatusSources, status_rows
+from .operator_panel import ModeButtons, StatusPanel, StatusSources, status_rows
 from .page_server import PageServer
-from .retarget import LANDMARKS, SYNERGY
-from .runtime import STATUS_CHANNEL, ProcessRuntime, add_common_arguments, now_utime, setup_logging
-from .teleop_mode import MODE, MODE_APPLIED
+from .runtime import ProcessRuntime, add_common_arguments, channels_of, now_utime, setup_logging
 
-COMMAND, IIWA_STATUS, ALLEGRO_STATUS, OBJECT_STATE = "IIWA_COMMAND", "IIWA_STATUS", "ALLEGRO_STATUS", "OBJECT_STATE"
 log = logging.getLogger("synteleop.arm")
 
 
@@ -204,9 +201,9 @@ class LiveState:
         self.iiwa_q = None
         self.hand_q = None
         self.objects: dict[str, tuple[np.ndarray, np.ndarray]] = {}
-        rt.lcm.subscribe(IIWA_STATUS, self._on_iiwa)
-        rt.lcm.subscribe(ALLEGRO_STATUS, self._on_allegro)
-        rt.lcm.subscribe(OBJECT_STATE, self._on_objects)
+        rt.lcm.subscribe(rt.channels.iiwa_status, self._on_iiwa)
+        rt.lcm.subscribe(rt.channels.allegro_status, self._on_allegro)
+        rt.lcm.subscribe(rt.channels.object_state, self._on_objects)
 
     def _on_iiwa(self, channel, data):
         msg = self.rt.decode(lcmt_iiwa_status, data, channel)
@@ -252,10 +249,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--headless", action="store_true", help="no Meshcat page (scripted mode only)")
     parser.add_argument("--sim-config", help="scene YAML (overrides the config's sim_config)")
     parser.add_argument(
-        "--aim-at-config", action="store_true", help="scripted: aim at trajectory.object_xyz, not OBJECT_STATE"
+        "--aim-at-config", action="store_true", help="scripted: aim at trajectory.object_xyz, not the reported object"
     )
     parser.add_argument(
-        "--wait-timeout", type=float, default=120.0, help="scripted: wait this long for OBJECT_STATE [s]"
+        "--wait-timeout", type=float, default=120.0, help="scripted: wait this long for the object's state [s]"
     )
     parser.add_argument("--prompt", help="a line of instructions for the operator, shown on the page and printed")
     parser.add_argument(
@@ -275,7 +272,7 @@ def run(args: argparse.Namespace) -> int:
     sim_config = load_sim_config(args.sim_config or config.sim_config or None)
     headless = args.headless or os.environ.get("SYNTELEOP_HEADLESS") == "1"
     ik = ArmIK(make_control_plant(sim_config), config.p_HG)
-    rt = ProcessRuntime("arm", args.lcm_url, duration=args.duration)
+    rt = ProcessRuntime("arm", args.lcm_url, channels=channels_of(args), duration=args.duration)
     live = LiveState(rt)
     if args.scripted:
         if args.approach:
@@ -285,7 +282,7 @@ def run(args: argparse.Namespace) -> int:
             # Aim where the simulation says the object is (this also waits for the simulation).
             found = _wait_for_object(rt, live, args.wait_timeout)
             if found is None:
-                return 0 if not rt.running else _no_object(args.wait_timeout)
+                return 0 if not rt.running else _no_object(rt, args.wait_timeout)
             name, xyz = found
             config.trajectory.object_xyz = [float(v) for v in xyz]
         try:
@@ -300,7 +297,7 @@ def run(args: argparse.Namespace) -> int:
                 page.meshcat.AddButton(args.prompt)
         if args.prompt:
             print(f"arm: {args.prompt}", flush=True)
-        panel = None if page is None else StatusSources(rt, panel_channels(sim_config))
+        panel = None if page is None else StatusSources(rt)
         try:
             return _run_scripted(rt, trajectory, config, live, page, panel)
         finally:
@@ -315,18 +312,11 @@ def run(args: argparse.Namespace) -> int:
     rpy = RollPitchYaw(RotationMatrix(R_WH_PALM_DOWN)).vector()
     page = OperatorPage(sim_config, config=config, sliders=True, initial_pose=np.concatenate([p, rpy]))
     _print_url(page)
-    panel = StatusSources(rt, panel_channels(sim_config))
+    panel = StatusSources(rt)
     try:
         return _run_sliders(rt, ik, q, config, live, page, panel)
     finally:
         page.close()
-
-
-def panel_channels(sim_config) -> PanelChannels:
-    """The status rows' channels, from where each is defined (the services' modules, the scene's LcmConfig)."""
-    return PanelChannels(landmarks=LANDMARKS, synergy=SYNERGY, mode=MODE, mode_applied=MODE_APPLIED,
-                         contacts=sim_config.lcm.contact_summary_channel, iiwa_status=IIWA_STATUS,
-                         process_status=STATUS_CHANNEL)  # fmt: skip
 
 
 def _print_url(page: OperatorPage) -> None:
@@ -346,7 +336,7 @@ def _draw(rt: ProcessRuntime, page: OperatorPage, live: LiveState, panel: Status
         rt.count("draw_errors", warn=f"cannot draw the live state: {exc}")
     if page.mode_buttons is not None:
         for request in page.mode_buttons.poll(now_utime()):
-            rt.lcm.publish(MODE, request.encode())
+            rt.lcm.publish(rt.channels.teleop_mode, request.encode())
             rt.count("mode_requests")
 
 
@@ -370,7 +360,7 @@ def with_scene_object_box(trajectory: TrajectoryConfig, sim_config, name: str | 
 
 def _wait_for_object(rt: ProcessRuntime, live: LiveState, timeout_s: float):
     """(name, centre [m]) of the first object in OBJECT_STATE, or None after timeout_s (or a stop request)."""
-    rt.state = "waiting for OBJECT_STATE"
+    rt.state = f"waiting for {rt.channels.object_state}"
     deadline = time.monotonic() + timeout_s
     while rt.running and time.monotonic() < deadline:
         rt.drain(0.1)
@@ -382,8 +372,8 @@ def _wait_for_object(rt: ProcessRuntime, live: LiveState, timeout_s: float):
     return None
 
 
-def _no_object(timeout_s: float) -> int:
-    log.error("arm: no OBJECT_STATE within %.0f s; is the simulation running?", timeout_s)
+def _no_object(rt: ProcessRuntime, timeout_s: float) -> int:
+    log.error("arm: no %s within %.0f s; is the simulation running?", rt.channels.object_state, timeout_s)
     return 1
 
 
@@ -396,7 +386,7 @@ def _run_scripted(rt, trajectory: ScriptedTrajectory, config: ArmConfig, live: L
         t = step * config.period
         if t > trajectory.config.duration:
             break
-        rt.lcm.publish(COMMAND, iiwa_command(now_utime(), trajectory(t)).encode())
+        rt.lcm.publish(rt.channels.iiwa_command, iiwa_command(now_utime(), trajectory(t)).encode())
         rt.count("commands")
         rt.heartbeat()
         if page is not None and t >= next_draw:
@@ -431,7 +421,7 @@ def _run_sliders(rt, ik: ArmIK, q: np.ndarray, config: ArmConfig, live: LiveStat
                 page.draw_target(pose[:3], False)
                 rt.state = "ik failed"
             last_pose = pose
-        rt.lcm.publish(COMMAND, iiwa_command(now_utime(), q).encode())
+        rt.lcm.publish(rt.channels.iiwa_command, iiwa_command(now_utime(), q).encode())
         rt.count("commands")
         rt.heartbeat()
         now = time.monotonic()

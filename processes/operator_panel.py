@@ -21,7 +21,6 @@ applied comes back on TELEOP_MODE_APPLIED and SYNERGY_STATE, and is what the
 from __future__ import annotations
 
 import collections
-import dataclasses
 import time
 
 from synteleop_lcm import contact_summary_t, hand_landmarks_t, process_status_t, synergy_state_t, teleop_mode_t
@@ -50,29 +49,20 @@ MODE_BUTTONS: tuple[tuple[str, str, dict], ...] = (
 )
 
 
-@dataclasses.dataclass(frozen=True)
-class PanelChannels:
-    """The channels the panel reads and writes (taken from where each is configured)."""
-
-    landmarks: str
-    synergy: str
-    mode: str
-    mode_applied: str
-    contacts: str
-    iiwa_status: str
-    process_status: str
-
-
 class StatusSources:
     """The newest message of every status source and when it arrived (bad messages counted, ignored)."""
 
-    def __init__(self, rt, channels: PanelChannels, clock=time.monotonic):
+    def __init__(self, rt, clock=time.monotonic):
+        """Subscribes on rt.lcm to the status channels of rt.channels."""
         self.rt, self.clock = rt, clock
+        channels = rt.channels
         self.latest: dict[str, tuple[float, object]] = {}
         self.iiwa = collections.deque()  # (receipt [s], sim utime [us]) over RTF_WINDOW_S
         self.latency_samples = (None, 0)  # (receipt [s] when the sim's sample count last grew, count)
-        for channel, handler in ((channels.landmarks, self._on_landmarks), (channels.synergy, self._on_synergy),
-                                 (channels.mode_applied, self._on_applied), (channels.contacts, self._on_contacts),
+        for channel, handler in ((channels.hand_landmarks, self._on_landmarks),
+                                 (channels.synergy_state, self._on_synergy),
+                                 (channels.teleop_mode_applied, self._on_applied),
+                                 (channels.contact_summary, self._on_contacts),
                                  (channels.iiwa_status, self._on_iiwa),
                                  (channels.process_status, self._on_status)):  # fmt: skip
             rt.lcm.subscribe(channel, handler)

@@ -30,11 +30,9 @@ from synteleop.retarget_core import LandmarksSample, RetargetConfig, RetargetCor
 from synteleop.synergies import PROJECTION_MODES, SynergyBasis, default_basis
 from synteleop_lcm import hand_angles_t, hand_landmarks_t, synergy_state_t, teleop_mode_t
 
-from .runtime import ProcessRuntime, add_common_arguments, now_utime, setup_logging
-from .teleop_mode import MODE, MODE_APPLIED, applied_message
+from .runtime import ProcessRuntime, add_common_arguments, channels_of, now_utime, setup_logging
+from .teleop_mode import applied_message
 
-LANDMARKS = "HAND_LANDMARKS"
-COMMAND, ANGLES, SYNERGY = "ALLEGRO_COMMAND", "HAND_ANGLES", "SYNERGY_STATE"
 HANDEDNESS = {hand_landmarks_t.RIGHT: "right", hand_landmarks_t.LEFT: "left"}
 log = logging.getLogger("synteleop.retarget")
 
@@ -106,8 +104,8 @@ class RetargetProcess:
         self.announce_period = announce_period
         self._next_announce = 0.0
         self._pending: hand_landmarks_t | None = None
-        rt.lcm.subscribe(LANDMARKS, self._on_landmarks)
-        rt.lcm.subscribe(MODE, self._on_mode)
+        rt.lcm.subscribe(rt.channels.hand_landmarks, self._on_landmarks)
+        rt.lcm.subscribe(rt.channels.teleop_mode, self._on_mode)
 
     def _on_landmarks(self, channel: str, data: bytes) -> None:
         msg = self.rt.decode(hand_landmarks_t, data, channel)
@@ -127,18 +125,18 @@ class RetargetProcess:
             log.info("mode: k=%d %s, %s, map %s, paused=%s", self.core.projector.k, self.core.projector.mode,
                      self.core.config.retargeter, self.core.map_variant, self.core.paused)  # fmt: skip
         except Exception as exc:  # noqa: BLE001 - a bad mode request never stops the service
-            self.rt.count("mode_rejected", warn=f"TELEOP_MODE rejected: {type(exc).__name__}: {exc}")
+            self.rt.count("mode_rejected", warn=f"{channel} rejected: {type(exc).__name__}: {exc}")
         self.announce(force=True)
 
     def announce(self, force: bool = False) -> None:
-        """Publish the mode in use on TELEOP_MODE_APPLIED (now with force, else once a period)."""
+        """Publish the mode in use on the teleop_mode_applied channel (now with force, else once a period)."""
         if self.announce_period is None:
             return
         t = time.monotonic()
         if not force and t < self._next_announce:
             return
         self._next_announce = t + self.announce_period
-        self.rt.lcm.publish(MODE_APPLIED, applied_message(self.core, now_utime()).encode())
+        self.rt.lcm.publish(self.rt.channels.teleop_mode_applied, applied_message(self.core, now_utime()).encode())
 
     def process_pending(self) -> StepOutput | None:
         msg, self._pending = self._pending, None
@@ -146,19 +144,20 @@ class RetargetProcess:
             return None
         sample = sample_from_message(msg)
         if sample is None:
-            self.rt.count("landmarks_rejected_size", warn="HAND_LANDMARKS with wrong array sizes")
+            self.rt.count("landmarks_rejected_size", warn=f"{self.rt.channels.hand_landmarks} with wrong array sizes")
             return None
         out = self.core.step(sample)
         if sample.tracking and out.angles is None and out.state != "paused":
             self.rt.count("landmarks_rejected_invalid", warn="unusable landmarks (NaN/inf or degenerate hand)")
         self.rt.count(f"state_{out.state}")
         self.rt.state = out.state
-        self.rt.lcm.publish(COMMAND, command_message(msg.utime, out.command).encode())
+        channels = self.rt.channels
+        self.rt.lcm.publish(channels.allegro_command, command_message(msg.utime, out.command).encode())
         self.rt.count("commands")
         if self.publish_extras:
             stamp = now_utime()
-            self.rt.lcm.publish(ANGLES, angles_message(stamp, msg.utime, out.angles).encode())
-            self.rt.lcm.publish(SYNERGY, synergy_message(stamp, msg.utime, self.core, out).encode())
+            self.rt.lcm.publish(channels.hand_angles, angles_message(stamp, msg.utime, out.angles).encode())
+            self.rt.lcm.publish(channels.synergy_state, synergy_message(stamp, msg.utime, self.core, out).encode())
         return out
 
     def spin(self) -> None:
@@ -203,7 +202,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--retargeter",
         choices=["direct", "vector", "dexpilot"],
-        help="overrides the config (TELEOP_MODE changes it live)",
+        help="overrides the config (a mode request changes it live)",
     )
     add_common_arguments(parser)
 
@@ -218,11 +217,11 @@ def run(args: argparse.Namespace) -> int:
     if args.retargeter is not None:
         config.retargeter = args.retargeter
     core = build_core(config)
-    rt = ProcessRuntime("retarget", args.lcm_url, duration=args.duration)
+    rt = ProcessRuntime("retarget", args.lcm_url, channels=channels_of(args), duration=args.duration)
     rt.state = "waiting"
     process = RetargetProcess(rt, core, announce_period=1.0)
     log.info("retarget: %s, k=%d (%s), basis %s, listening on %s", config.retargeter, config.k, config.projection,
-             core.basis_id, LANDMARKS)  # fmt: skip
+             core.basis_id, rt.channels.hand_landmarks)  # fmt: skip
     try:
         process.spin()
     finally:

@@ -4,7 +4,10 @@ A process is a thin shell: it decodes messages with `decode`, which counts
 and logs what it rejects instead of raising, and runs a loop that stops on
 SIGINT/SIGTERM or when its bounded-run limit (--duration, seconds) is reached.
 Once a second it publishes a `process_status_t` heartbeat on SYNTELEOP_STATUS
-with its counters, so rejections are visible on the bus (lcm-spy, logs).
+with its counters, so rejections are visible on the bus (lcm-spy, logs). The
+channel names of every process are `runtime.channels` (synteleop.channels:
+`--channels FILE`, default the file named by SYNTELEOP_CHANNELS, else the
+default names).
 """
 
 from __future__ import annotations
@@ -19,10 +22,10 @@ from typing import Any
 
 import lcm
 
+from synteleop.channels import ENV_VAR, Channels, default_channels_file, load_channels
 from synteleop_lcm import process_status_t
 
 DEFAULT_LCM_URL = "udpm://239.255.76.67:7667?ttl=0"
-STATUS_CHANNEL = "SYNTELEOP_STATUS"
 
 log = logging.getLogger("synteleop.processes")
 
@@ -33,9 +36,24 @@ def add_common_arguments(parser: argparse.ArgumentParser) -> None:
         default=os.environ.get("LCM_DEFAULT_URL", DEFAULT_LCM_URL),
         help="LCM provider URL (default: host-local multicast, ttl=0)",
     )
+    add_channels_argument(parser)
     parser.add_argument("--config", help="YAML config file (unknown keys are errors)")
     parser.add_argument("--duration", type=float, help="stop after this many seconds (bounded run)")
     parser.add_argument("--log-level", default="INFO", help="logging level")
+
+
+def add_channels_argument(parser: argparse.ArgumentParser) -> None:
+    """--channels FILE: the channel names (synteleop.channels), the same file for every process."""
+    parser.add_argument(
+        "--channels",
+        default=default_channels_file(),
+        help=f"YAML file of channel names (synteleop.channels.Channels; default ${ENV_VAR}, else the default names)",
+    )
+
+
+def channels_of(args: argparse.Namespace) -> Channels:
+    """The channels of a process or tool parsed with add_channels_argument."""
+    return load_channels(args.channels)
 
 
 def now_utime() -> int:
@@ -46,8 +64,17 @@ def now_utime() -> int:
 class ProcessRuntime:
     """LCM handle, stop flag, counters and heartbeat of one process."""
 
-    def __init__(self, name: str, lcm_url: str, *, duration: float | None = None, heartbeat_period: float = 1.0):
+    def __init__(
+        self,
+        name: str,
+        lcm_url: str,
+        *,
+        channels: Channels | None = None,
+        duration: float | None = None,
+        heartbeat_period: float = 1.0,
+    ):
         self.name = name
+        self.channels = channels or Channels()
         self.lcm = lcm.LCM(lcm_url)
         self.lcm_url = lcm_url
         self.counters: Counter[str] = Counter()
@@ -100,7 +127,7 @@ class ProcessRuntime:
         msg.num_counters = len(items)
         msg.counter_names = [k for k, _ in items]
         msg.counter_values = [int(v) for _, v in items]
-        self.lcm.publish(STATUS_CHANNEL, msg.encode())
+        self.lcm.publish(self.channels.process_status, msg.encode())
 
     def drain(self, timeout_s: float, max_busy_s: float = 0.1) -> int:
         """Handle pending messages, waiting up to timeout_s for the first. Returns how many.

@@ -34,12 +34,11 @@ from pathlib import Path
 
 import numpy as np
 
-from .runtime import ProcessRuntime, add_common_arguments, now_utime, setup_logging
+from .runtime import ProcessRuntime, add_common_arguments, channels_of, now_utime, setup_logging
 
 log = logging.getLogger("synteleop.sim")
 CHUNK_S = 0.05  # sim time advanced per paced step [s]
 CAPTURE_MEMORY = 300  # landmarks frames remembered for the capture -> applied latency (10 s at 30 fps)
-LANDMARKS_CHANNEL = "HAND_LANDMARKS"
 
 
 class CommandLatency:
@@ -180,6 +179,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_common_arguments(parser)
 
 
+def bus_channels(scene_channels, args: argparse.Namespace):
+    """The channels of every process (--channels); ConfigError when the scene's lcm.channels names others."""
+    from synteleop.channels import Channels
+    from synteleop.config import ConfigError
+
+    channels = channels_of(args)
+    if scene_channels not in (Channels(), channels):
+        raise ConfigError(
+            f"{args.config}: lcm.channels names other channels than the other processes use "
+            f"({args.channels or 'the defaults'}); rename channels in one file given to every process "
+            "(--channels FILE or SYNTELEOP_CHANNELS)"
+        )
+    return channels
+
+
 def run(args: argparse.Namespace) -> int:
     from pydrake.lcm import DrakeLcm
 
@@ -188,6 +202,7 @@ def run(args: argparse.Namespace) -> int:
 
     setup_logging(args.log_level)
     config = load_sim_config(args.config)
+    config.lcm.channels = bus_channels(config.lcm.channels, args)
     meshcat = None
     if args.meshcat == "on":
         from pydrake.geometry import Meshcat, MeshcatParams
@@ -202,19 +217,20 @@ def run(args: argparse.Namespace) -> int:
     if meshcat is not None:
         print(f"sim: Meshcat at {meshcat.web_url()}", flush=True)
     print(f"sim: built in {server.build_time_s:.2f} s, listening on {args.lcm_url}", flush=True)
-    rt = ProcessRuntime("sim", args.lcm_url, duration=args.duration)
+    rt = ProcessRuntime("sim", args.lcm_url, channels=config.lcm.channels, duration=args.duration)
     from drake import lcmt_allegro_command, lcmt_iiwa_command
 
     from synteleop.sim.scene import ALLEGRO_JOINT_NAMES, IIWA_JOINT_NAMES
 
+    channels = rt.channels
     latency = CommandLatency(
         args.lcm_url,
-        config.lcm.allegro_command_channel,
+        channels.allegro_command,
         count_channels={
-            config.lcm.iiwa_command_channel: (lcmt_iiwa_command, len(IIWA_JOINT_NAMES)),
-            config.lcm.allegro_command_channel: (lcmt_allegro_command, len(ALLEGRO_JOINT_NAMES)),
+            channels.iiwa_command: (lcmt_iiwa_command, len(IIWA_JOINT_NAMES)),
+            channels.allegro_command: (lcmt_allegro_command, len(ALLEGRO_JOINT_NAMES)),
         },
-        landmarks_channel=LANDMARKS_CHANNEL,
+        landmarks_channel=channels.hand_landmarks,
     )
     server.allegro_receiver.on_accept = latency.on_applied
     rt.state = "running"
@@ -264,7 +280,7 @@ def _publish_counters(rt: ProcessRuntime, server, latency: CommandLatency) -> No
     if stats["count"]:
         rt.counters["latency_median_us"] = int(stats["median"] * 1e3)
         rt.counters["latency_p99_us"] = int(stats["p99"] * 1e3)
-    rt.counters["HAND_LANDMARKS_rejected_decode"] = latency.landmarks_rejected_decode
+    rt.counters[f"{rt.channels.hand_landmarks}_rejected_decode"] = latency.landmarks_rejected_decode
     capture = _stats(latency.applied_from_capture[-1000:])
     # How many capture -> applied samples there are: a reader tells a fresh median from an old one.
     rt.counters["capture_to_applied_samples"] = len(latency.applied_from_capture)

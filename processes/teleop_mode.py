@@ -16,8 +16,6 @@ from synteleop.retarget_core import RETARGETERS
 from synteleop.synergies import PROJECTION_MODES
 from synteleop_lcm import teleop_mode_t
 
-# The channels of the mode: requests to the service, and its answer.
-MODE, MODE_APPLIED = "TELEOP_MODE", "TELEOP_MODE_APPLIED"
 # The k an operator switches between: 0 (all DOF) and 1..4 synergies, the experiment's conditions.
 K_CHOICES = tuple(range(5))
 # Named map variants (a map YAML path is accepted too).

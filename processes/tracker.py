@@ -21,13 +21,13 @@ import time
 
 import numpy as np
 
+from synteleop.channels import Channels
 from synteleop.config import load_config
 from synteleop.landmarks import NUM_LANDMARKS
 from synteleop_lcm import hand_landmarks_t
 
-from .runtime import ProcessRuntime, add_common_arguments, now_utime, setup_logging
+from .runtime import ProcessRuntime, add_common_arguments, channels_of, now_utime, setup_logging
 
-CHANNEL = "HAND_LANDMARKS"
 log = logging.getLogger("synteleop.tracker")
 
 
@@ -118,8 +118,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--start-on",
         metavar="CHANNEL",
-        help="synthetic: show the script's first posture until the first message on CHANNEL, then start the script "
-        "(e.g. IIWA_COMMAND: the operator starts when the arm does)",
+        choices=list(Channels().names()),
+        help="synthetic: show the script's first posture until the first message on CHANNEL (a field of "
+        "synteleop.channels.Channels), then start the script (e.g. iiwa_command: the operator starts when the arm does)",
     )
     add_common_arguments(parser)
 
@@ -135,7 +136,7 @@ def run(args: argparse.Namespace) -> int:
         config.noise_mm = args.noise_mm
     if args.dropout is not None:
         config.dropout = args.dropout
-    rt = ProcessRuntime("tracker", args.lcm_url, duration=args.duration)
+    rt = ProcessRuntime("tracker", args.lcm_url, channels=channels_of(args), duration=args.duration)
     rt.state = "running"
     try:
         if args.synthetic:
@@ -149,7 +150,7 @@ def run(args: argparse.Namespace) -> int:
             if not rt.running or (args.max_frames is not None and frame_index >= args.max_frames):
                 break
             msg = msg_fn()
-            rt.lcm.publish(CHANNEL, msg.encode())
+            rt.lcm.publish(rt.channels.hand_landmarks, msg.encode())
             rt.count("frames")
             rt.count("tracking" if msg.tracking_state == hand_landmarks_t.TRACKING else "lost")
             rt.heartbeat()
@@ -176,7 +177,8 @@ def _synthetic_frames(args, config: TrackerConfig, rt: ProcessRuntime):
     period = 1.0 / config.fps
     trigger = {"index": None if args.start_on else 0}
     if args.start_on:
-        rt.lcm.subscribe(args.start_on, lambda _c, _d: trigger.update(index=trigger["index"] or current["index"]))
+        start_on = rt.channels.names()[args.start_on]
+        rt.lcm.subscribe(start_on, lambda _c, _d: trigger.update(index=trigger["index"] or current["index"]))
     current = {"index": 0}
     t0 = now_utime()
     index = 0

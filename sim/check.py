@@ -230,8 +230,8 @@ def run_check(
         ("lift", 2.0, (0.0, LIFT_HEIGHT), hand_closed, hand_closed),
         ("hold_lifted", 2.0, (LIFT_HEIGHT, LIFT_HEIGHT), hand_closed, hand_closed),
     ]
-    iiwa_channel = config.lcm.iiwa_command_channel
-    allegro_channel = config.lcm.allegro_command_channel
+    iiwa_channel = config.lcm.channels.iiwa_command
+    allegro_channel = config.lcm.channels.allegro_command
     palm_point = RigidTransform(np.asarray(PALM_CENTER_H))
     max_speed, t, q_arm = 0.0, 0.0, q_start
     marks: dict[str, dict] = {}

@@ -13,6 +13,8 @@ world (z up, origin at the iiwa base), L7 is `iiwa_link_7`, H is the Allegro
 import dataclasses as dc
 from pathlib import Path
 
+from synteleop.channels import Channels
+
 DEFAULT_CONFIG_PATH = Path(__file__).with_name("scene.yaml")
 
 
@@ -131,13 +133,9 @@ class ControllerConfig:
 class LcmConfig:
     """Channels, publish rates and the command watchdog."""
 
-    iiwa_command_channel: str = "IIWA_COMMAND"
-    iiwa_status_channel: str = "IIWA_STATUS"
-    allegro_command_channel: str = "ALLEGRO_COMMAND"
-    allegro_status_channel: str = "ALLEGRO_STATUS"
-    object_state_channel: str = "OBJECT_STATE"
-    # Hand-object contacts (contact_summary_t, from sim.measures).
-    contact_summary_channel: str = "CONTACT_SUMMARY"
+    # The channel names (synteleop.channels). The `synteleop sim` process takes them from its
+    # --channels file, the one every process reads; a scene naming other channels is an error there.
+    channels: Channels = dc.field(default_factory=Channels)
     # iiwa status period [s] (200 Hz like the FRI driver).
     iiwa_status_period: float = 0.005
     # Allegro status period [s] (~333 Hz like the Allegro CAN driver).
@@ -146,9 +144,9 @@ class LcmConfig:
     # time (the real drivers' cycle): iiwa 200 Hz, Allegro ~333 Hz [s].
     iiwa_command_period: float = 0.005
     allegro_command_period: float = 0.003
-    # OBJECT_STATE period [s].
+    # Object state period [s].
     object_state_period: float = 0.01
-    # CONTACT_SUMMARY period [s].
+    # Contact summary period [s] (hand-object contacts from sim.measures).
     contact_summary_period: float = 0.01
     # Without a valid command for this long, hold the last measured posture [s].
     watchdog_timeout: float = 0.5

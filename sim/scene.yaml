@@ -34,12 +34,6 @@ controller:
   id_kd: 5.0
   id_ki: 1.0
 lcm:
-  iiwa_command_channel: IIWA_COMMAND
-  iiwa_status_channel: IIWA_STATUS
-  allegro_command_channel: ALLEGRO_COMMAND
-  allegro_status_channel: ALLEGRO_STATUS
-  object_state_channel: OBJECT_STATE
-  contact_summary_channel: CONTACT_SUMMARY
   iiwa_status_period: 0.005
   allegro_status_period: 0.003
   iiwa_command_period: 0.005

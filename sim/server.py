@@ -63,10 +63,10 @@ COMMAND_SOURCES = ("lcm", "queue")
 def status_ports(lc: LcmConfig) -> dict[str, str]:
     """Status channel (as configured) -> the name of the diagram output port carrying its message."""
     return {
-        lc.iiwa_status_channel: "iiwa_status",
-        lc.allegro_status_channel: "allegro_status",
-        lc.object_state_channel: "object_state",
-        lc.contact_summary_channel: "contact_summary",
+        lc.channels.iiwa_status: "iiwa_status",
+        lc.channels.allegro_status: "allegro_status",
+        lc.channels.object_state: "object_state",
+        lc.channels.contact_summary: "contact_summary",
     }
 
 
@@ -324,8 +324,8 @@ def build_simulation(
 
         builder.AddSystem(LcmInterfaceSystem(lcm))
         for robot, channel, msg_type, rx in (
-            ("iiwa", lc.iiwa_command_channel, lcmt_iiwa_command, iiwa_rx),
-            ("allegro", lc.allegro_command_channel, lcmt_allegro_command, allegro_rx),
+            ("iiwa", lc.channels.iiwa_command, lcmt_iiwa_command, iiwa_rx),
+            ("allegro", lc.channels.allegro_command, lcmt_allegro_command, allegro_rx),
         ):
             sub, serializers[robot] = tolerant_subscriber(channel, msg_type, lcm)
             builder.AddSystem(sub)
@@ -337,10 +337,10 @@ def build_simulation(
         from pydrake.systems.lcm import LcmPublisherSystem
 
         for channel, msg_type, tx, publish_period in (
-            (lc.iiwa_status_channel, lcmt_iiwa_status, iiwa_tx, lc.iiwa_status_period),
-            (lc.allegro_status_channel, lcmt_allegro_status, allegro_tx, lc.allegro_status_period),
-            (lc.object_state_channel, object_state_t, objects_tx, lc.object_state_period),
-            (lc.contact_summary_channel, contact_summary_t, contacts_tx, lc.contact_summary_period),
+            (lc.channels.iiwa_status, lcmt_iiwa_status, iiwa_tx, lc.iiwa_status_period),
+            (lc.channels.allegro_status, lcmt_allegro_status, allegro_tx, lc.allegro_status_period),
+            (lc.channels.object_state, object_state_t, objects_tx, lc.object_state_period),
+            (lc.channels.contact_summary, contact_summary_t, contacts_tx, lc.contact_summary_period),
         ):
             pub = builder.AddSystem(LcmPublisherSystem.Make(channel, msg_type, lcm, publish_period=publish_period))
             builder.Connect(tx.get_output_port(0), pub.get_input_port())
@@ -378,8 +378,8 @@ def build_simulation(
     )
     if command_source == "queue":
         for channel, port, msg_type in (
-            (lc.iiwa_command_channel, diagram.GetInputPort("iiwa_command"), lcmt_iiwa_command),
-            (lc.allegro_command_channel, diagram.GetInputPort("allegro_command"), lcmt_allegro_command),
+            (lc.channels.iiwa_command, diagram.GetInputPort("iiwa_command"), lcmt_iiwa_command),
+            (lc.channels.allegro_command, diagram.GetInputPort("allegro_command"), lcmt_allegro_command),
         ):
             server._channels[channel] = port.FixValue(simulator.get_mutable_context(), _empty_message(msg_type))
         server._default_context = diagram.CreateDefaultContext()

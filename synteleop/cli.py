@@ -21,9 +21,9 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     ),
     "synergies": ("synteleop.tools.synergies_tool", "fit and inspect synergy bases"),
     "roundtrip": ("synteleop.tools.roundtrip_tool", "accuracy of landmarks -> angles on the synthetic hand"),
-    "tracker": ("synteleop.processes.tracker", "hand tracker process: camera/video/synthetic -> HAND_LANDMARKS"),
-    "retarget": ("synteleop.processes.retarget", "retargeting process: HAND_LANDMARKS -> ALLEGRO_COMMAND"),
-    "arm": ("synteleop.processes.arm", "arm commander process: sliders/scripted -> IK -> IIWA_COMMAND"),
+    "tracker": ("synteleop.processes.tracker", "hand tracker process: camera/video/synthetic -> hand landmarks"),
+    "retarget": ("synteleop.processes.retarget", "retargeting process: hand landmarks -> Allegro command"),
+    "arm": ("synteleop.processes.arm", "arm commander process: sliders/scripted -> IK -> iiwa command"),
     "mode": (
         "synteleop.tools.mode",
         "switch the retargeting service's k, projection, retargeter, map or pause; print what it applied",

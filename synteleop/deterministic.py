@@ -98,7 +98,7 @@ def run_trial(
     wall0 = time.perf_counter()
     if server is None:
         server = build_simulation(sim_config, meshcat=meshcat, command_source="queue")
-    plant = server.plant
+    plant, channels = server.plant, server.config.lcm.channels
     names = list(server.handles.object_bodies)
     obj = names[0]
     p_obj0 = server.object_pose(obj).translation().copy()
@@ -147,7 +147,7 @@ def run_trial(
         batch = []
         while next_arm < n_arm and next_arm * trial.arm_period_s <= t_status + 1e-9:
             t = next_arm * trial.arm_period_s
-            batch.append(("IIWA_COMMAND", iiwa_command(int(round(t * 1e6)), trajectory(t))))
+            batch.append((channels.iiwa_command, iiwa_command(int(round(t * 1e6)), trajectory(t))))
             next_arm += 1
         while next_frame < n_frames and next_frame * frame_period <= t_status + 1e-9:
             t = next_frame * frame_period
@@ -160,11 +160,11 @@ def run_trial(
             )  # fmt: skip
             data = lm.encode()
             if writer:
-                writer.write("HAND_LANDMARKS", data, utime)
+                writer.write(channels.hand_landmarks, data, utime)
             sample = sample_from_message(hand_landmarks_t.decode(data))
             out = core.step(sample)
             cmd = command_message(utime + int(round(trial.command_delay_s * 1e6)), out.command)
-            batch.append(("ALLEGRO_COMMAND", lcmt_allegro_command.decode(cmd.encode())))
+            batch.append((channels.allegro_command, lcmt_allegro_command.decode(cmd.encode())))
             next_frame += 1
         if writer:
             for channel, msg in batch:

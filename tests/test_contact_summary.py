@@ -95,7 +95,7 @@ def test_summary_arrives_on_the_configured_channel(config):
     from synteleop.sim.server import build_simulation
     from synteleop_lcm import contact_summary_t
 
-    config.lcm.contact_summary_channel = "TEST_CONTACTS"
+    config.lcm.channels.contact_summary = "TEST_CONTACTS"
     config.lcm.contact_summary_period = 0.02
     lcm = DrakeLcm("memq://")
     received = {"TEST_CONTACTS": [], "CONTACT_SUMMARY": []}

@@ -3,7 +3,7 @@
 The real processes run on a test-unique host-local URL: `synteleop sim
 --meshcat off`, `retarget`, `arm` (slider mode: its Meshcat operator page is a
 web server, no display needed) and `tracker --synthetic ... --start-on
-IIWA_COMMAND`. Each subscribed channel gets a deterministic (seeded) mix of
+iiwa_command`. Each subscribed channel gets a deterministic (seeded) mix of
 bad messages, interleaved with valid ones, at a bounded rate:
 
     random      random bytes of random length
@@ -443,7 +443,7 @@ def processes(lcm_url, drake_models_dir, tmp_path):
         "sim": [*cli, "sim", "--meshcat", "off", "--summary", str(tmp_path / "sim_summary.json")],
         "retarget": [*cli, "retarget"],
         "arm": [*cli, "arm"],
-        "tracker": [*cli, "tracker", "--synthetic", "power", "--start-on", "IIWA_COMMAND"],
+        "tracker": [*cli, "tracker", "--synthetic", "power", "--start-on", "iiwa_command"],
     }
     procs: dict[str, subprocess.Popen] = {}
     logs = {}

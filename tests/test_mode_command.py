@@ -5,13 +5,16 @@ from __future__ import annotations
 
 import pytest
 
+from synteleop.channels import Channels
 from synteleop.cli import main
 from synteleop.processes import operator_panel as panel
-from synteleop.processes.teleop_mode import MODE, MODE_APPLIED, differences, mode_request
+from synteleop.processes.teleop_mode import differences, mode_request
 from synteleop.tools.page_shot import Child, synteleop
 from synteleop_lcm import hand_landmarks_t, process_status_t, synergy_state_t, teleop_mode_t
 
 from .conftest import BackgroundLcm, wait_until
+
+MODE, MODE_APPLIED = Channels().teleop_mode, Channels().teleop_mode_applied
 
 
 class ModeListener(BackgroundLcm):
@@ -108,6 +111,8 @@ class FakeRuntime:
     def __init__(self):
         self.handlers, self.counts = {}, {}
         self.lcm = self
+        self.channels = Channels(hand_landmarks="L", synergy_state="S", teleop_mode="M", teleop_mode_applied="A",
+                                 contact_summary="C", iiwa_status="I", process_status="P")  # fmt: skip
 
     def subscribe(self, channel, handler):
         self.handlers[channel] = handler
@@ -126,8 +131,7 @@ class FakeRuntime:
 def _sources():
     clock = [100.0]
     rt = FakeRuntime()
-    channels = panel.PanelChannels("L", "S", "M", "A", "C", "I", "P")
-    return panel.StatusSources(rt, channels, clock=lambda: clock[0]), rt, clock
+    return panel.StatusSources(rt, clock=lambda: clock[0]), rt, clock
 
 
 def test_status_rows_show_fresh_values_and_no_data_once_stale():

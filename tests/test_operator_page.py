@@ -32,6 +32,7 @@ from urllib.parse import urlparse
 import numpy as np
 import pytest
 
+from synteleop.channels import Channels
 from synteleop.processes.operator_panel import MODE_BUTTONS
 from synteleop.tools.headless_chromium import Chromium
 from synteleop.tools.page_shot import PANEL_LABELS_JS, Child, page_url, status_rows, synteleop
@@ -39,6 +40,9 @@ from synteleop.tools.page_shot import PANEL_LABELS_JS, Child, page_url, status_r
 from .conftest import BackgroundLcm, require_program, wait_until
 
 SLIDERS = ("x", "y", "z", "roll", "pitch", "yaw")
+_C = Channels()
+LANDMARKS, SYNERGY, COMMAND = _C.hand_landmarks, _C.synergy_state, _C.allegro_command
+MODE, MODE_APPLIED = _C.teleop_mode, _C.teleop_mode_applied
 
 
 def chromium_executable() -> str:
@@ -240,8 +244,6 @@ class Bus:
         import lcm
         from drake import lcmt_allegro_command
 
-        from synteleop.processes.retarget import COMMAND, LANDMARKS, SYNERGY
-        from synteleop.processes.teleop_mode import MODE, MODE_APPLIED
         from synteleop.synthetic_operator import SyntheticOperator, make_script
         from synteleop_lcm import synergy_state_t, teleop_mode_t
 
@@ -306,8 +308,6 @@ def _rows(browser) -> list[str]:
 
 
 def test_key_press_switches_k_and_the_commands_follow(arm_page, browser, lcm_url, drake_models_dir, tmp_path):
-    from synteleop.processes.retarget import COMMAND, SYNERGY
-    from synteleop.processes.teleop_mode import MODE, MODE_APPLIED
     from synteleop_lcm import teleop_mode_t
 
     arm, url = arm_page

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import pytest
 
+from synteleop.channels import Channels
 from synteleop.retarget_core import RetargetConfig
 from synteleop.tools import logio, replay
 
@@ -180,7 +181,7 @@ def test_every_sim_status_channel_has_its_diagram_port(drake_models_dir):
     assert list(ports) == list(replay.SIM_OUT)
     msg = ports[replay.CONTACT_SUMMARY].Eval(server.context)
     assert isinstance(msg, contact_summary_t) and list(msg.object) == ["cube"]
-    assert logio.CHANNEL_TYPES[replay.CONTACT_SUMMARY] == "contact_summary_t"
+    assert Channels().types()[replay.CONTACT_SUMMARY] == "synteleop_lcm.contact_summary_t"
 
 
 def test_compare_names_a_channel_the_recording_lacks(drake_models_dir, tmp_path, capsys):

@@ -92,7 +92,8 @@ def test_a_log_without_a_needed_channel_is_an_error_naming_it(tmp_path):
     config = SimConfig()
     with pytest.raises(trial_log.TrialLogError, match="no OBJECT_STATE messages"):
         trial_log.measure([path], config, 1.0, hand_pose=lambda q: None)
-    renamed = dataclasses.replace(config, lcm=dataclasses.replace(config.lcm, object_state_channel="OTHER"))
+    channels = dataclasses.replace(config.lcm.channels, object_state="OTHER")
+    renamed = dataclasses.replace(config, lcm=dataclasses.replace(config.lcm, channels=channels))
     with pytest.raises(trial_log.TrialLogError, match="no OTHER messages"):
         trial_log.measure([path], renamed, 1.0, hand_pose=lambda q: None)
 

@@ -119,7 +119,7 @@ def run(args: argparse.Namespace) -> int:
               f"{'LIFTED' if obj['lifted'] else 'not lifted'}")  # fmt: skip
     lat = result["latency_ms"]
     if lat["median"] is not None:
-        print(f"  latency HAND_LANDMARKS publish -> ALLEGRO_COMMAND receipt: median {lat['median']:.2f} ms, "
+        print(f"  latency landmarks publish -> Allegro command receipt: median {lat['median']:.2f} ms, "
               f"p99 {lat['p99']:.2f} ms")  # fmt: skip
     applied = result["applied_latency_ms"].get("from_capture", {})
     if applied.get("median") is not None:

@@ -83,6 +83,7 @@ from pathlib import Path
 
 import numpy as np
 
+from synteleop.channels import Channels
 from synteleop.synergies import PROJECTION_MODES
 
 from .logio import Decoder, channel_stream, read_log
@@ -108,8 +109,10 @@ VECTOR_FEATURES = ("observation.state", "observation.velocity", "observation.obj
 EXTRA_SCALARS = {"next.done": "bool", "log_utime": "int64"}
 DEFAULT_SCALARS = {"timestamp": "float32", "frame_index": "int64", "episode_index": "int64", "index": "int64",
                    "task_index": "int64"}  # fmt: skip
-CHANNELS = ("IIWA_STATUS", "ALLEGRO_STATUS", "IIWA_COMMAND", "ALLEGRO_COMMAND", "OBJECT_STATE", "SYNERGY_STATE",
-            "HAND_ANGLES")  # fmt: skip
+# The log's channels, by their default names (synteleop.channels).
+C = Channels()
+CHANNELS = (C.iiwa_status, C.allegro_status, C.iiwa_command, C.allegro_command, C.object_state, C.synergy_state,
+            C.hand_angles)  # fmt: skip
 
 
 def _joint_names():
@@ -194,12 +197,12 @@ def _raw_features(s: dict, frames: np.ndarray, synergy_width: int, object_names:
         return np.hstack([vec(arm, lambda m: getattr(m, field), 7), vec(hand, lambda m: getattr(m, field), 16)])
 
     return {
-        "observation.state": joints("IIWA_STATUS", "ALLEGRO_STATUS", "joint_position_measured"),
-        "observation.velocity": joints("IIWA_STATUS", "ALLEGRO_STATUS", "joint_velocity_estimated"),
-        "observation.object_pose": vec("OBJECT_STATE", pose, 7 * len(object_names)),
-        "observation.synergy_coefficients": vec("SYNERGY_STATE", coeffs, synergy_width),
-        "observation.hand_angles": vec("HAND_ANGLES", angles, 20),
-        "action": joints("IIWA_COMMAND", "ALLEGRO_COMMAND", "joint_position"),
+        "observation.state": joints(C.iiwa_status, C.allegro_status, "joint_position_measured"),
+        "observation.velocity": joints(C.iiwa_status, C.allegro_status, "joint_velocity_estimated"),
+        "observation.object_pose": vec(C.object_state, pose, 7 * len(object_names)),
+        "observation.synergy_coefficients": vec(C.synergy_state, coeffs, synergy_width),
+        "observation.hand_angles": vec(C.hand_angles, angles, 20),
+        "action": joints(C.iiwa_command, C.allegro_command, "joint_position"),
     }
 
 
@@ -216,9 +219,9 @@ def build_episode(
     s = {c: channel_stream(events, decoder, c) for c in CHANNELS}
     frames = _frame_times(s, fps, path)
     n = len(frames)
-    syn_msgs = s["SYNERGY_STATE"][1]
+    syn_msgs = s[C.synergy_state][1]
     width = max([m.num_coefficients for m in syn_msgs] + [0]) if synergy_width is None else synergy_width
-    objects = _object_names(s["OBJECT_STATE"][1]) if object_names is None else list(object_names)
+    objects = _object_names(s[C.object_state][1]) if object_names is None else list(object_names)
     raw = _raw_features(s, frames, width, objects)
 
     columns = {}
@@ -251,7 +254,7 @@ def build_episode(
         "channels_missing": sorted(set(CHANNELS) - set(present)),
         "messages": {c: len(s[c][0]) for c in present},
         # HAND_ANGLES messages the service sent without angles (its landmarks were lost or unusable).
-        "hand_angles_invalid": sum(not all(m.valid) for m in s["HAND_ANGLES"][1]),
+        "hand_angles_invalid": sum(not all(m.valid) for m in s[C.hand_angles][1]),
         "problems": report.problems() + decoder.stats.problems(),
     }
     return Episode(columns, names, meta)
@@ -270,7 +273,8 @@ def lift_label(path, objects: list[str], sim_config=None, hand_pose=None) -> dic
     from .trial_log import TrialLogError, measure, robot_hand_pose
 
     if not objects:
-        return {"success": None, "success_criterion": "not judged: no OBJECT_STATE in the log", "lift_height_m": {}}
+        missing = f"not judged: no {C.object_state} in the log"
+        return {"success": None, "success_criterion": missing, "lift_height_m": {}}
     config = load_sim_config(sim_config)
     hand_pose = hand_pose or robot_hand_pose(config)  # one plant for every object of the log
     try:
@@ -278,8 +282,8 @@ def lift_label(path, objects: list[str], sim_config=None, hand_pose=None) -> dic
     except TrialLogError as exc:
         return {"success": None, "success_criterion": f"not judged: {exc}", "lift_height_m": {}}
     criterion = (f"synteleop.sim.measures.lifted: final rise > {measures.LIFT_MIN_RISE_M} m and within "
-                 f"{measures.HOLD_MAX_PALM_DISTANCE_M} m of the palm centre on every OBJECT_STATE sample from the "
-                 "palm's lowest point to the end (palm from IIWA_STATUS through the scene's plant)")  # fmt: skip
+                 f"{measures.HOLD_MAX_PALM_DISTANCE_M} m of the palm centre on every {C.object_state} sample from the "
+                 f"palm's lowest point to the end (palm from {C.iiwa_status} through the scene's plant)")  # fmt: skip
     return {"success": any(v["lifted"] for v in verdicts.values()), "success_criterion": criterion,
             "lift_height_m": {name: v["lift_height_m"] for name, v in verdicts.items()}}  # fmt: skip
 
@@ -403,8 +407,8 @@ def shared_shapes(logs) -> tuple[int, list[str]]:
     decoder = Decoder()
     for path in logs:
         events, _ = read_log(path)
-        width = max([width] + [m.num_coefficients for m in channel_stream(events, decoder, "SYNERGY_STATE")[1]])
-        objects += [o for o in _object_names(channel_stream(events, decoder, "OBJECT_STATE")[1]) if o not in objects]
+        width = max([width] + [m.num_coefficients for m in channel_stream(events, decoder, C.synergy_state)[1]])
+        objects += [o for o in _object_names(channel_stream(events, decoder, C.object_state)[1]) if o not in objects]
     return width, objects
 
 

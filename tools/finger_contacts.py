@@ -77,6 +77,7 @@ def run_finger_contacts(
     config = load_sim_config()
     config.objects = []
     server = build_simulation(config, command_source="queue")
+    channels = config.lcm.channels
     plant, hand = server.plant, server.handles.hand
     lower, upper = joint_limits(plant, ALLEGRO_JOINT_NAMES)
     core = RetargetCore(RetargetConfig(retargeter=retargeter), default_basis(), AllegroLimits(lower, upper))
@@ -108,7 +109,8 @@ def run_finger_contacts(
         image = track.image[i] if tracking else empty
         sample = LandmarksSample(t, tracking, world, image, track.width, track.height, str(track.handedness[i]))
         out = core.step(sample)
-        batch = [("IIWA_COMMAND", iiwa_command(utime, q_arm)), ("ALLEGRO_COMMAND", command_message(utime, out.command))]
+        batch = [(channels.iiwa_command, iiwa_command(utime, q_arm)),
+                 (channels.allegro_command, command_message(utime, out.command))]  # fmt: skip
         server.advance_to((i + 1) / fps, batch)
         q_hand = np.array([joint.get_angle(server.plant_context) for joint in hand_q])
         tracking_error.append(float(np.abs(q_hand - out.command).mean()))

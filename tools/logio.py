@@ -29,8 +29,7 @@ from collections import Counter
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 
-from synteleop.processes.teleop_mode import MODE, MODE_APPLIED
-from synteleop.sim.config import LcmConfig
+from synteleop.channels import MESSAGE_TYPES, Channels
 
 SYNC = 0xEDA1DA01
 _HEADER = struct.Struct(">IqqII")
@@ -137,36 +136,12 @@ def write_log(path: str | Path, events: Iterable[Event]) -> Path:
 
 
 def message_classes() -> dict[str, type]:
-    """Type name -> LCM Python class, for every type the project publishes."""
-    import drake
+    """Type name -> LCM Python class, for every type on the pipeline's channels (synteleop.channels)."""
+    import importlib
 
-    import synteleop_lcm
-
-    classes = [drake.lcmt_iiwa_command, drake.lcmt_iiwa_status, drake.lcmt_allegro_command, drake.lcmt_allegro_status]
-    classes += [getattr(synteleop_lcm, name) for name in SYNTELEOP_TYPES]
+    qualified = dict.fromkeys(MESSAGE_TYPES.values())  # in MESSAGE_TYPES' order: the first of a fingerprint wins
+    classes = [getattr(importlib.import_module(package), name) for package, name in (q.split(".") for q in qualified)]
     return {cls.__name__: cls for cls in classes}
-
-
-SYNTELEOP_TYPES = ("contact_summary_t", "hand_angles_t", "hand_landmarks_t", "object_state_t", "process_status_t",
-                   "synergy_state_t", "teleop_mode_t")  # fmt: skip
-
-# The type each channel of the pipeline carries. Decoding uses it first: lcmt_iiwa_command and
-# lcmt_allegro_command have the same fingerprint (same fields), so the fingerprint alone cannot
-# tell them apart. Other channels are decoded by fingerprint.
-CHANNEL_TYPES = {
-    "HAND_LANDMARKS": "hand_landmarks_t",
-    MODE: "teleop_mode_t",
-    MODE_APPLIED: "teleop_mode_t",
-    "ALLEGRO_COMMAND": "lcmt_allegro_command",
-    "HAND_ANGLES": "hand_angles_t",
-    "SYNERGY_STATE": "synergy_state_t",
-    "IIWA_COMMAND": "lcmt_iiwa_command",
-    "IIWA_STATUS": "lcmt_iiwa_status",
-    "ALLEGRO_STATUS": "lcmt_allegro_status",
-    "OBJECT_STATE": "object_state_t",
-    LcmConfig.contact_summary_channel: "contact_summary_t",
-    "SYNTELEOP_STATUS": "process_status_t",
-}
 
 
 @dataclasses.dataclass
@@ -192,12 +167,16 @@ class DecodeStats:
 class Decoder:
     """Decode events by fingerprint, counting (never raising) what cannot be decoded."""
 
-    def __init__(self):
+    def __init__(self, channels: Channels | None = None):
+        """Decoding tries the type of each of `channels` first (synteleop.channels; default names when None):
+        lcmt_iiwa_command and lcmt_allegro_command have the same fingerprint, so it alone cannot tell them apart.
+        Other channels are decoded by fingerprint."""
         self.classes = message_classes()
         self.by_fingerprint: dict[bytes, type] = {}
         for cls in self.classes.values():
             self.by_fingerprint.setdefault(cls._get_packed_fingerprint(), cls)
-        self.by_channel = {channel: self.classes[name] for channel, name in CHANNEL_TYPES.items()}
+        types = (channels or Channels()).types()
+        self.by_channel = {channel: self.classes[name.split(".")[-1]] for channel, name in types.items()}
         self.stats = DecodeStats()
 
     def type_of(self, event: Event) -> type | None:

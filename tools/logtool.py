@@ -23,10 +23,14 @@ from pathlib import Path
 
 import numpy as np
 
+from synteleop.channels import Channels
+
 from .logio import Decoder, read_log
 
-PLOT_CHANNELS = ("ALLEGRO_COMMAND", "ALLEGRO_STATUS", "IIWA_COMMAND", "IIWA_STATUS", "SYNERGY_STATE", "HAND_ANGLES",
-                 "OBJECT_STATE")  # fmt: skip
+# The log's channels, by their default names (synteleop.channels).
+C = Channels()
+PLOT_CHANNELS = (C.allegro_command, C.allegro_status, C.iiwa_command, C.iiwa_status, C.synergy_state, C.hand_angles,
+                 C.object_state)  # fmt: skip
 FINGERS = (("index", range(0, 4)), ("middle", range(4, 8)), ("ring", range(8, 12)), ("thumb", range(12, 16)))
 
 
@@ -111,11 +115,11 @@ def plot_log(path, out_png, channels=None) -> Path:
         raise ValueError(f"cannot plot {sorted(unknown)}; choose from {PLOT_CHANNELS}")
     data = streams(path, wanted)
     panels = []
-    if "ALLEGRO_COMMAND" in data or "ALLEGRO_STATUS" in data:
+    if C.allegro_command in data or C.allegro_status in data:
         panels += [("hand", finger, joints) for finger, joints in FINGERS]
-    if "IIWA_COMMAND" in data or "IIWA_STATUS" in data:
+    if C.iiwa_command in data or C.iiwa_status in data:
         panels.append(("arm", "iiwa", range(7)))
-    for channel in ("SYNERGY_STATE", "HAND_ANGLES", "OBJECT_STATE"):
+    for channel in (C.synergy_state, C.hand_angles, C.object_state):
         if channel in data:
             panels.append((channel, None, None))
     if not panels:
@@ -125,7 +129,7 @@ def plot_log(path, out_png, channels=None) -> Path:
     for ax, (kind, label, joints) in zip(axes[:, 0], panels, strict=True):
         if kind in ("hand", "arm"):
             command, status = (
-                ("ALLEGRO_COMMAND", "ALLEGRO_STATUS") if kind == "hand" else ("IIWA_COMMAND", "IIWA_STATUS")
+                (C.allegro_command, C.allegro_status) if kind == "hand" else (C.iiwa_command, C.iiwa_status)
             )
             prefix = "joint_" if kind == "hand" else "iiwa_joint_"
             for n, j in enumerate(joints):
@@ -138,7 +142,7 @@ def plot_log(path, out_png, channels=None) -> Path:
                     t, msgs = data[command]
                     ax.plot(t, [m.joint_position[j] for m in msgs], "--", color=color, label=f"{name} target")
             ax.set_ylabel(f"{label} [rad]")
-        elif kind == "SYNERGY_STATE":
+        elif kind == C.synergy_state:
             t, msgs = data[kind]
             width = max((m.num_coefficients for m in msgs), default=0)
             coeffs = np.full((len(msgs), max(width, 1)), np.nan)
@@ -147,14 +151,14 @@ def plot_log(path, out_png, channels=None) -> Path:
             for k in range(width):
                 ax.plot(t, coeffs[:, k], label=f"synergy {k + 1}")
             ax.set_ylabel("coefficient")
-        elif kind == "HAND_ANGLES":
+        elif kind == C.hand_angles:
             t, msgs = data[kind]
             names = msgs[0].joint_names if msgs else []
             a = np.array([[v if ok else np.nan for v, ok in zip(m.angles, m.valid, strict=True)] for m in msgs])
             for k in range(a.shape[1] if a.size else 0):
                 ax.plot(t, a[:, k], lw=0.8, label=names[k] if k < len(names) else str(k))
             ax.set_ylabel("human angle [rad]")
-        elif kind == "OBJECT_STATE":
+        elif kind == C.object_state:
             t, msgs = data[kind]
             for k, name in enumerate(msgs[0].name if msgs else []):
                 ax.plot(t, [m.position[k][2] for m in msgs], label=f"{name} z")

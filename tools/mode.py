@@ -22,12 +22,10 @@ import sys
 import time
 from pathlib import Path
 
-from synteleop.processes.retarget import SYNERGY
-from synteleop.processes.runtime import DEFAULT_LCM_URL, now_utime
+from synteleop.channels import Channels
+from synteleop.processes.runtime import DEFAULT_LCM_URL, add_channels_argument, channels_of, now_utime
 from synteleop.processes.teleop_mode import (
     MAP_VARIANTS,
-    MODE,
-    MODE_APPLIED,
     describe,
     differences,
     mode_request,
@@ -50,6 +48,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=os.environ.get("LCM_DEFAULT_URL", DEFAULT_LCM_URL),
         help="LCM provider URL (default: host-local multicast, ttl=0)",
     )
+    add_channels_argument(parser)
 
 
 def map_argument(value: str | None) -> str | None:
@@ -80,11 +79,11 @@ def build_request(args: argparse.Namespace) -> teleop_mode_t:
 class Answers:
     """TELEOP_MODE_APPLIED and SYNERGY_STATE messages received after the request was sent."""
 
-    def __init__(self, lc):
+    def __init__(self, lc, channels: Channels):
         self.applied: list[teleop_mode_t] = []
         self.synergy: list[synergy_state_t] = []
-        lc.subscribe(MODE_APPLIED, lambda _c, data: self._keep(self.applied, teleop_mode_t, data))
-        lc.subscribe(SYNERGY, lambda _c, data: self._keep(self.synergy, synergy_state_t, data))
+        lc.subscribe(channels.teleop_mode_applied, lambda _c, data: self._keep(self.applied, teleop_mode_t, data))
+        lc.subscribe(channels.synergy_state, lambda _c, data: self._keep(self.synergy, synergy_state_t, data))
 
     @staticmethod
     def _keep(into: list, message_type, data: bytes) -> None:
@@ -110,16 +109,18 @@ def wait_for_answer(lc, answers: Answers, request: teleop_mode_t, timeout_s: flo
     return match or (answers.applied[-1] if answers.applied else None), frame
 
 
-def report(request: teleop_mode_t, applied: teleop_mode_t | None, frame, url: str, timeout_s: float) -> int:
+def report(
+    request: teleop_mode_t, applied: teleop_mode_t | None, frame, url: str, timeout_s: float, channels: Channels
+) -> int:
     if applied is None:
-        print(f"synteleop mode: no retarget service answered on {MODE_APPLIED} within {timeout_s:g} s "
+        print(f"synteleop mode: no retarget service answered on {channels.teleop_mode_applied} within {timeout_s:g} s "
               f"(is `synteleop retarget` running on {url}?)", file=sys.stderr)  # fmt: skip
         return 1
     print(f"applied: {describe(applied)}")
     if frame is not None:
-        print(f"SYNERGY_STATE: k={frame.k} {projection_name(frame.projection)} (basis {frame.basis_id})")
+        print(f"{channels.synergy_state}: k={frame.k} {projection_name(frame.projection)} (basis {frame.basis_id})")
     else:
-        print("SYNERGY_STATE: none with that k yet (no frames: is a tracker running?)")
+        print(f"{channels.synergy_state}: none with that k yet (no frames: is a tracker running?)")
     missing = differences(request, applied)
     if missing:
         print(f"synteleop mode: the service did not apply {'; '.join(missing)} (its log says why)", file=sys.stderr)
@@ -135,8 +136,9 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as exc:
         print(f"synteleop mode: {exc}", file=sys.stderr)
         return 2
+    channels = channels_of(args)
     lc = lcm.LCM(args.lcm_url)
-    answers = Answers(lc)
-    lc.publish(MODE, request.encode())
+    answers = Answers(lc, channels)
+    lc.publish(channels.teleop_mode, request.encode())
     applied, frame = wait_for_answer(lc, answers, request, args.timeout)
-    return report(request, applied, frame, args.lcm_url, args.timeout)
+    return report(request, applied, frame, args.lcm_url, args.timeout, channels)

@@ -37,7 +37,8 @@ not have (a log older than CONTACT_SUMMARY) is printed and listed in the JSON
 as `not_compared`, never counted as a pass.
 
 A truncated tail, damaged bytes, unknown channels and messages that fail to
-decode are counted, reported and skipped; they never abort the replay.
+decode are counted, reported and skipped; they never abort the replay. Logs
+are read, and replayed, on the default channel names (synteleop.channels).
 
     synteleop replay tests/golden/cube_grasp.lcmlog --through sim --out /tmp/sim.lcmlog --compare
     synteleop replay tests/golden/postures.lcmlog --realtime --speed 1
@@ -62,6 +63,7 @@ from pathlib import Path
 
 import numpy as np
 
+from synteleop.channels import ENV_VAR, Channels
 from synteleop.sim.config import LcmConfig
 
 from .logio import Decoder, Event, ReadReport, read_log, write_log
@@ -69,11 +71,12 @@ from .logio import Decoder, Event, ReadReport, read_log, write_log
 log = logging.getLogger("synteleop.replay")
 
 STAGES = ("retarget", "sim", "pipeline")
-LANDMARKS, MODE = "HAND_LANDMARKS", "TELEOP_MODE"
-ALLEGRO_COMMAND, IIWA_COMMAND = "ALLEGRO_COMMAND", "IIWA_COMMAND"
-HAND_ANGLES, SYNERGY_STATE = "HAND_ANGLES", "SYNERGY_STATE"
-IIWA_STATUS, ALLEGRO_STATUS, OBJECT_STATE = "IIWA_STATUS", "ALLEGRO_STATUS", "OBJECT_STATE"
-CONTACT_SUMMARY = LcmConfig.contact_summary_channel
+CHANNELS = Channels()
+LANDMARKS, MODE = CHANNELS.hand_landmarks, CHANNELS.teleop_mode
+ALLEGRO_COMMAND, IIWA_COMMAND = CHANNELS.allegro_command, CHANNELS.iiwa_command
+HAND_ANGLES, SYNERGY_STATE = CHANNELS.hand_angles, CHANNELS.synergy_state
+IIWA_STATUS, ALLEGRO_STATUS, OBJECT_STATE = CHANNELS.iiwa_status, CHANNELS.allegro_status, CHANNELS.object_state
+CONTACT_SUMMARY = CHANNELS.contact_summary
 RETARGET_OUT = (ALLEGRO_COMMAND, HAND_ANGLES, SYNERGY_STATE)
 SIM_OUT = (IIWA_STATUS, ALLEGRO_STATUS, OBJECT_STATE, CONTACT_SUMMARY)
 STAGE_INPUTS = {
@@ -132,6 +135,7 @@ class _ReplayRuntime:
 
     def __init__(self):
         self.lcm = _CollectingLcm()
+        self.channels = CHANNELS
         self.counters: Counter = Counter()
         self.state = "replay"
 
@@ -609,7 +613,7 @@ def _wait_for_heartbeat(url: str, process_name: str, timeout: float) -> bool:
         except Exception:  # noqa: BLE001
             pass
 
-    sub = lc.subscribe("SYNTELEOP_STATUS", on)
+    sub = lc.subscribe(CHANNELS.process_status, on)
     deadline = time.monotonic() + timeout
     try:
         while not seen and time.monotonic() < deadline:
@@ -629,6 +633,7 @@ def replay_realtime(log_path, through: str, out_path, *, speed: float = 1.0, sim
     out_path = Path(out_path)
     out_path.parent.mkdir(parents=True, exist_ok=True)
     env = dict(os.environ, LCM_DEFAULT_URL=url)
+    env.pop(ENV_VAR, None)  # the stages run on the default channel names, as the replay reads them
     py = [sys.executable, "-m", "synteleop.cli"]
     started: list[subprocess.Popen] = []
     stages = []
@@ -640,7 +645,7 @@ def replay_realtime(log_path, through: str, out_path, *, speed: float = 1.0, sim
             ("sim", py + ["sim", "--lcm-url", url, "--config", cfg, "--meshcat", "off", "--log-level", "WARNING"])
         )
     play = "|".join(STAGE_INPUTS[through])
-    record = "|".join(STAGE_OUTPUTS[through] + ("SYNTELEOP_STATUS", END_MARKER))
+    record = "|".join(STAGE_OUTPUTS[through] + (CHANNELS.process_status, END_MARKER))
     t0 = time.perf_counter()
     try:
         with tempfile.TemporaryDirectory() as tmp:

@@ -7,8 +7,8 @@ command compiles all of them (`synteleop.tools.lcmgen.build_jar`, needs a JDK)
 into one jar, cached at out/lcmtypes/synteleop_lcmtypes.jar and rebuilt when a
 .lcm file is newer, then starts lcm-spy with lcm.jar and that jar on the
 CLASSPATH. `--check` also checks that the type of every pipeline channel
-(tools/logio.CHANNEL_TYPES, CONTACT_SUMMARY's contact_summary_t among them)
-has its class in the jar.
+(synteleop.channels.MESSAGE_TYPES, CONTACT_SUMMARY's contact_summary_t among
+them) has its class in the jar.
 
     synteleop spy [--lcm-url URL]      # the lcm-spy window (needs a display)
     synteleop spy --check              # build the jar, check every type's class and every channel's type (headless)
@@ -25,6 +25,8 @@ import sys
 import zipfile
 from pathlib import Path
 
+from synteleop.channels import Channels
+from synteleop.processes.runtime import add_channels_argument, channels_of
 from synteleop.tools import lcmgen
 
 DEFAULT_JAR = Path(__file__).resolve().parent.parent / "out" / "lcmtypes" / "synteleop_lcmtypes.jar"
@@ -47,11 +49,9 @@ def expected_classes(files: list[Path] | None = None) -> list[str]:
     return sorted(names)
 
 
-def channel_classes() -> dict[str, str]:
-    """Each pipeline channel (logio.CHANNEL_TYPES) -> the class `package.type` lcm-spy decodes it with."""
-    from synteleop.tools.logio import CHANNEL_TYPES
-
-    return {c: f"{'drake' if t.startswith('lcmt_') else lcmgen.PACKAGE}.{t}" for c, t in CHANNEL_TYPES.items()}
+def channel_classes(channels: Channels | None = None) -> dict[str, str]:
+    """Each pipeline channel -> the class `package.type` lcm-spy decodes it with (synteleop.channels)."""
+    return (channels or Channels()).types()
 
 
 def jar_is_stale(jar: Path, files: list[Path] | None = None) -> bool:
@@ -131,6 +131,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--check", action="store_true", help="only build the jar and check every type's class is in it")
     parser.add_argument("--jar", type=Path, default=DEFAULT_JAR, help=f"types jar (default {DEFAULT_JAR})")
     parser.add_argument("--rebuild", action="store_true", help="rebuild the jar even when it is up to date")
+    add_channels_argument(parser)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -147,8 +148,9 @@ def run(args: argparse.Namespace) -> int:
         for name in classes:
             status = "MISSING" if name in missing else "not an LCM type" if name in not_lcm else "ok"
             print(f"  {name}: {status}")
-        unknown = {c: n for c, n in channel_classes().items() if n not in classes}
-        for channel, name in channel_classes().items():
+        channels = channel_classes(channels_of(args))
+        unknown = {c: n for c, n in channels.items() if n not in classes}
+        for channel, name in channels.items():
             print(f"  channel {channel}: {name} {'MISSING' if channel in unknown else 'ok'}")
         if missing or not_lcm or unknown:
             print(f"spy: check FAILED ({len(missing)} missing, {len(not_lcm)} not LCM types, {len(unknown)} channels "

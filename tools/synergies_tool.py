@@ -229,18 +229,20 @@ def default_basis_command(shared_file: Path) -> list[str]:
 
 def allegro_commands(log: str | Path) -> tuple[np.ndarray, np.ndarray]:
     """(utimes [s] (m,), targets (m, 16) [rad], joint_0..joint_15) of a log's ALLEGRO_COMMAND messages."""
+    from synteleop.channels import Channels
     from synteleop.tools.logio import Decoder, iter_events
 
+    channel = Channels().allegro_command
     decoder = Decoder()
     times, targets = [], []
     for event in iter_events(log):
-        if event.channel == "ALLEGRO_COMMAND":
+        if event.channel == channel:
             msg = decoder.decode(event)
             if msg is not None and msg.num_joints == 16:
                 times.append(msg.utime * 1e-6)
                 targets.append(msg.joint_position)
     if not times:
-        raise ValueError(f"{log}: no ALLEGRO_COMMAND messages")
+        raise ValueError(f"{log}: no {channel} messages")
     order = np.argsort(times, kind="stable")
     return np.asarray(times)[order], np.asarray(targets, dtype=float)[order]
 
@@ -284,7 +286,7 @@ def _fit_logs(args: argparse.Namespace) -> int:
     origin = _origin(args.origin, [q[0] for _, q in commands])
     provenance = {
         "name": args.name,
-        "source": "synteleop experiment trial logs: the ALLEGRO_COMMAND at the rise start of each lifted trial",
+        "source": "synteleop experiment trial logs: the Allegro command at the rise start of each lifted trial",
         "command": "synteleop synergies fit-logs " + " ".join(_fit_logs_words(args)),
         "date_utc": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
         "n": len(used),
@@ -299,7 +301,7 @@ def _fit_logs(args: argparse.Namespace) -> int:
         "fit": "synteleop.task_synergies.fit_task_synergies",
     }
     basis = fit_task_synergies(postures, ALLEGRO_JOINT_NAMES, origin, provenance=provenance)
-    print(f"grasp posture: last ALLEGRO_COMMAND at or before t = {t_grasp:g} s (rise start); origin {args.origin}")
+    print(f"grasp posture: last Allegro command at or before t = {t_grasp:g} s (rise start); origin {args.origin}")
     print(f"{'object':16s} {'trials':>6s} {'lifted':>6s} {'used':>5s}")
     for obj, c in counts.items():
         print(f"{obj:16s} {c['trials']:6d} {c['lifted']:6d} {c['used']:5d}")

@@ -51,26 +51,26 @@ def _streams(paths, lcm) -> _Streams:
         times, msgs = channel_stream(events, decoder, channel)
         return list(zip((times * 1e-6).tolist(), msgs, strict=True))
 
-    return _Streams(stream(lcm.object_state_channel), stream(lcm.contact_summary_channel),
-                    stream(lcm.iiwa_status_channel), stream(lcm.iiwa_command_channel))  # fmt: skip
+    return _Streams(stream(lcm.channels.object_state), stream(lcm.channels.contact_summary),
+                    stream(lcm.channels.iiwa_status), stream(lcm.channels.iiwa_command))  # fmt: skip
 
 
 def _require(streams: _Streams, lcm, object_name: str | None, scripted: bool) -> str:
     """The object measured (the first in the object state when None); raises TrialLogError for a missing channel
     (the arm's commands are needed only for a scripted rise start)."""
-    needed = [(lcm.object_state_channel, streams.objects), (lcm.iiwa_status_channel, streams.status)]
+    needed = [(lcm.channels.object_state, streams.objects), (lcm.channels.iiwa_status, streams.status)]
     if scripted:
-        needed.append((lcm.iiwa_command_channel, streams.commands))
+        needed.append((lcm.channels.iiwa_command, streams.commands))
     for channel, items in needed:
         if not items:
             raise TrialLogError(f"the log has no {channel} messages")
     names = list(streams.objects[0][1].name)
     if not names:
-        raise TrialLogError(f"the log's {lcm.object_state_channel} has no objects")
+        raise TrialLogError(f"the log's {lcm.channels.object_state} has no objects")
     if object_name is None:
         return names[0]
     if object_name not in names:
-        raise TrialLogError(f"no object {object_name!r} in {lcm.object_state_channel} (objects: {names})")
+        raise TrialLogError(f"no object {object_name!r} in {lcm.channels.object_state} (objects: {names})")
     return object_name
 
 
