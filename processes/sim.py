@@ -183,11 +183,12 @@ def bus_channels(scene_channels, args: argparse.Namespace):
     """The channels of every process (--channels); ConfigError when the scene's lcm.channels names others."""
     from synteleop.channels import Channels
     from synteleop.config import ConfigError
+    from synteleop.sim.config import DEFAULT_CONFIG_PATH
 
     channels = channels_of(args)
     if scene_channels not in (Channels(), channels):
         raise ConfigError(
-            f"{args.config}: lcm.channels names other channels than the other processes use "
+            f"{args.config or DEFAULT_CONFIG_PATH}: lcm.channels names other channels than the other processes use "
             f"({args.channels or 'the defaults'}); rename channels in one file given to every process "
             "(--channels FILE or SYNTELEOP_CHANNELS)"
         )
