@@ -141,7 +141,7 @@ def _commands(t: float, q_arm, q_hand, channels) -> list:
     iiwa.utime = allegro.utime = int(round(t * 1e6)) + 1
     iiwa.num_joints, iiwa.joint_position = 7, [float(v) for v in q_arm]
     allegro.num_joints, allegro.joint_position = 16, [float(v) for v in q_hand]
-    return [(channels.iiwa_command_channel, iiwa), (channels.allegro_command_channel, allegro)]
+    return [(channels.iiwa_command, iiwa), (channels.allegro_command, allegro)]
 
 
 def _start_at(server, q_arm, q_hand, record) -> None:
@@ -192,7 +192,7 @@ def run_check(
         t = round(k * COMMAND_PERIOD, 6)
         if at_rise is None and t >= path.rise_start - 1e-9:
             at_rise = _measure(server, object_name, p_WO0)
-        batch = _commands(t, arm(t), hand(t), config.lcm)
+        batch = _commands(t, arm(t), hand(t), config.lcm.channels)
         if record is not None:
             record["messages"].extend(batch)
         server.advance_to(t + COMMAND_PERIOD, batch)
