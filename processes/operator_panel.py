@@ -23,6 +23,7 @@ from __future__ import annotations
 import collections
 import time
 
+from synteleop.channels import message_utime
 from synteleop_lcm import contact_summary_t, hand_landmarks_t, process_status_t, synergy_state_t, teleop_mode_t
 
 from .teleop_mode import describe, mode_request, projection_name
@@ -91,7 +92,7 @@ class StatusSources:
             self.rt.count(f"{channel}_rejected_short", warn=f"{channel} message of {len(data)} bytes")
             return
         now = self.clock()
-        self.iiwa.append((now, int.from_bytes(data[8:16], "big", signed=True)))
+        self.iiwa.append((now, message_utime(data)))
         while self.iiwa and self.iiwa[0][0] < now - RTF_WINDOW_S:
             self.iiwa.popleft()
 

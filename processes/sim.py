@@ -34,6 +34,8 @@ from pathlib import Path
 
 import numpy as np
 
+from synteleop.channels import message_utime
+
 from .runtime import ProcessRuntime, add_common_arguments, channels_of, now_utime, setup_logging
 
 log = logging.getLogger("synteleop.sim")
@@ -96,8 +98,7 @@ class CommandLatency:
         if len(data) < 16:
             self.rejected += 1
             return
-        # lcm messages start with an 8-byte fingerprint, then utime (int64, big-endian).
-        utime = int.from_bytes(data[8:16], "big", signed=True)
+        utime = message_utime(data)
         latency_ms = (received - utime) / 1e3
         if 0.0 <= latency_ms < 60_000 and len(self.samples) < self._max:
             self.samples.append(latency_ms)

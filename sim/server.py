@@ -230,63 +230,89 @@ def build_simulation(
     lcm: a pydrake DrakeLcm (needed for command_source="lcm"; optional for
     "queue", where it only receives the status messages). meshcat: a
     pydrake Meshcat to draw the scene in, or None for no visualization.
+    Steps, in order: scene and controller, measured state, command receivers,
+    status senders, command inputs (LCM subscribers or exported ports), status
+    publishers, Meshcat, then the simulator.
     """
-    from drake import lcmt_allegro_command, lcmt_allegro_status, lcmt_iiwa_command, lcmt_iiwa_status
-    from pydrake.systems.analysis import Simulator
     from pydrake.systems.framework import DiagramBuilder
-    from pydrake.systems.primitives import Demultiplexer, MatrixGain, Multiplexer
 
-    from synteleop_lcm import contact_summary_t, object_state_t
+    _check_command_source(command_source, lcm)
+    start = time.perf_counter()
+    builder = DiagramBuilder()
+    handles = add_scene(builder, config)
+    controller = add_controller(builder, handles, config)
+    split = _add_robot_state(builder, handles.plant, controller)
+    receivers = _add_command_receivers(builder, handles.plant, config.lcm, split, controller)
+    senders = _add_status_senders(builder, handles, split, receivers)
+    serializers = _add_command_inputs(builder, config.lcm, command_source, lcm, receivers)
+    if lcm is not None:
+        _add_status_publishers(builder, config.lcm, lcm, senders)
+    if meshcat is not None:
+        _add_meshcat(builder, handles, meshcat)
+    server = _make_server(builder, config, handles, receivers, controller, command_source, meshcat, serializers)
+    server.build_time_s = time.perf_counter() - start
+    log.info("built simulation in %.3f s (%s, %s)", server.build_time_s, config.controller.type, command_source)
+    return server
 
+
+def _check_command_source(command_source: str, lcm) -> None:
     if command_source not in COMMAND_SOURCES:
         raise ValueError(f"command_source {command_source!r} not in {COMMAND_SOURCES}")
     if command_source == "lcm" and lcm is None:
         raise ValueError("command_source='lcm' needs an lcm (pydrake DrakeLcm)")
-    start = time.perf_counter()
-    builder = DiagramBuilder()
-    handles = add_scene(builder, config)
-    plant = handles.plant
-    controller = add_controller(builder, handles, config)
-    n_arm, n_hand = len(IIWA_JOINT_NAMES), len(ALLEGRO_JOINT_NAMES)
 
+
+def _add_robot_state(builder, plant, controller):
+    """robot_state (the 46-vector in ROBOT_JOINT_NAMES order) into the controller; returns its split
+    into arm q, hand q, arm v, hand v (Demultiplexer outputs 0..3)."""
+    from pydrake.systems.primitives import Demultiplexer, MatrixGain
+
+    n_arm, n_hand = len(IIWA_JOINT_NAMES), len(ALLEGRO_JOINT_NAMES)
     robot_state = builder.AddNamedSystem("robot_state", MatrixGain(state_map(plant)))
     builder.Connect(plant.get_state_output_port(), robot_state.get_input_port())
     builder.Connect(robot_state.get_output_port(), controller.estimated_state)
     split = builder.AddNamedSystem("robot_state_split", Demultiplexer([n_arm, n_hand, n_arm, n_hand]))
     builder.Connect(robot_state.get_output_port(), split.get_input_port())
+    return split
 
-    lc = config.lcm
-    iiwa_rx = builder.AddSystem(
-        IiwaCommandReceiver(
-            *joint_limits(plant, IIWA_JOINT_NAMES),
-            period=lc.iiwa_command_period,
-            watchdog_timeout=lc.watchdog_timeout,
-        )
-    )
-    allegro_rx = builder.AddSystem(
-        AllegroCommandReceiver(
-            *joint_limits(plant, ALLEGRO_JOINT_NAMES),
-            period=lc.allegro_command_period,
-            watchdog_timeout=lc.watchdog_timeout,
-        )
-    )
-    builder.Connect(split.get_output_port(0), iiwa_rx.GetInputPort("position_measured"))
-    builder.Connect(split.get_output_port(1), allegro_rx.GetInputPort("position_measured"))
-    q_cmd = builder.AddNamedSystem("position_command", Multiplexer([n_arm, n_hand]))
-    builder.Connect(iiwa_rx.GetOutputPort("position"), q_cmd.get_input_port(0))
-    builder.Connect(allegro_rx.GetOutputPort("position"), q_cmd.get_input_port(1))
+
+def _add_command_receivers(builder, plant, lc: LcmConfig, split, controller) -> dict:
+    """The iiwa and Allegro command receivers, their positions muxed into the controller's desired state
+    [q_cmd; 0]; returns {"iiwa": receiver, "allegro": receiver}."""
+    from pydrake.systems.primitives import MatrixGain, Multiplexer
+
+    receivers = {
+        "iiwa": IiwaCommandReceiver(*joint_limits(plant, IIWA_JOINT_NAMES), period=lc.iiwa_command_period,
+                                    watchdog_timeout=lc.watchdog_timeout),
+        "allegro": AllegroCommandReceiver(*joint_limits(plant, ALLEGRO_JOINT_NAMES),
+                                          period=lc.allegro_command_period, watchdog_timeout=lc.watchdog_timeout),
+    }  # fmt: skip
+    for port, rx in enumerate(receivers.values()):
+        builder.AddSystem(rx)
+        builder.Connect(split.get_output_port(port), rx.GetInputPort("position_measured"))
+    q_cmd = builder.AddNamedSystem("position_command", Multiplexer([len(IIWA_JOINT_NAMES), len(ALLEGRO_JOINT_NAMES)]))
+    for port, rx in enumerate(receivers.values()):
+        builder.Connect(rx.GetOutputPort("position"), q_cmd.get_input_port(port))
     n = len(ROBOT_JOINT_NAMES)
     to_desired = builder.AddNamedSystem(
         "desired_state_from_position", MatrixGain(np.vstack([np.eye(n), np.zeros((n, n))]))
     )
     builder.Connect(q_cmd.get_output_port(), to_desired.get_input_port())
     builder.Connect(to_desired.get_output_port(), controller.desired_state)
+    return receivers
 
-    iiwa_tx = builder.AddSystem(IiwaStatusSender())
-    allegro_tx = builder.AddSystem(AllegroStatusSender())
+
+def _add_status_senders(builder, handles, split, receivers: dict) -> dict:
+    """The four status senders, their outputs exported under the names of `status_ports`; returns
+    {"iiwa_status": sender, "allegro_status": ..., "object_state": ..., "contact_summary": ...}."""
+    from pydrake.systems.primitives import MatrixGain
+
+    plant = handles.plant
+    senders = {"iiwa_status": builder.AddSystem(IiwaStatusSender()),
+               "allegro_status": builder.AddSystem(AllegroStatusSender())}  # fmt: skip
     for tx, rx, q_port, v_port, instance, names in (
-        (iiwa_tx, iiwa_rx, 0, 2, handles.iiwa, IIWA_JOINT_NAMES),
-        (allegro_tx, allegro_rx, 1, 3, handles.hand, ALLEGRO_JOINT_NAMES),
+        (senders["iiwa_status"], receivers["iiwa"], 0, 2, handles.iiwa, IIWA_JOINT_NAMES),
+        (senders["allegro_status"], receivers["allegro"], 1, 3, handles.hand, ALLEGRO_JOINT_NAMES),
     ):
         builder.Connect(rx.GetOutputPort("position"), tx.GetInputPort("position_commanded"))
         builder.Connect(split.get_output_port(q_port), tx.GetInputPort("position_measured"))
@@ -294,62 +320,82 @@ def build_simulation(
         torque = builder.AddSystem(MatrixGain(_instance_to_names(plant, instance, names)))
         builder.Connect(plant.get_net_actuation_output_port(instance), torque.get_input_port())
         builder.Connect(torque.get_output_port(), tx.GetInputPort("torque_commanded"))
-        if tx is iiwa_tx:
+        if instance == handles.iiwa:
             builder.Connect(rx.GetOutputPort("position"), tx.GetInputPort("position_ipo"))
             builder.Connect(torque.get_output_port(), tx.GetInputPort("torque_measured"))
-    objects_tx = builder.AddSystem(ObjectStateSender(plant, handles.object_bodies))
+    objects_tx = senders["object_state"] = builder.AddSystem(ObjectStateSender(plant, handles.object_bodies))
     builder.Connect(plant.get_body_poses_output_port(), objects_tx.GetInputPort("body_poses"))
-    builder.Connect(
-        plant.get_body_spatial_velocities_output_port(),
-        objects_tx.GetInputPort("body_spatial_velocities"),
+    builder.Connect(plant.get_body_spatial_velocities_output_port(), objects_tx.GetInputPort("body_spatial_velocities"))
+    contacts_tx = senders["contact_summary"] = builder.AddSystem(
+        ContactSummarySender(plant, handles.hand, handles.object_bodies)
     )
-    contacts_tx = builder.AddSystem(ContactSummarySender(plant, handles.hand, handles.object_bodies))
     builder.Connect(plant.get_contact_results_output_port(), contacts_tx.GetInputPort("contact_results"))
-    builder.ExportOutput(iiwa_tx.get_output_port(0), "iiwa_status")
-    builder.ExportOutput(allegro_tx.get_output_port(0), "allegro_status")
-    builder.ExportOutput(objects_tx.get_output_port(0), "object_state")
-    builder.ExportOutput(contacts_tx.get_output_port(0), "contact_summary")
+    for port_name, tx in senders.items():
+        builder.ExportOutput(tx.get_output_port(0), port_name)
+    return senders
 
+
+def _add_command_inputs(builder, lc: LcmConfig, command_source: str, lcm, receivers: dict) -> dict:
+    """LCM subscribers into the receivers ("lcm"; returns their serializers by robot), or the receivers'
+    inputs exported as iiwa_command / allegro_command ("queue"; returns {})."""
+    from drake import lcmt_allegro_command, lcmt_iiwa_command
+
+    if command_source != "lcm":
+        for robot, rx in receivers.items():
+            builder.ExportInput(rx.get_input_port(0), f"{robot}_command")
+        return {}
+    from pydrake.systems.lcm import LcmInterfaceSystem
+
+    builder.AddSystem(LcmInterfaceSystem(lcm))
     serializers = {}
-    if command_source == "lcm":
-        from pydrake.systems.lcm import LcmInterfaceSystem
+    for robot, channel, msg_type in (
+        ("iiwa", lc.channels.iiwa_command, lcmt_iiwa_command),
+        ("allegro", lc.channels.allegro_command, lcmt_allegro_command),
+    ):
+        sub, serializers[robot] = tolerant_subscriber(channel, msg_type, lcm)
+        builder.AddSystem(sub)
+        builder.Connect(sub.get_output_port(), receivers[robot].get_input_port(0))
+    return serializers
 
-        builder.AddSystem(LcmInterfaceSystem(lcm))
-        for robot, channel, msg_type, rx in (
-            ("iiwa", lc.channels.iiwa_command, lcmt_iiwa_command, iiwa_rx),
-            ("allegro", lc.channels.allegro_command, lcmt_allegro_command, allegro_rx),
-        ):
-            sub, serializers[robot] = tolerant_subscriber(channel, msg_type, lcm)
-            builder.AddSystem(sub)
-            builder.Connect(sub.get_output_port(), rx.get_input_port(0))
-    else:
-        builder.ExportInput(iiwa_rx.get_input_port(0), "iiwa_command")
-        builder.ExportInput(allegro_rx.get_input_port(0), "allegro_command")
-    if lcm is not None:
-        from pydrake.systems.lcm import LcmPublisherSystem
 
-        for channel, msg_type, tx, publish_period in (
-            (lc.channels.iiwa_status, lcmt_iiwa_status, iiwa_tx, lc.iiwa_status_period),
-            (lc.channels.allegro_status, lcmt_allegro_status, allegro_tx, lc.allegro_status_period),
-            (lc.channels.object_state, object_state_t, objects_tx, lc.object_state_period),
-            (lc.channels.contact_summary, contact_summary_t, contacts_tx, lc.contact_summary_period),
-        ):
-            pub = builder.AddSystem(LcmPublisherSystem.Make(channel, msg_type, lcm, publish_period=publish_period))
-            builder.Connect(tx.get_output_port(0), pub.get_input_port())
-    if meshcat is not None:
-        from pydrake.geometry import MeshcatVisualizer, MeshcatVisualizerParams, Role
+def _add_status_publishers(builder, lc: LcmConfig, lcm, senders: dict) -> None:
+    """An LcmPublisherSystem per status channel, at its configured sim-time period."""
+    from drake import lcmt_allegro_status, lcmt_iiwa_status
+    from pydrake.systems.lcm import LcmPublisherSystem
 
-        MeshcatVisualizer.AddToBuilder(
-            builder, handles.scene_graph, meshcat, MeshcatVisualizerParams(publish_period=1 / 30)
-        )
-        MeshcatVisualizer.AddToBuilder(
-            builder,
-            handles.scene_graph,
-            meshcat,
-            MeshcatVisualizerParams(role=Role.kProximity, prefix="collision", visible_by_default=False),
-        )
-        add_contact_display(builder, handles, meshcat)
-        log.info("Meshcat: %s", meshcat.web_url())
+    from synteleop_lcm import contact_summary_t, object_state_t
+
+    for channel, msg_type, port_name, publish_period in (
+        (lc.channels.iiwa_status, lcmt_iiwa_status, "iiwa_status", lc.iiwa_status_period),
+        (lc.channels.allegro_status, lcmt_allegro_status, "allegro_status", lc.allegro_status_period),
+        (lc.channels.object_state, object_state_t, "object_state", lc.object_state_period),
+        (lc.channels.contact_summary, contact_summary_t, "contact_summary", lc.contact_summary_period),
+    ):
+        pub = builder.AddSystem(LcmPublisherSystem.Make(channel, msg_type, lcm, publish_period=publish_period))
+        builder.Connect(senders[port_name].get_output_port(0), pub.get_input_port())
+
+
+def _add_meshcat(builder, handles, meshcat) -> None:
+    """The scene (30 Hz), its collision geometry (hidden) and the contact display on `meshcat`."""
+    from pydrake.geometry import MeshcatVisualizer, MeshcatVisualizerParams, Role
+
+    MeshcatVisualizer.AddToBuilder(
+        builder, handles.scene_graph, meshcat, MeshcatVisualizerParams(publish_period=1 / 30)
+    )
+    MeshcatVisualizer.AddToBuilder(
+        builder,
+        handles.scene_graph,
+        meshcat,
+        MeshcatVisualizerParams(role=Role.kProximity, prefix="collision", visible_by_default=False),
+    )
+    add_contact_display(builder, handles, meshcat)
+    log.info("Meshcat: %s", meshcat.web_url())
+
+
+def _make_server(builder, config, handles, receivers, controller, command_source, meshcat, serializers):
+    """Build the diagram and its Simulator; in queue mode, fix each command input to a message updated in place."""
+    from drake import lcmt_allegro_command, lcmt_iiwa_command
+    from pydrake.systems.analysis import Simulator
 
     diagram = builder.Build()
     diagram.set_name("synteleop_sim")
@@ -359,8 +405,8 @@ def build_simulation(
         diagram=diagram,
         simulator=simulator,
         handles=handles,
-        iiwa_receiver=iiwa_rx,
-        allegro_receiver=allegro_rx,
+        iiwa_receiver=receivers["iiwa"],
+        allegro_receiver=receivers["allegro"],
         command_source=command_source,
         build_time_s=0.0,
         control_plant=controller.control_plant,
@@ -369,13 +415,12 @@ def build_simulation(
         _serializers=serializers,
     )
     if command_source == "queue":
+        channels = config.lcm.channels
         for channel, port, msg_type in (
-            (lc.channels.iiwa_command, diagram.GetInputPort("iiwa_command"), lcmt_iiwa_command),
-            (lc.channels.allegro_command, diagram.GetInputPort("allegro_command"), lcmt_allegro_command),
+            (channels.iiwa_command, diagram.GetInputPort("iiwa_command"), lcmt_iiwa_command),
+            (channels.allegro_command, diagram.GetInputPort("allegro_command"), lcmt_allegro_command),
         ):
             server._channels[channel] = port.FixValue(simulator.get_mutable_context(), _empty_message(msg_type))
         server._default_context = diagram.CreateDefaultContext()
     simulator.Initialize()
-    server.build_time_s = time.perf_counter() - start
-    log.info("built simulation in %.3f s (%s, %s)", server.build_time_s, config.controller.type, command_source)
     return server

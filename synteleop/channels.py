@@ -88,3 +88,9 @@ def load_channels(path: str | Path | None = None) -> Channels:
     from synteleop.config import load_config
 
     return load_config(Channels, path)
+
+
+def message_utime(data: bytes) -> int | None:
+    """The utime [us] of an encoded message of any of MESSAGE_TYPES (each starts with an 8-byte
+    fingerprint, then utime as a big-endian int64), without decoding it; None if too short."""
+    return int.from_bytes(data[8:16], "big", signed=True) if len(data) >= 16 else None

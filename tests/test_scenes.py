@@ -62,8 +62,8 @@ def test_a_base_cycle_is_an_error(tmp_path):
 
 def test_the_demo_scene_starts_where_the_demo_arm_starts(drake_models_dir):
     """The iiwa's initial positions in the demo's scene are the scripted trajectory's first sample (no swing)."""
-    from synteleop.sim.arm_plan import ArmIK, ScriptedTrajectory
     from synteleop.processes.arm import ArmConfig
+    from synteleop.sim.arm_plan import ArmIK, ScriptedTrajectory
     from synteleop.sim.controllers import make_control_plant
     from synteleop.sim.scene import IIWA_JOINT_NAMES
     from synteleop.sim.server import build_simulation

@@ -84,99 +84,36 @@ def run_trial(
     `log_status`: also write the simulation's status channels (IIWA_STATUS, ALLEGRO_STATUS, OBJECT_STATE,
     CONTACT_SUMMARY, as configured) to the log every status period, as lcm-logger records them live.
     """
-    from synteleop.allegro_map import AllegroLimits
-    from synteleop.processes.arm import iiwa_command
-    from synteleop.processes.retarget import command_message, sample_from_message
-    from synteleop.processes.tracker import landmarks_message
-    from synteleop.robot import ALLEGRO_JOINT_NAMES, IIWA_JOINT_NAMES
-    from synteleop.sim import measures
-    from synteleop.sim.scene import joint_limits
     from synteleop.sim.server import build_simulation
-    from synteleop.synthetic_operator import IMAGE_SIZE, SyntheticOperator, make_script
 
     wall0 = time.perf_counter()
     if server is None:
         server = build_simulation(sim_config, meshcat=meshcat, command_source="queue")
-    plant, channels = server.plant, server.config.lcm.channels
-    names = list(server.handles.object_bodies)
-    obj = names[0]
+    obj = list(server.handles.object_bodies)[0]
     p_obj0 = server.object_pose(obj).translation().copy()
-
-    ik = ArmIK(server.control_plant, trial.p_HG)
     traj_cfg = dataclasses.replace(trial.trajectory, object_xyz=[float(v) for v in p_obj0])
-    trajectory = ScriptedTrajectory(ik, traj_cfg)
-    lower, upper = joint_limits(plant, ALLEGRO_JOINT_NAMES)
-    core = RetargetCore(trial.retarget, default_basis(), AllegroLimits(lower, upper))
-
-    # Start the robot where the scripts start, so nothing jumps at t = 0.
-    ctx = server.plant_context
-    for names, values in ((IIWA_JOINT_NAMES, trajectory(0.0)), (ALLEGRO_JOINT_NAMES, core.open_command)):
-        for name, q in zip(names, values, strict=True):
-            plant.GetJointByName(name).set_angle(ctx, float(q))
-    server.simulator.Initialize()
-
-    if operator is None:
-        operator = SyntheticOperator(
-            make_script(trial.operator_script, close_at_s=trial.close_at_s),
-            noise_m=trial.noise_mm / 1000.0,
-            dropout=trial.dropout,
-            seed=trial.seed,
-        )
+    trajectory, core = _start(server, trial, traj_cfg)
+    operator = _scripted_operator(trial) if operator is None else operator
     writer = LogWriter(log_path) if log_path else None
     end = traj_cfg.duration + trial.tail_s
-    frame_period = 1.0 / trial.operator_fps
-    n_frames = int(np.floor(end / frame_period)) + 1
-    # A closed-loop operator's script watches the page (observe), so its frames are rendered one at a time.
-    watcher = getattr(getattr(operator, "script", None), "observe", None)
-    batch_frames = hasattr(operator, "frames") and watcher is None
-    rendered = operator.frames([i * frame_period for i in range(n_frames)]) if batch_frames else None
-    render = getattr(operator, "frame", operator)
+    frames = _Frames(operator, 1.0 / trial.operator_fps, end)
     n_arm = int(np.floor(end / trial.arm_period_s)) + 1
-
-    heights, palm_distance, times = [], [], []
-    max_speed = 0.0
+    trace = _Trace(server, obj, p_obj0)
     next_frame, next_arm = 0, 0
     t_status = 0.0
     grasp_contacts = None
     while t_status <= end + 1e-9:
         if grasp_contacts is None and t_status >= traj_cfg.rise_start:
             grasp_contacts = object_contacts(server, obj)
-        batch = []
-        while next_arm < n_arm and next_arm * trial.arm_period_s <= t_status + 1e-9:
-            t = next_arm * trial.arm_period_s
-            batch.append((channels.iiwa_command, iiwa_command(int(round(t * 1e6)), trajectory(t))))
-            next_arm += 1
-        while next_frame < n_frames and next_frame * frame_period <= t_status + 1e-9:
-            t = next_frame * frame_period
-            utime = int(round(t * 1e6))
-            frame = rendered[next_frame] if rendered is not None else render(t)
-            lm = landmarks_message(
-                next_frame, utime, world=frame.world if frame.tracking else None,
-                image=frame.image if frame.tracking else None, size=IMAGE_SIZE,
-                source=f"synthetic:{trial.operator_script}", utime=utime,
-            )  # fmt: skip
-            data = lm.encode()
-            if writer:
-                writer.write(channels.hand_landmarks, data, utime)
-            sample = sample_from_message(hand_landmarks_t.decode(data))
-            out = core.step(sample)
-            cmd = command_message(utime + int(round(trial.command_delay_s * 1e6)), out.command)
-            batch.append((channels.allegro_command, lcmt_allegro_command.decode(cmd.encode())))
-            next_frame += 1
+        batch, next_arm = _arm_commands(server, trial, trajectory, t_status, next_arm, n_arm)
+        next_frame = _hand_commands(server, trial, core, frames, writer, t_status, next_frame, batch)
         if writer:
             for channel, msg in batch:
                 writer.write(channel, msg.encode(), msg.utime)
         server.advance_to(t_status, batch)
-        p = server.object_pose(obj).translation()
-        v = server.object_velocity(obj).translational()
-        max_speed = max(max_speed, float(np.linalg.norm(v)))
-        X_WH = server.frame_pose("hand_root")
-        palm = measures.palm_center_W(X_WH)
-        if watcher is not None:
-            watcher(page_state(server, obj, X_WH, traj_cfg.phase(t_status), t_status))
-        times.append(t_status)
-        heights.append(float(p[2] - p_obj0[2]))
-        palm_distance.append(float(np.linalg.norm(p - palm)))
+        X_WH = trace.sample(t_status)
+        if frames.watcher is not None:
+            frames.watcher(page_state(server, obj, X_WH, traj_cfg.phase(t_status), t_status))
         if writer and log_status:
             _write_status(writer, server, t_status)
         if on_sample is not None:
@@ -184,10 +121,123 @@ def run_trial(
         t_status = round(t_status + status_period_s, 9)
     if writer:
         writer.close()
+    return _summary(obj, trace, traj_cfg, grasp_contacts, core, operator, time.perf_counter() - wall0)
 
-    heights_a, dist_a, times_a = np.array(heights), np.array(palm_distance), np.array(times)
+
+def _start(server, trial: TrialConfig, traj_cfg: TrajectoryConfig):
+    """The arm trajectory and the retargeting core of the trial; the robot put where both start (nothing
+    jumps at t = 0) and the simulator initialized."""
+    from synteleop.allegro_map import AllegroLimits
+    from synteleop.robot import ALLEGRO_JOINT_NAMES, IIWA_JOINT_NAMES
+    from synteleop.sim.scene import joint_limits
+
+    plant = server.plant
+    trajectory = ScriptedTrajectory(ArmIK(server.control_plant, trial.p_HG), traj_cfg)
+    lower, upper = joint_limits(plant, ALLEGRO_JOINT_NAMES)
+    core = RetargetCore(trial.retarget, default_basis(), AllegroLimits(lower, upper))
+    ctx = server.plant_context
+    for names, values in ((IIWA_JOINT_NAMES, trajectory(0.0)), (ALLEGRO_JOINT_NAMES, core.open_command)):
+        for name, q in zip(names, values, strict=True):
+            plant.GetJointByName(name).set_angle(ctx, float(q))
+    server.simulator.Initialize()
+    return trajectory, core
+
+
+def _scripted_operator(trial: TrialConfig):
+    from synteleop.synthetic_operator import SyntheticOperator, make_script
+
+    return SyntheticOperator(
+        make_script(trial.operator_script, close_at_s=trial.close_at_s),
+        noise_m=trial.noise_mm / 1000.0,
+        dropout=trial.dropout,
+        seed=trial.seed,
+    )
+
+
+class _Frames:
+    """The operator's frames at multiples of `period` [s] up to `end` [s]: rendered in one batch, or one
+    at a time when the operator's script watches the page (`watcher`, its observe method)."""
+
+    def __init__(self, operator, period: float, end: float):
+        self.period = period
+        self.count = int(np.floor(end / period)) + 1
+        self.watcher = getattr(getattr(operator, "script", None), "observe", None)
+        batch = hasattr(operator, "frames") and self.watcher is None
+        self._rendered = operator.frames([i * period for i in range(self.count)]) if batch else None
+        self._render = getattr(operator, "frame", operator)
+
+    def __call__(self, index: int, t: float):
+        return self._rendered[index] if self._rendered is not None else self._render(t)
+
+
+def _arm_commands(server, trial: TrialConfig, trajectory, t_status: float, next_arm: int, n_arm: int):
+    """The arm's commands due by t_status [s], as a new batch, and the next command's index."""
+    from synteleop.processes.arm import iiwa_command
+
+    batch = []
+    while next_arm < n_arm and next_arm * trial.arm_period_s <= t_status + 1e-9:
+        t = next_arm * trial.arm_period_s
+        batch.append((server.config.lcm.channels.iiwa_command, iiwa_command(int(round(t * 1e6)), trajectory(t))))
+        next_arm += 1
+    return batch, next_arm
+
+
+def _hand_commands(server, trial, core, frames: _Frames, writer, t_status: float, next_frame: int, batch) -> int:
+    """The landmarks frames due by t_status [s] through the tracker's and the service's message code:
+    each frame's ALLEGRO_COMMAND appended to `batch` (its HAND_LANDMARKS to the log); the next frame's index."""
+    from synteleop.processes.retarget import command_message, sample_from_message
+    from synteleop.processes.tracker import landmarks_message
+    from synteleop.synthetic_operator import IMAGE_SIZE
+
+    channels = server.config.lcm.channels
+    while next_frame < frames.count and next_frame * frames.period <= t_status + 1e-9:
+        t = next_frame * frames.period
+        utime = int(round(t * 1e6))
+        frame = frames(next_frame, t)
+        lm = landmarks_message(
+            next_frame, utime, world=frame.world if frame.tracking else None,
+            image=frame.image if frame.tracking else None, size=IMAGE_SIZE,
+            source=f"synthetic:{trial.operator_script}", utime=utime,
+        )  # fmt: skip
+        data = lm.encode()
+        if writer:
+            writer.write(channels.hand_landmarks, data, utime)
+        out = core.step(sample_from_message(hand_landmarks_t.decode(data)))
+        cmd = command_message(utime + int(round(trial.command_delay_s * 1e6)), out.command)
+        batch.append((channels.allegro_command, lcmt_allegro_command.decode(cmd.encode())))
+        next_frame += 1
+    return next_frame
+
+
+class _Trace:
+    """Per status sample: the object's rise [m] and distance to the palm centre [m], and its top speed [m/s]."""
+
+    def __init__(self, server, obj: str, p_obj0):
+        self.server, self.obj, self.p_obj0 = server, obj, p_obj0
+        self.times, self.heights, self.palm_distance = [], [], []
+        self.max_speed = 0.0
+
+    def sample(self, t: float):
+        """Record the state at sim time t [s]; returns X_WH, the hand's pose."""
+        from synteleop.robot import HAND_FRAME
+        from synteleop.sim import measures
+
+        p = self.server.object_pose(self.obj).translation()
+        v = self.server.object_velocity(self.obj).translational()
+        self.max_speed = max(self.max_speed, float(np.linalg.norm(v)))
+        X_WH = self.server.frame_pose(HAND_FRAME)
+        self.times.append(t)
+        self.heights.append(float(p[2] - self.p_obj0[2]))
+        self.palm_distance.append(float(np.linalg.norm(p - measures.palm_center_W(X_WH))))
+        return X_WH
+
+
+def _summary(obj, trace: _Trace, traj_cfg, grasp_contacts, core, operator, wall: float) -> dict:
+    from synteleop.sim import measures
+
+    heights_a, dist_a, times_a = np.array(trace.heights), np.array(trace.palm_distance), np.array(trace.times)
     rising = times_a >= traj_cfg.rise_start
-    wall = time.perf_counter() - wall0
+    script = getattr(operator, "script", None)
     return {
         "object": obj,
         "grasped": grasp_contacts is not None and measures.grasped(grasp_contacts),
@@ -195,16 +245,16 @@ def run_trial(
         "lifted": measures.lifted(heights_a[-1], dist_a[rising]),
         "lift_height_m": float(heights_a[-1]),
         "final_palm_distance_m": float(dist_a[-1]),
-        "max_object_speed": max_speed,
+        "max_object_speed": trace.max_speed,
         "sim_time_s": float(times_a[-1]),
         # Landmarks frames the retargeting step could not use (NaN/inf, degenerate palm): held like lost ones.
         "landmarks_rejected": core.landmarks_rejected,
         "wall_time_s": wall,
         "realtime_factor": float(times_a[-1] / wall) if wall > 0 else None,
         "trace": {"t": times_a.tolist(), "height": heights_a.tolist(), "palm_distance": dist_a.tolist()},
-        "operator_events": list(getattr(getattr(operator, "script", None), "events", [])),
-        "operator_amplitude": getattr(getattr(operator, "script", None), "amplitude", None),
-        "operator_thumb_amplitude": getattr(getattr(operator, "script", None), "thumb_amplitude", None),
+        "operator_events": list(getattr(script, "events", [])),
+        "operator_amplitude": getattr(script, "amplitude", None),
+        "operator_thumb_amplitude": getattr(script, "thumb_amplitude", None),
     }
 
 

@@ -54,53 +54,16 @@ def run_finger_contacts(
     landmarks_rejected (detected frames with unusable landmarks, e.g. a degenerate palm: the step holds
     the last command, as for a lost frame).
     """
-    from synteleop.allegro_map import AllegroLimits
     from synteleop.processes.arm import iiwa_command
     from synteleop.processes.retarget import command_message
-    from synteleop.retarget_core import LandmarksSample, RetargetConfig, RetargetCore
-    from synteleop.robot import ALLEGRO_JOINT_NAMES, IIWA_JOINT_NAMES
-    from synteleop.sim.config import load_sim_config
-    from synteleop.sim.scene import joint_limits
-    from synteleop.sim.server import build_simulation
-    from synteleop.synergies import default_basis
+    from synteleop.retarget_core import LandmarksSample
 
-    if track is None:
-        from synteleop import shared
-        from synteleop.tracking import track_video
-
-        video = video or shared.real_video()
-        if video is None:
-            raise FileNotFoundError("no --video given and the real video is not in the shared folder")
-        track = track_video(video, max_frames=max_frames)
+    track = track if track is not None else _track(video, max_frames)
     n = track.frames if max_frames is None else min(track.frames, max_frames)
     fps = float(track.fps) if track.fps and track.fps > 0 else 30.0
-
-    config = load_sim_config()
-    config.objects = []
-    server = build_simulation(config, command_source="queue")
-    channels = config.lcm.channels
-    plant, hand = server.plant, server.handles.hand
-    lower, upper = joint_limits(plant, ALLEGRO_JOINT_NAMES)
-    core = RetargetCore(RetargetConfig(retargeter=retargeter), default_basis(), AllegroLimits(lower, upper))
-    q_arm = np.array([config.initial_arm.get(name, 0.0) for name in IIWA_JOINT_NAMES])
-    ctx = server.plant_context
-    for i, q in enumerate(core.open_command):
-        plant.GetJointByName(f"joint_{i}", hand).set_angle(ctx, float(q))
-    server.simulator.Initialize()
-
-    finger_of_body = _finger_of_bodies(plant, hand)
-    finger_of_geometry = {}
-    for body_index, finger in finger_of_body.items():
-        for gid in plant.GetCollisionGeometriesForBody(plant.get_body(body_index)):
-            finger_of_geometry[gid] = finger
-    scene_graph = server.handles.scene_graph
-
-    hand_q = [plant.GetJointByName(name, hand) for name in ALLEGRO_JOINT_NAMES]
-    tracking_error = []
-    frames_hit, max_contacts = 0, 0
-    pair_frames: dict[str, int] = {}
-    pair_min: dict[str, float] = {}
-    least, least_frame = np.inf, -1
+    server, core, q_arm = _hand_only_simulation(retargeter)
+    channels = server.config.lcm.channels
+    tally = _Tally(server)
     empty = np.zeros((21, 3))
     for i in range(n):
         t = i / fps
@@ -110,50 +73,116 @@ def run_finger_contacts(
         image = track.image[i] if tracking else empty
         sample = LandmarksSample(t, tracking, world, image, track.width, track.height, str(track.handedness[i]))
         out = core.step(sample)
-        batch = [(channels.iiwa_command, iiwa_command(utime, q_arm)),
-                 (channels.allegro_command, command_message(utime, out.command))]  # fmt: skip
+        batch = [
+            (channels.iiwa_command, iiwa_command(utime, q_arm)),
+            (channels.allegro_command, command_message(utime, out.command)),
+        ]
         server.advance_to((i + 1) / fps, batch)
-        q_hand = np.array([joint.get_angle(server.plant_context) for joint in hand_q])
-        tracking_error.append(float(np.abs(q_hand - out.command).mean()))
+        tally.frame(i, out.command)
+    return tally.summary(retargeter, n, fps, core.landmarks_rejected)
 
-        results = plant.get_contact_results_output_port().Eval(server.plant_context)
-        hit_pairs = set()
-        contacts = 0
+
+def _track(video, max_frames):
+    """MediaPipe over `video` (None: the shared real video)."""
+    from synteleop import shared
+    from synteleop.tracking import track_video
+
+    video = video or shared.real_video()
+    if video is None:
+        raise FileNotFoundError("no --video given and the real video is not in the shared folder")
+    return track_video(video, max_frames=max_frames)
+
+
+def _hand_only_simulation(retargeter: str):
+    """The default scene without objects in queue mode, the hand open, and the retargeting core; returns
+    (server, core, the arm's held posture [rad])."""
+    from synteleop.allegro_map import AllegroLimits
+    from synteleop.retarget_core import RetargetConfig, RetargetCore
+    from synteleop.robot import ALLEGRO_JOINT_NAMES, IIWA_JOINT_NAMES
+    from synteleop.sim.config import load_sim_config
+    from synteleop.sim.scene import joint_limits
+    from synteleop.sim.server import build_simulation
+    from synteleop.synergies import default_basis
+
+    config = load_sim_config()
+    config.objects = []
+    server = build_simulation(config, command_source="queue")
+    plant, hand = server.plant, server.handles.hand
+    lower, upper = joint_limits(plant, ALLEGRO_JOINT_NAMES)
+    core = RetargetCore(RetargetConfig(retargeter=retargeter), default_basis(), AllegroLimits(lower, upper))
+    q_arm = np.array([config.initial_arm.get(name, 0.0) for name in IIWA_JOINT_NAMES])
+    for i, q in enumerate(core.open_command):
+        plant.GetJointByName(ALLEGRO_JOINT_NAMES[i], hand).set_angle(server.plant_context, float(q))
+    server.simulator.Initialize()
+    return server, core, q_arm
+
+
+class _Tally:
+    """Finger-finger contacts and least distances per frame, and how well the hand tracked its commands."""
+
+    def __init__(self, server):
+        from synteleop.robot import ALLEGRO_JOINT_NAMES
+
+        self.server = server
+        plant, hand = server.plant, server.handles.hand
+        self.finger_of_body = _finger_of_bodies(plant, hand)
+        self.finger_of_geometry = {
+            gid: finger
+            for body_index, finger in self.finger_of_body.items()
+            for gid in plant.GetCollisionGeometriesForBody(plant.get_body(body_index))
+        }
+        self.hand_q = [plant.GetJointByName(name, hand) for name in ALLEGRO_JOINT_NAMES]
+        self.tracking_error, self.frames_hit, self.max_contacts = [], 0, 0
+        self.pair_frames: dict[str, int] = {}
+        self.pair_min: dict[str, float] = {}
+        self.least, self.least_frame = np.inf, -1
+
+    def frame(self, i: int, command) -> None:
+        """Count frame i's contacts and distances, and the hand's error to `command` [rad]."""
+        server = self.server
+        q_hand = np.array([joint.get_angle(server.plant_context) for joint in self.hand_q])
+        self.tracking_error.append(float(np.abs(q_hand - command).mean()))
+        self._contacts(server.plant.get_contact_results_output_port().Eval(server.plant_context))
+        scene_graph = server.handles.scene_graph
+        query = scene_graph.get_query_output_port().Eval(scene_graph.GetMyContextFromRoot(server.context))
+        for pair in query.ComputeSignedDistancePairwiseClosestPoints(QUERY_DISTANCE_M):
+            a, b = self.finger_of_geometry.get(pair.id_A), self.finger_of_geometry.get(pair.id_B)
+            if a is None or b is None or a == b:
+                continue
+            name = _pair_name(a, b)
+            self.pair_min[name] = min(self.pair_min.get(name, np.inf), float(pair.distance))
+            if pair.distance < self.least:
+                self.least, self.least_frame = float(pair.distance), i
+
+    def _contacts(self, results) -> None:
+        hit_pairs, contacts = set(), 0
         for k in range(results.num_point_pair_contacts()):
             info = results.point_pair_contact_info(k)
-            a, b = finger_of_body.get(info.bodyA_index()), finger_of_body.get(info.bodyB_index())
+            a, b = self.finger_of_body.get(info.bodyA_index()), self.finger_of_body.get(info.bodyB_index())
             if a is None or b is None or a == b:
                 continue
             contacts += 1
             hit_pairs.add(_pair_name(a, b))
         if contacts:
-            frames_hit += 1
-            max_contacts = max(max_contacts, contacts)
+            self.frames_hit += 1
+            self.max_contacts = max(self.max_contacts, contacts)
             for name in hit_pairs:
-                pair_frames[name] = pair_frames.get(name, 0) + 1
+                self.pair_frames[name] = self.pair_frames.get(name, 0) + 1
 
-        query = scene_graph.get_query_output_port().Eval(scene_graph.GetMyContextFromRoot(server.context))
-        for pair in query.ComputeSignedDistancePairwiseClosestPoints(QUERY_DISTANCE_M):
-            a, b = finger_of_geometry.get(pair.id_A), finger_of_geometry.get(pair.id_B)
-            if a is None or b is None or a == b:
-                continue
-            name = _pair_name(a, b)
-            pair_min[name] = min(pair_min.get(name, np.inf), float(pair.distance))
-            if pair.distance < least:
-                least, least_frame = float(pair.distance), i
-    return {
-        "retargeter": retargeter,
-        "frames": n,
-        "fps": fps,
-        "frames_with_contact": frames_hit,
-        "max_contacts": max_contacts,
-        "contact_pairs": dict(sorted(pair_frames.items())),
-        "min_distance_m": float(least) if np.isfinite(least) else None,
-        "min_distance_frame": least_frame,
-        "pair_min_distance_m": dict(sorted(pair_min.items())),
-        "hand_tracking_error_rad": float(np.mean(tracking_error)) if tracking_error else None,
-        "landmarks_rejected": core.landmarks_rejected,
-    }
+    def summary(self, retargeter: str, n: int, fps: float, landmarks_rejected: int) -> dict:
+        return {
+            "retargeter": retargeter,
+            "frames": n,
+            "fps": fps,
+            "frames_with_contact": self.frames_hit,
+            "max_contacts": self.max_contacts,
+            "contact_pairs": dict(sorted(self.pair_frames.items())),
+            "min_distance_m": float(self.least) if np.isfinite(self.least) else None,
+            "min_distance_frame": self.least_frame,
+            "pair_min_distance_m": dict(sorted(self.pair_min.items())),
+            "hand_tracking_error_rad": float(np.mean(self.tracking_error)) if self.tracking_error else None,
+            "landmarks_rejected": landmarks_rejected,
+        }
 
 
 def _pair_name(a: int, b: int) -> str:

@@ -68,7 +68,7 @@ from pathlib import Path
 
 import numpy as np
 
-from synteleop.channels import ENV_VAR, Channels
+from synteleop.channels import ENV_VAR, Channels, message_utime
 from synteleop.sim.config import DEMO_CONFIG_PATH, LcmConfig
 
 from .logio import Decoder, Event, ReadReport, read_log, write_log
@@ -173,7 +173,7 @@ class RetargetReplay:
         if handler is None:
             return []
         if only_utimes is not None and event.channel == LANDMARKS:
-            utime = int.from_bytes(event.data[8:16], "big", signed=True) if len(event.data) >= 16 else None
+            utime = message_utime(event.data)
             if utime not in only_utimes:
                 self.rt.count("landmarks_skipped_unanswered")
                 return []
@@ -236,7 +236,7 @@ def time_offset_us(events: list[Event], decoder: Decoder, channels=(IIWA_COMMAND
     first = None
     for event in events:
         if event.channel in channels and len(event.data) >= 16:
-            utime = int.from_bytes(event.data[8:16], "big", signed=True)
+            utime = message_utime(event.data)
             first = utime if first is None else min(first, utime)
     return first if first is not None and first >= SIM_TIME_LIMIT_US else 0
 
@@ -321,7 +321,7 @@ def replay_sim(
     if status_period_s is None:
         for event in events:
             if event.channel in SIM_OUT and len(event.data) >= 16:
-                utime = int.from_bytes(event.data[8:16], "big", signed=True) - offset
+                utime = message_utime(event.data) - offset
                 if utime >= 0:
                     recorded[event.channel].append(utime)
     end_us = max([m.utime for _, m in commands] + [max(v) for v in recorded.values() if v] + [0])
