@@ -26,7 +26,7 @@ from drake import lcmt_allegro_command
 from synteleop.allegro_map import NUM_ALLEGRO_JOINTS, allegro_limits_from_model
 from synteleop.config import load_config
 from synteleop.joints import HUMAN_JOINT_NAMES, NUM_HUMAN_JOINTS
-from synteleop.retarget_core import LandmarksSample, RetargetConfig, RetargetCore, StepOutput
+from synteleop.retarget_core import LandmarksSample, RetargetConfig, RetargetCore, RetargetFiles, StepOutput
 from synteleop.synergies import PROJECTION_MODES, SynergyBasis, default_basis
 from synteleop_lcm import hand_angles_t, hand_landmarks_t, synergy_state_t, teleop_mode_t
 
@@ -193,7 +193,8 @@ def apply_mode(core: RetargetCore, msg: teleop_mode_t) -> None:
 def build_core(config: RetargetConfig) -> RetargetCore:
     basis = SynergyBasis.load(config.basis_file) if config.basis_file else default_basis()
     limits = allegro_limits_from_model(config.drake_models or None)
-    return RetargetCore(config, basis, limits)
+    # Every file a mode change can ask for is read now, so a TELEOP_MODE reads none (retarget_core.RetargetFiles).
+    return RetargetCore(config, basis, limits, RetargetFiles(config).preload())
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

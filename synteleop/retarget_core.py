@@ -1,4 +1,4 @@
-"""The retargeting service's logic, without I/O: one landmarks sample in, one Allegro command out.
+"""The retargeting service's logic: one landmarks sample in, one Allegro command out.
 
 Per sample (time t [s] from the source's capture clock):
 landmarks -> 20 angles -> projection onto k synergies -> Allegro map ->
@@ -10,6 +10,12 @@ landmarks are unusable (NaN/inf, degenerate palm or bone) is handled as a lost
 frame and counted in `landmarks_rejected`. Pause holds the last
 command. Mode changes (k, projection, map) take effect at the next sample.
 Deterministic: the same inputs give bit-identical outputs.
+
+Files (map YAMLs, the vector retargeters' YAMLs, the Allegro model's chains)
+are read through `RetargetFiles`, each once per process. The service preloads
+them all (`RetargetFiles.preload`), so neither a sample nor a mode change
+reads a file; the one exception is a TELEOP_MODE naming a map YAML that is
+not one of the named maps or the configured one, read when it is requested.
 
 Synergy space "allegro" (direct retargeter only) moves the projection after
 the map: the 16 Allegro targets q are replaced by mean + V_k V_k^T (q - mean)
@@ -102,11 +108,56 @@ class StepOutput:
     state: str  # "tracking", "holding", "easing", "paused"
 
 
+class RetargetFiles:
+    """What the core reads from files, each read once: map rules by name or path, the vector / dexpilot
+    configs, and the Allegro chains from the Drake model."""
+
+    def __init__(self, config: RetargetConfig):
+        self.config = config
+        self._maps: dict = {}
+        self._vector_configs: dict = {}
+        self._chains = None
+
+    def preload(self) -> "RetargetFiles":
+        """Read every file a mode change can ask for (named maps, the configured map, both vector configs,
+        the chains), so that none is read later."""
+        from .allegro_map import NAMED_MAPS
+
+        for name in (None, *NAMED_MAPS, self.config.map_file or None):
+            self.map_rules(name)
+        for name in RETARGETERS[1:]:
+            self.vector_config(name)
+        self.chains()
+        return self
+
+    def map_rules(self, map_file: str | None) -> dict:
+        if map_file not in self._maps:
+            self._maps[map_file] = load_map_rules(map_file)
+        return self._maps[map_file]
+
+    def vector_config(self, name: str):
+        from .vector_retarget import load_retarget_config
+
+        if name not in self._vector_configs:
+            self._vector_configs[name] = load_retarget_config(self.config.vector_config_file or None, name)
+        return self._vector_configs[name]
+
+    def chains(self):
+        from .vector_retarget import read_allegro_chains
+
+        if self._chains is None:
+            self._chains = read_allegro_chains(self.config.drake_models or None)
+        return self._chains
+
+
 class RetargetCore:
     """Stateful (filter, last command, loss timer) but deterministic retargeting step."""
 
-    def __init__(self, config: RetargetConfig, basis: SynergyBasis, limits: AllegroLimits):
+    def __init__(
+        self, config: RetargetConfig, basis: SynergyBasis, limits: AllegroLimits, files: RetargetFiles | None = None
+    ):
         self.config = config
+        self.files = files if files is not None else RetargetFiles(config)
         self.basis = basis
         self.limits = limits
         if config.projection not in PROJECTION_MODES:
@@ -116,7 +167,6 @@ class RetargetCore:
         if config.open_posture not in POSTURES:
             raise ValueError(f"open_posture must be one of {sorted(POSTURES)}")
         self.allegro_basis = load_allegro_space(config)
-        self._chains = None
         self._vector = None
         self.set_map(config.map_file or None)
         self.set_projection(config.k, config.projection)
@@ -164,7 +214,7 @@ class RetargetCore:
 
     def set_map(self, map_file: str | None) -> None:
         """Use the map `map_file` (a path or a NAMED_MAPS name; None = the published map)."""
-        self.allegro_map = AllegroMap(load_map_rules(map_file), self.limits)
+        self.allegro_map = AllegroMap(self.files.map_rules(map_file), self.limits)
         self.open_command = self.allegro_map(POSTURES[self.config.open_posture])
         # The map in use, as a request names it ("published", "calibrated" or a path).
         self.map_variant = str(map_file) if map_file else "published"
@@ -181,13 +231,10 @@ class RetargetCore:
             self._build_vector(name)
 
     def _build_vector(self, name: str) -> None:
-        from .vector_retarget import VectorRetargeter, load_retarget_config, read_allegro_chains
+        from .vector_retarget import VectorRetargeter
 
-        if self._chains is None:
-            self._chains = read_allegro_chains(self.config.drake_models or None)
-        vc = load_retarget_config(self.config.vector_config_file or None, name)
-        vc = dataclasses.replace(vc, synergies=self.projector.k)
-        self._vector = VectorRetargeter(vc, self.limits.lower, self.limits.upper, chains=self._chains)
+        vc = dataclasses.replace(self.files.vector_config(name), synergies=self.projector.k)
+        self._vector = VectorRetargeter(vc, self.limits.lower, self.limits.upper, chains=self.files.chains())
 
     # The step -------------------------------------------------------------------------------
     def step(self, sample: LandmarksSample) -> StepOutput:

@@ -403,3 +403,58 @@ def test_the_reported_basis_is_the_one_the_coefficients_belong_to(models):
     assert c.basis_id == ""  # all DOF: no coefficients, no basis
     c.set_retargeter("direct")
     assert c.basis_id == default_basis().basis_id
+
+
+# Files: read once, and never on a mode change once preloaded ---------------------------------------------------
+
+
+def _forbid_file_reads(monkeypatch):
+    """Make every file reader of the core raise, so a mode change that reads a file fails."""
+    from synteleop import retarget_core, vector_retarget
+
+    def refuse(*_args, **_kwargs):
+        raise AssertionError("a file was read on a mode change")
+
+    monkeypatch.setattr(retarget_core, "load_map_rules", refuse)
+    monkeypatch.setattr(vector_retarget, "load_retarget_config", refuse)
+    monkeypatch.setattr(vector_retarget, "read_allegro_chains", refuse)
+
+
+def _switch_through_every_mode(c):
+    changes = (lambda: c.set_map("calibrated"), lambda: c.set_retargeter("vector"), lambda: c.set_projection(2, "linear"),
+               lambda: c.set_retargeter("dexpilot"), lambda: c.set_map(None), lambda: c.set_retargeter("direct"))  # fmt: skip
+    for i, change in enumerate(changes):
+        change()
+        c.step(sample(i / 30, "pinch"))
+
+
+def test_a_preloaded_core_reads_no_file_on_a_mode_change(models, monkeypatch):
+    from synteleop.retarget_core import RetargetFiles
+
+    config = RetargetConfig(drake_models=models)
+    c = RetargetCore(config, default_basis(), LIMITS, RetargetFiles(config).preload())
+    _forbid_file_reads(monkeypatch)
+    _switch_through_every_mode(c)
+    assert (c.config.retargeter, c.map_variant, c.projector.k) == ("direct", "published", 2)
+
+
+def test_without_preloading_a_mode_change_reads_its_file(models, monkeypatch):
+    c = RetargetCore(RetargetConfig(drake_models=models), default_basis(), LIMITS)
+    _forbid_file_reads(monkeypatch)
+    with pytest.raises(AssertionError, match="a file was read"):
+        c.set_map("calibrated")
+
+
+def test_preloading_changes_no_command(models):
+    from synteleop.retarget_core import RetargetFiles
+
+    def commands(files):
+        config = RetargetConfig(drake_models=models)
+        c = RetargetCore(config, default_basis(), LIMITS, files(config))
+        out = []
+        for i, retargeter in enumerate(("direct", "vector", "dexpilot", "direct")):
+            c.set_retargeter(retargeter)
+            out += [c.step(sample((8 * i + j) / 30, "pinch")).command for j in range(8)]
+        return np.array(out)
+
+    assert np.array_equal(commands(lambda config: RetargetFiles(config).preload()), commands(lambda config: None))
