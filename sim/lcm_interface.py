@@ -53,6 +53,8 @@ def _utime_halves(utime: int) -> tuple[float, float]:
     return float(u >> 32), float(u & 0xFFFF_FFFF)
 
 
+# Over 80 lines only as the body of the class it builds (each method is short): the class is defined
+# inside a function so that importing this module needs no pydrake.
 @functools.cache
 def _receiver_class():
     """The CommandReceiver LeafSystem class (built lazily so importing needs no pydrake)."""

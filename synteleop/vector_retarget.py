@@ -232,24 +232,7 @@ class AllegroChains:
 
 def read_allegro_chains(models_dir: str | None = None) -> AllegroChains:
     """Read the chains' joint frames, axes, tip and collision geometry from Drake's Allegro model by name."""
-    from pydrake.geometry import Box, SceneGraph, Sphere
-    from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
-    from pydrake.systems.framework import DiagramBuilder
-
-    from .drake_models import ALLEGRO_RIGHT_SDF, make_parser
-
-    builder = DiagramBuilder()
-    plant, scene_graph = AddMultibodyPlantSceneGraph(builder, 0.0)
-    assert isinstance(scene_graph, SceneGraph)
-    make_parser(plant, models_dir).AddModels(url=ALLEGRO_RIGHT_SDF)
-    root = plant.GetBodyByName("hand_root")
-    plant.WeldFrames(plant.world_frame(), root.body_frame())
-    plant.Finalize()
-    inspector = scene_graph.model_inspector()
-
-    def pose_matrix(X) -> np.ndarray:
-        return np.asarray(X.GetAsMatrix4())
-
+    plant, inspector, root = _allegro_plant(models_dir)
     A = np.zeros((4, 4, 3, 3))
     t = np.zeros((4, 4, 3))
     axis = np.zeros((4, 4, 3))
@@ -257,63 +240,100 @@ def read_allegro_chains(models_dir: str | None = None) -> AllegroChains:
     radii = np.zeros((4, NUM_POINTS))
     lower, upper = np.zeros(16), np.zeros(16)
     for c, names in enumerate(CHAIN_JOINTS):
-        parent = root
-        X_MC_prev = np.eye(4)  # pose of the previous child body C in its mobilizer frame M
-        X_MC = {}
-        for k, name in enumerate(names):
-            joint = plant.GetJointByName(name)
-            if joint.parent_body().index() != parent.index():
-                raise ValueError(f"{name}: expected parent {parent.name()}, model has {joint.parent_body().name()}")
-            X_PF = pose_matrix(joint.frame_on_parent().GetFixedPoseInBodyFrame())
-            X_CM = pose_matrix(joint.frame_on_child().GetFixedPoseInBodyFrame())
-            X_MprevF = X_MC_prev @ X_PF
-            A[c, k] = X_MprevF[:3, :3]
-            t[c, k] = X_MprevF[:3, 3]
-            axis[c, k] = np.asarray(joint.revolute_axis())
-            lower[4 * c + k] = joint.position_lower_limits()[0]
-            upper[4 * c + k] = joint.position_upper_limits()[0]
-            X_MC_prev = np.linalg.inv(X_CM)
-            X_MC[k] = X_MC_prev
-            parent = joint.child_body()
-
-        def collision(body, kind):
-            found = []
-            for gid in plant.GetCollisionGeometriesForBody(body):
-                shape = inspector.GetShape(gid)
-                if isinstance(shape, kind):
-                    found.append((shape, pose_matrix(inspector.GetPoseInFrame(gid))))
-            if len(found) > 1:
-                raise ValueError(f"{body.name()}: more than one {kind.__name__} collision geometry")
-            return found[0] if found else (None, None)
-
-        def in_m(k, p, X_MC=X_MC):
-            return (X_MC[k] @ np.append(p, 1.0))[:3]
-
-        bodies = [plant.GetJointByName(name).child_body() for name in names]
-        sphere, X_CS = collision(bodies[3], Sphere)
-        if sphere is None:
-            raise ValueError(f"{bodies[3].name()}: no fingertip collision sphere")
-        r_tip = sphere.radius()
-        centre = X_CS[:3, 3]
-        points[c, P_TIP] = in_m(3, centre + r_tip * X_CS[:3, 2])
-        points[c, P_MID] = 0.0
-        points[c, P_SPHERE] = in_m(3, centre)
-        radii[c, P_SPHERE] = r_tip
-        slot = 3
-        for link, n_slots in SLOTS.items():
-            box, X_CB = collision(bodies[link], Box)
-            if box is not None and not (c == THUMB and link == 0):
-                hx, hy, hz = 0.5 * box.width(), 0.5 * box.depth(), 0.5 * box.height()
-                h = math.hypot(hx, hy)
-                n = math.ceil(2 * hz / h)
-                if n > n_slots:
-                    raise ValueError(f"{bodies[link].name()}: box needs {n} spheres, {n_slots} slots")
-                for i in range(n):
-                    z = -hz + (2 * i + 1) * hz / n
-                    points[c, slot + i] = in_m(link, X_CB[:3, 3] + z * X_CB[:3, 2])
-                    radii[c, slot + i] = math.hypot(h, hz / n)
-            slot += n_slots
+        X_MC = _chain_frames(plant, root, c, names, A, t, axis, lower, upper)
+        _chain_points(plant, inspector, c, names, X_MC, points, radii)
     return AllegroChains(A, t, axis, points, POINT_LINK, radii, lower, upper)
+
+
+def _allegro_plant(models_dir):
+    """The Allegro model alone, hand_root welded to the world: (plant, its geometry inspector, hand_root)."""
+    from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
+    from pydrake.systems.framework import DiagramBuilder
+
+    from .drake_models import ALLEGRO_RIGHT_SDF, make_parser
+    from .robot import HAND_FRAME
+
+    builder = DiagramBuilder()
+    plant, scene_graph = AddMultibodyPlantSceneGraph(builder, 0.0)
+    make_parser(plant, models_dir).AddModels(url=ALLEGRO_RIGHT_SDF)
+    root = plant.GetBodyByName(HAND_FRAME)
+    plant.WeldFrames(plant.world_frame(), root.body_frame())
+    plant.Finalize()
+    return plant, scene_graph.model_inspector(), root
+
+
+def _pose_matrix(X) -> np.ndarray:
+    return np.asarray(X.GetAsMatrix4())
+
+
+def _chain_frames(plant, root, c, names, A, t, axis, lower, upper) -> dict:
+    """Chain c's joint frames (A, t: each joint's frame in the previous mobilizer frame), axes and limits
+    written in place; returns X_MC[k], the pose of link k's body in its mobilizer frame."""
+    parent = root
+    X_MC_prev = np.eye(4)  # pose of the previous child body C in its mobilizer frame M
+    X_MC = {}
+    for k, name in enumerate(names):
+        joint = plant.GetJointByName(name)
+        if joint.parent_body().index() != parent.index():
+            raise ValueError(f"{name}: expected parent {parent.name()}, model has {joint.parent_body().name()}")
+        X_PF = _pose_matrix(joint.frame_on_parent().GetFixedPoseInBodyFrame())
+        X_CM = _pose_matrix(joint.frame_on_child().GetFixedPoseInBodyFrame())
+        X_MprevF = X_MC_prev @ X_PF
+        A[c, k] = X_MprevF[:3, :3]
+        t[c, k] = X_MprevF[:3, 3]
+        axis[c, k] = np.asarray(joint.revolute_axis())
+        lower[4 * c + k] = joint.position_lower_limits()[0]
+        upper[4 * c + k] = joint.position_upper_limits()[0]
+        X_MC_prev = np.linalg.inv(X_CM)
+        X_MC[k] = X_MC_prev
+        parent = joint.child_body()
+    return X_MC
+
+
+def _collision(plant, inspector, body, kind):
+    """(shape, X_BS) of the body's one collision geometry of `kind`, or (None, None)."""
+    found = []
+    for gid in plant.GetCollisionGeometriesForBody(body):
+        shape = inspector.GetShape(gid)
+        if isinstance(shape, kind):
+            found.append((shape, _pose_matrix(inspector.GetPoseInFrame(gid))))
+    if len(found) > 1:
+        raise ValueError(f"{body.name()}: more than one {kind.__name__} collision geometry")
+    return found[0] if found else (None, None)
+
+
+def _chain_points(plant, inspector, c, names, X_MC, points, radii) -> None:
+    """Chain c's tip point, tip sphere and the spheres covering its links' boxes, in their mobilizer
+    frames, written in place."""
+    from pydrake.geometry import Box, Sphere
+
+    def in_m(k, p):
+        return (X_MC[k] @ np.append(p, 1.0))[:3]
+
+    bodies = [plant.GetJointByName(name).child_body() for name in names]
+    sphere, X_CS = _collision(plant, inspector, bodies[3], Sphere)
+    if sphere is None:
+        raise ValueError(f"{bodies[3].name()}: no fingertip collision sphere")
+    r_tip = sphere.radius()
+    centre = X_CS[:3, 3]
+    points[c, P_TIP] = in_m(3, centre + r_tip * X_CS[:3, 2])
+    points[c, P_MID] = 0.0
+    points[c, P_SPHERE] = in_m(3, centre)
+    radii[c, P_SPHERE] = r_tip
+    slot = 3
+    for link, n_slots in SLOTS.items():
+        box, X_CB = _collision(plant, inspector, bodies[link], Box)
+        if box is not None and not (c == THUMB and link == 0):
+            hx, hy, hz = 0.5 * box.width(), 0.5 * box.depth(), 0.5 * box.height()
+            h = math.hypot(hx, hy)
+            n = math.ceil(2 * hz / h)
+            if n > n_slots:
+                raise ValueError(f"{bodies[link].name()}: box needs {n} spheres, {n_slots} slots")
+            for i in range(n):
+                z = -hz + (2 * i + 1) * hz / n
+                points[c, slot + i] = in_m(link, X_CB[:3, 3] + z * X_CB[:3, 2])
+                radii[c, slot + i] = math.hypot(h, hz / n)
+        slot += n_slots
 
 
 _SIN_COS_PHASE = np.array([0.0, 0.5 * np.pi])
