@@ -1,4 +1,8 @@
-"""The same command log gives a bit-identical trajectory, run after run (queue clock)."""
+"""The same command log gives a bit-identical trajectory, run after run (queue clock).
+
+The scripted run and a fresh simulation fed its recorded log must end in the same state, bit for bit
+(the scripted arm path itself is checked against a recorded reference in tests/test_approach.py).
+"""
 
 from __future__ import annotations
 
@@ -13,11 +17,9 @@ def test_recorded_command_log_replays_bit_identically(drake_models_dir):
     from synteleop.sim.server import build_simulation
     from synteleop.tools.sim_check import run_check
 
-    first, second = {}, {}
+    first = {}
     run_check("sphere", 0.8, record=first)
-    run_check("sphere", 0.8, record=second)
-    assert first["end_time"] == second["end_time"] > 10.0
-    assert np.array_equal(first["final_state"], second["final_state"])
+    assert first["end_time"] > 10.0
 
     # Replaying the recorded log in a fresh simulation (one advance_to call)
     # reproduces the scripted run exactly.
