@@ -10,6 +10,7 @@ did not run for each missing thing.
 
 import os
 import shutil
+import subprocess
 import threading
 import time
 import zlib
@@ -60,6 +61,17 @@ def pytest_configure(config):
         path = shared.shared_path(DRAKE_MODELS)
         if path is not None:
             os.environ[DRAKE_MODELS_ENV] = str(path.parent)
+
+
+def stop_process(proc: subprocess.Popen, timeout: float = 10.0) -> None:
+    """Stop a process this test started: SIGTERM, then SIGKILL after `timeout` seconds; reaped either way."""
+    if proc.poll() is None:
+        proc.terminate()
+        try:
+            proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(5)
 
 
 def wait_until(condition, timeout: float = 60.0, poll: float = 0.05) -> bool:

@@ -13,7 +13,7 @@ import threading
 import numpy as np
 import pytest
 
-from .conftest import require_shared, wait_until
+from .conftest import require_shared, stop_process, wait_until
 
 # The simulation publishes in simulation time: utime steps of exactly its period (sim/scene.yaml), in us.
 SIM_PERIODS_US = {"IIWA_STATUS": 5000, "ALLEGRO_STATUS": 3000, "OBJECT_STATE": 10000, "CONTACT_SUMMARY": 10000}
@@ -147,13 +147,7 @@ def test_real_video_through_tracker_and_retarget(lcm_url, drake_models_dir):
 
         wait_until(accounted, 30)
     finally:
-        for p in (retarget,):
-            p.terminate()
-            try:
-                p.wait(10)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait(5)
+        stop_process(retarget)
         stop.set()
         listener.join(5)
     assert retarget.returncode == 0

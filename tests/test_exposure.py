@@ -12,6 +12,8 @@ import pytest
 from synteleop.processes.runtime import DEFAULT_LCM_URL
 from synteleop.tools import procman, up
 
+from .conftest import stop_process
+
 SHELLS = {"sh", "bash", "dash", "zsh", "ksh", "csh", "fish"}
 
 
@@ -50,12 +52,7 @@ def test_meshcat_pages_bind_to_localhost_only(lcm_url, drake_models_dir):
         ours = [c for c in listening if c.laddr.port == port]
         assert ours and all(c.laddr.ip in ("127.0.0.1", "::1") for c in ours), listening
     finally:
-        arm.terminate()
-        try:
-            arm.wait(10)
-        except subprocess.TimeoutExpired:
-            arm.kill()
-            arm.wait(5)
+        stop_process(arm)
 
 
 @pytest.mark.slow

@@ -18,7 +18,7 @@ import pytest
 from synteleop.processes.tracker import landmarks_message
 from synteleop.synthetic_operator import SyntheticOperator, make_script
 
-from .conftest import wait_until
+from .conftest import stop_process, wait_until
 
 
 class Listener:
@@ -102,16 +102,6 @@ def _tail(path, n=40) -> str:
     return "\n".join(path.read_text(errors="replace").splitlines()[-n:]) if path.exists() else ""
 
 
-def _stop(proc, timeout=10):
-    if proc.poll() is None:
-        proc.terminate()
-        try:
-            proc.wait(timeout)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(5)
-
-
 @pytest.mark.slow
 def test_flood_on_landmarks_is_dropped_bounded_and_leaves_no_backlog(lcm_url, drake_models_dir, request):
     """10x the nominal 30 Hz on HAND_LANDMARKS: stale messages dropped and counted, memory and latency bounded."""
@@ -149,7 +139,7 @@ def test_flood_on_landmarks_is_dropped_bounded_and_leaves_no_backlog(lcm_url, dr
         wait_until(lambda: listener.beats > beats + 1)
         counters = listener.counters["retarget"]
     finally:
-        _stop(retarget)
+        stop_process(retarget)
         listener.close()
     assert retarget.returncode == 0
     assert answered, "no answer to a fresh message after the flood"
@@ -305,6 +295,6 @@ def test_each_killed_process_is_respawned_and_the_pipeline_resumes(lcm_url, drak
                 os.kill(pid, signal.SIGCONT)  # so that the stop below can end it
             except ProcessLookupError:
                 pass
-        _stop(up, timeout=30)
+        stop_process(up, timeout=30)
         bus.close()
     print(f"kill/respawn: {report}")

@@ -42,6 +42,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from .conftest import stop_process
+
 SEED = 20260814
 RATE_HZ = 100.0  # per channel: 7 channels -> 700 messages/s on the bus at most
 VALID_FRACTION = 0.25
@@ -423,16 +425,6 @@ class Monitor:
 # --- the processes --------------------------------------------------------------------------
 
 
-def _stop(proc: subprocess.Popen) -> None:
-    if proc.poll() is None:
-        proc.terminate()
-        try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(timeout=5)
-
-
 @pytest.fixture
 def processes(lcm_url, drake_models_dir, tmp_path):
     """sim, retarget, arm (sliders + page) and tracker on the test's URL; stopped by PID at the end."""
@@ -460,7 +452,7 @@ def processes(lcm_url, drake_models_dir, tmp_path):
         yield procs
     finally:
         for proc in procs.values():
-            _stop(proc)
+            stop_process(proc)
         for f in logs.values():
             f.close()
 
@@ -643,7 +635,7 @@ def _survives(name, argv, messages, lcm_url, drake_models_dir, tmp_path) -> dict
         finally:
             monitor.close()
     finally:
-        _stop(proc)
+        stop_process(proc)
 
 
 def test_arm_survives_overflowing_object_quaternions(lcm_url, drake_models_dir, tmp_path):
