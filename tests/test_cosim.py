@@ -95,10 +95,13 @@ def test_scripted_grasp_through_synteleop_up(tmp_path, lcm_url, drake_models_dir
     assert any(msg.grasped[0] and msg.num_digits[0] >= 2 for msg in contacts)
     # Latencies are measured (figures in `synteleop bench`); here: they exist and are causal.
     assert result["latency_ms"]["median"] >= 0.0
-    # Every applied command is one the sim received; capture precedes publish, so its latency is the larger.
+    # Every applied command is one the sim received, and the log holds at least 95 % of them: lcm-logger may
+    # drop a few on a loaded host, as the status channels' check above allows (a CI run logged 529 of the 538
+    # commands the sim applied). Capture precedes publish, so its latency is the larger.
     applied = result["applied_latency_ms"]
     n_commands = len(commands)
-    assert 0.5 * n_commands <= applied["from_publish"]["count"] <= n_commands
+    assert 0.5 * n_commands <= applied["from_publish"]["count"], (n_commands, applied)
+    assert n_commands >= 0.95 * applied["from_publish"]["count"], (n_commands, applied)
     assert applied["from_capture"]["count"] >= 0.9 * applied["from_publish"]["count"]
     assert 0.0 <= applied["from_publish"]["median"] <= applied["from_capture"]["median"] + 1.0
 
