@@ -25,6 +25,7 @@ class Channels:
     """The name of every channel on the bus (see the README's "Channels" for who sends what)."""
 
     hand_landmarks: str = "HAND_LANDMARKS"
+    hand_pose: str = "HAND_POSE"
     teleop_mode: str = "TELEOP_MODE"
     teleop_mode_applied: str = "TELEOP_MODE_APPLIED"
     hand_angles: str = "HAND_ANGLES"
@@ -64,6 +65,7 @@ class Channels:
 # (a channel of no known name), the first type here wins: lcmt_iiwa_command.
 MESSAGE_TYPES = {
     "hand_landmarks": "synteleop_lcm.hand_landmarks_t",
+    "hand_pose": "synteleop_lcm.hand_pose_t",
     "teleop_mode": "synteleop_lcm.teleop_mode_t",
     "teleop_mode_applied": "synteleop_lcm.teleop_mode_t",
     "hand_angles": "synteleop_lcm.hand_angles_t",

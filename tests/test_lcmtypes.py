@@ -62,3 +62,15 @@ def test_java_jar_for_lcm_spy_holds_every_type(tmp_path):
     ]
     for cls in expected:
         assert cls in names, cls
+
+
+def test_hand_pose_t_keeps_its_fingerprint():
+    """HAND_POSE's layout is pinned: logs recorded with it stay readable. A changed .lcm must change this on purpose."""
+    from synteleop_lcm import hand_pose_t
+
+    assert hand_pose_t._get_packed_fingerprint() == bytes.fromhex("f7ed4fe1ad0cf7ec")
+    msg = hand_pose_t()
+    msg.valid, msg.reject_reason, msg.p_CH = True, "", [0.01, -0.02, 0.6]
+    msg.R_CH = [[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]]
+    back = hand_pose_t.decode(msg.encode())
+    assert back.valid and list(back.p_CH) == [0.01, -0.02, 0.6] and [list(r) for r in back.R_CH] == msg.R_CH

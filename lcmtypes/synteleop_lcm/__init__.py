@@ -7,6 +7,7 @@ lcm-gen 1.5.3
 from .contact_summary_t import contact_summary_t as contact_summary_t
 from .hand_angles_t import hand_angles_t as hand_angles_t
 from .hand_landmarks_t import hand_landmarks_t as hand_landmarks_t
+from .hand_pose_t import hand_pose_t as hand_pose_t
 from .object_state_t import object_state_t as object_state_t
 from .process_status_t import process_status_t as process_status_t
 from .synergy_state_t import synergy_state_t as synergy_state_t
