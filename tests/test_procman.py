@@ -634,3 +634,47 @@ def test_children_get_their_stop_signal_when_up_was_started_with_it_ignored(tmp_
     words = result.stdout.split()
     # Ended by its SIGINT; had SIGINT stayed ignored, only the SIGKILL after stop_time_allowed would end it.
     assert int(words[words.index("code") + 1]) == -signal.SIGINT, result.stdout
+
+
+def test_sigkill_of_up_leaves_no_child_running(tmp_path):
+    """`synteleop up` SIGKILLed mid-run: its watchdog stops every child and grandchild (the stubborn one,
+    which ignores its stop signal, by SIGKILL after its stop_time_allowed); the logger-like child gets its
+    stop signal first, so it can flush."""
+    spawner = """
+        import os, pathlib, signal, subprocess, sys, time
+        if sys.argv[2] == "stubborn":
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
+        else:
+            signal.signal(signal.SIGINT, lambda *_: (pathlib.Path(sys.argv[1] + ".flushed").write_text("1"), sys.exit(0)))
+        child = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+        pathlib.Path(sys.argv[1]).write_text(f"{os.getpid()} {child.pid}")
+        time.sleep(60)
+    """
+    (tmp_path / "spawner.py").write_text(textwrap.dedent(spawner))
+    path = write(
+        tmp_path,
+        """
+        commands:
+          - name: polite
+            exec: ["${PYTHON}", "spawner.py", "polite.pids", "polite"]
+          - name: stubborn
+            exec: ["${PYTHON}", "spawner.py", "stubborn.pids", "stubborn"]
+            stop_time_allowed: 1
+        """,
+    )
+    upper = subprocess.Popen([PY, "-m", "synteleop.cli", "up", "--config", str(path)], cwd=tmp_path,
+                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
+    pids: list[int] = []
+    try:
+        files = [tmp_path / "polite.pids", tmp_path / "stubborn.pids"]
+        assert wait_until(lambda: all(f.exists() and f.read_text() for f in files), 60)
+        pids = [int(p) for f in files for p in f.read_text().split()]
+        assert all(psutil.pid_exists(p) for p in pids)
+        upper.kill()
+        upper.wait(timeout=10)
+        assert wait_until(lambda: all(gone(p) for p in pids), 30), [p for p in pids if not gone(p)]
+        assert (tmp_path / "polite.pids.flushed").exists(), "the polite child was not given its stop signal"
+    finally:
+        upper.kill()
+        upper.wait(timeout=5)
+        kill_pids(pids)

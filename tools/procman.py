@@ -29,6 +29,15 @@ Design decisions:
   `shell=False` and `start_new_session=True`, so it leads its own process
   group and a stop signal reaches everything it spawned. psutil snapshots the
   process tree at stop time so descendants that left the group die too.
+- No orphans when `up` itself is killed (SIGKILL, a crash): a watchdog
+  process (tools/guardian.py, in its own session) holds the read end of a
+  pipe from `up` and learns each child's process group as it starts and is
+  reaped. When the pipe ends without `up` saying `exit`, it sends every
+  group still listed its stop signal and SIGKILL after its
+  stop_time_allowed. A pipe needs no cooperation from the children (lcm-logger
+  is not ours), unlike PR_SET_PDEATHSIG, which would also fire when the
+  thread that started a child ends (respawns start from the monitor thread)
+  and reaches the group's leader only.
 - `exec` is an argv list; a string is rejected. `${NAME}` is plain string
   replacement inside argv items, so no text ever reaches a shell. Lookup
   order: `--set NAME=VALUE`, then the environment, then `variables:`, then
@@ -645,6 +654,55 @@ def _unignore_stop_signals(signals: Iterable[signal.Signals]) -> None:
             signal.signal(sig, _ignore_handler)
 
 
+class _Guardian:
+    """The watchdog process (tools/guardian.py) that stops the children if this process dies without stopping them.
+
+    Each child's start and reaping is written to its stdin pipe; `close` tells it to end quietly. Should the
+    watchdog itself be gone, supervision goes on without it (logged once).
+    """
+
+    def __init__(self) -> None:
+        read_end, write_end = os.pipe()
+        try:
+            self.proc = subprocess.Popen(
+                [sys.executable, "-m", "synteleop.tools.guardian"],
+                stdin=read_end,
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,
+                start_new_session=True,
+                close_fds=True,
+            )
+        finally:
+            os.close(read_end)
+        self._pipe: IO[str] | None = os.fdopen(write_end, "w", buffering=1)
+
+    def _write(self, line: str) -> None:
+        if self._pipe is None:
+            return
+        try:
+            self._pipe.write(line + "\n")
+        except (BrokenPipeError, ValueError):
+            log.warning("the watchdog (pid %d) is gone: children would outlive a killed `up`", self.proc.pid)
+            self._pipe = None
+
+    def started(self, pgid: int, stop_signal: signal.Signals, grace_s: float) -> None:
+        self._write(f"+ {pgid} {int(stop_signal)} {grace_s:g}")
+
+    def reaped(self, pgid: int) -> None:
+        self._write(f"- {pgid}")
+
+    def close(self) -> None:
+        self._write("exit")
+        if self._pipe is not None:
+            self._pipe.close()
+            self._pipe = None
+        try:
+            self.proc.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait()
+
+
 class Supervisor:
     """Starts, watches, respawns and stops the processes of resolved `Launch`es.
 
@@ -678,6 +736,7 @@ class Supervisor:
         self._lock = threading.Condition()
         self._out_lock = threading.Lock()
         self._closed = False
+        self._guardian = _Guardian()
         self._monitor = threading.Thread(target=self._watch, name="procman-monitor", daemon=True)
         self._monitor.start()
 
@@ -779,6 +838,7 @@ class Supervisor:
             self._closed = True
             self._lock.notify_all()
         self._monitor.join(timeout=2)
+        self._guardian.close()
         for p in self.procs.values():
             if p.reader:
                 p.reader.join(timeout=2)
@@ -812,6 +872,7 @@ class Supervisor:
             self._lock.notify_all()
             return
         p.popen = popen
+        self._guardian.started(popen.pid, launch.stop_signal, launch.stop_time_allowed)
         p.started_at = time.monotonic()
         self.history.append((p.started_at, launch.name, popen.pid))
         log.info("%s: started (pid %d): %s", launch.name, popen.pid, shlex.join(launch.argv))
@@ -859,6 +920,7 @@ class Supervisor:
         name = p.launch.name
         self._signal(p, signal.SIGKILL)  # the rest of its group; the zombie leader keeps the group id
         code = p.popen.wait()
+        self._guardian.reaped(p.popen.pid)
         self.exits.append((now, name, code))
         p.popen = None
         p.tree = []
