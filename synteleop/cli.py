@@ -40,6 +40,11 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "replay": ("synteleop.tools.replay", "replay an LCM log through a stage or the whole pipeline"),
     "log": ("synteleop.tools.logtool", "inspect LCM logs: info, plot"),
     "export": ("synteleop.tools.export", "export logs as a demonstration dataset"),
+    "wrist": ("synteleop.tools.wrist_tool", "the wrist's 6-DoF pose in the camera frame from one camera (solvePnP)"),
+    "calibrate-camera": (
+        "synteleop.tools.calibrate_camera",
+        "checkerboard calibration of a camera from a video -> intrinsics YAML",
+    ),
 }
 
 
