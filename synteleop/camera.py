@@ -41,10 +41,9 @@ class CameraIntrinsics:
     dist: list[float] = field(default_factory=list)
 
     def validate(self) -> None:
-        if self.width <= 0 or self.height <= 0:
-            raise ValueError(f"width and height must be positive, got {self.width}x{self.height}")
-        if self.fx <= 0 or self.fy <= 0:
-            raise ValueError(f"fx and fy must be positive, got {self.fx}, {self.fy}")
+        for key in ("width", "height", "fx", "fy", "cx", "cy"):
+            if not getattr(self, key) > 0:
+                raise ValueError(f"{key} is missing or not positive ({getattr(self, key)})")
         if len(self.dist) not in (0, 4, 5, 8, 12, 14):
             raise ValueError(f"dist must have 0, 4, 5, 8, 12 or 14 coefficients (OpenCV order), got {len(self.dist)}")
 
@@ -60,11 +59,7 @@ def load_intrinsics(path: str | Path) -> CameraIntrinsics:
     """Intrinsics from a YAML file with width, height, fx, fy, cx, cy and optional dist; a ConfigError otherwise."""
     if not Path(path).is_file():
         raise ConfigError(f"{path}: no such intrinsics file")
-    intr = load_config(CameraIntrinsics, path)
-    for key in ("width", "height", "fx", "fy", "cx", "cy"):
-        if not getattr(intr, key):
-            raise ConfigError(f"{path}: CameraIntrinsics: {key} is missing or zero")
-    return intr
+    return load_config(CameraIntrinsics, path)
 
 
 def save_intrinsics(intr: CameraIntrinsics, path: str | Path) -> None:

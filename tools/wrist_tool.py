@@ -203,3 +203,42 @@ def plot_poses(poses: dict, path: str | Path) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
+
+
+# The synthetic camera's MediaPipe-like noise: white noise on the image points [px] and on the world landmarks [m]
+# (the fitted MediaPipe jitter, data/mediapipe_jitter.json, is 0.08-1.2 mm per landmark and axis; 2 mm is above it).
+SYNTHETIC_PIXEL_NOISE_PX = 1.5
+SYNTHETIC_WORLD_NOISE_M = 0.002
+
+
+def synthetic_sequence(rng: np.random.Generator, intr: CameraIntrinsics, frames: int = 60, fps: float = 30.0,
+                       pixel_noise_px: float = SYNTHETIC_PIXEL_NOISE_PX,
+                       world_noise_m: float = SYNTHETIC_WORLD_NOISE_M) -> dict:  # fmt: skip
+    """A synthetic hand moving smoothly in front of a pinhole camera `intr` (no distortion), MediaPipe-style.
+
+    One random posture; the palm faces the camera within 40 degrees and turns by up to about 17 degrees and
+    moves by a few cm over the sequence; the wrist at 0.45-0.75 m depth. Returns `t_s` (n,), `world` (n, 21, 3)
+    [m] (camera-aligned, centred on the hand, with noise), `image` (n, 21, 3) (normalised, with noise) and the
+    truth `p_CH` (n, 3) [m], `R_CH` (n, 3, 3).
+    """
+    from synteleop.hand_pose import exp_rotation
+    from synteleop.synthetic_hand import forward_kinematics, sample_postures
+
+    q = sample_postures(rng, 1)[0]
+    # Palm towards the camera: H's y up in the image (-y of C), z (out of the palm) towards the camera (-z of C).
+    facing = np.diag([1.0, -1.0, -1.0])
+    tilt = rng.normal(size=3)
+    R0 = exp_rotation(tilt / np.linalg.norm(tilt) * rng.uniform(0.0, 0.7)) @ facing
+    p0 = np.array([rng.uniform(-0.08, 0.08), rng.uniform(-0.06, 0.06), rng.uniform(0.45, 0.75)])
+    turn, move = rng.normal(size=3) * 0.3, rng.normal(size=3) * 0.04
+    t = np.arange(frames) / fps
+    R = np.array([exp_rotation(turn * np.sin(ti)) @ R0 for ti in t])
+    p = p0 + np.sin(t)[:, None] * move
+    cam = forward_kinematics(np.broadcast_to(q, (frames, q.size)), rotation=R, translation=p)
+    uv = cam[..., :2] / cam[..., 2:3] * (intr.fx, intr.fy) + (intr.cx, intr.cy)
+    uv += rng.normal(0.0, pixel_noise_px, uv.shape)
+    depth = cam[..., 2:3]
+    z_rel = (depth - depth[:, :1]) * intr.fx / (depth[:, :1] * intr.width)
+    image = np.concatenate([uv / (intr.width, intr.height), z_rel], axis=-1)
+    world = cam - cam.mean(axis=1, keepdims=True) + rng.normal(0.0, world_noise_m, cam.shape)
+    return {"t_s": t, "world": world, "image": image, "p_CH": p, "R_CH": R}
