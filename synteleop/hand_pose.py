@@ -105,7 +105,7 @@ def image_spread_px(image_px: np.ndarray) -> float:
 
 
 class PalmTemplate:
-    """The palm's shape in H [m], averaged over accepted frames, and H's orientation fitted to it.
+    """The palm's shape in H [m], averaged over the first accepted frames, and H's orientation fitted to it.
 
     The README's frame rests on three landmarks (the index MCP sits about 13 mm
     off the wrist-middle MCP line on an adult hand), so a few mm of landmark
@@ -129,13 +129,13 @@ class PalmTemplate:
         return kabsch(self.shape, world[list(PALM)])
 
     def update(self, world: np.ndarray) -> None:
-        """Fold an accepted frame's palm points, in its own (noisy, unbiased) hand frame, into the running mean."""
+        """Fold an accepted frame's palm points, in its own (noisy, unbiased) hand frame, into the mean of the first
+        `max_frames` accepted frames (then the template is fixed: the palm is near rigid)."""
+        if self.count >= self.max_frames:
+            return
         palm_H = (world[list(PALM)] - world[WRIST]) @ hand_frame(world)
-        self.count = min(self.count + 1, self.max_frames)
-        if self.shape is None:
-            self.shape = palm_H
-        else:
-            self.shape = self.shape + (palm_H - self.shape) / self.count
+        self.count += 1
+        self.shape = palm_H if self.shape is None else self.shape + (palm_H - self.shape) / self.count
 
 
 @dataclass
@@ -210,7 +210,7 @@ class FilterParams:
     ray_min_cutoff_hz: float = 5.0
     ray_beta: float = 2.0
     log_depth_min_cutoff_hz: float = 3.0
-    log_depth_beta: float = 2.0
+    log_depth_beta: float = 6.0
     rotation_min_cutoff_hz: float = 4.0
     rotation_beta: float = 1.0
     d_cutoff_hz: float = 1.0

@@ -14,6 +14,10 @@ Rows (each measured in this run):
   joint target applied in the plant, over 30 s at 30 Hz, with the synthetic operator and with the real
   video played as a camera.
 - `filter_lag_frames`: the One Euro filter's step response and ramp lag at 30 fps.
+- `wrist_pose`: the wrist pose from one camera (camera.WristPoseEstimator) on the synthetic camera
+  (tools/wrist_tool.synthetic_sequence: 640x480, fx 600 px, 0.45-0.75 m, 1.5 px and 2 mm noise): cost per frame
+  of the checks, solve and filter [ms], and of the solve alone; median position [m] and orientation [deg] error,
+  filtered and per-frame (no gate, no filter); the pose filter's step response and ramp lag at 30 fps [frames].
 - `experiment_trials_per_min`: experiment throughput with 1 and 2 jobs.
 """
 
@@ -224,6 +228,64 @@ def filter_lag_row() -> dict:
             "rest_lag_frames": f.rest_lag_samples(dt)}  # fmt: skip
 
 
+def wrist_pose_row(sequences: int) -> dict:
+    """The wrist pose on the synthetic camera: cost [ms], median errors, and the pose filter's lag [frames]."""
+    from synteleop.camera import CameraIntrinsics, WristPoseEstimator, solve_hand_pose
+    from synteleop.hand_pose import rotation_angle
+    from synteleop.tools.wrist_tool import synthetic_sequence
+
+    intr = CameraIntrinsics(640, 480, 600.0, 600.0, 320.0, 240.0, [])
+    rng = np.random.default_rng(0)
+    update_ms, solve_ms, pos, rot, raw_pos, raw_rot = [], [], [], [], [], []
+    for _ in range(sequences):
+        seq = synthetic_sequence(rng, intr, frames=60)
+        est = WristPoseEstimator(intr)
+        for k in range(60):
+            e = est.update(seq["t_s"][k], seq["world"][k], seq["image"][k])
+            t0 = time.perf_counter()
+            R, p, _ = solve_hand_pose(seq["world"][k], seq["image"][k], intr)
+            solve_ms.append((time.perf_counter() - t0) * 1e3)
+            update_ms.append(e.solve_ms)
+            raw_pos.append(np.linalg.norm(p - seq["p_CH"][k]))
+            raw_rot.append(np.degrees(rotation_angle(R, seq["R_CH"][k])))
+            if k >= 10 and e.valid:
+                pos.append(np.linalg.norm(e.p_CH - seq["p_CH"][k]))
+                rot.append(np.degrees(rotation_angle(e.R_CH, seq["R_CH"][k])))
+    med = lambda x: float(np.median(x))  # noqa: E731
+    return {
+        "frames": len(update_ms),
+        "update_ms": {"median": med(update_ms), "p99": float(np.percentile(update_ms, 99))},
+        "solve_only_ms": {"median": med(solve_ms), "p99": float(np.percentile(solve_ms, 99))},
+        "filtered_error": {"position_m": med(pos), "orientation_deg": med(rot)},
+        "per_frame_error": {"position_m": med(raw_pos), "orientation_deg": med(raw_rot)},
+        **pose_filter_lag(),
+    }
+
+
+def pose_filter_lag() -> dict:
+    """The pose filter at 30 fps [frames]: a 0.2 m depth step and a 0.5 rad turn (50 % and 90 % reached), and the
+    lag behind a 0.3 m/s depth ramp and a 1 rad/s turn."""
+    from synteleop.hand_pose import PoseFilter, exp_rotation, rotation_angle
+
+    dt, k0 = 1.0 / 30.0, 30
+    f = PoseFilter()
+    step = [f(k * dt, np.array([0.0, 0.0, 0.5 if k < k0 else 0.7]), exp_rotation(np.array([0, 0, 0.5 * (k >= k0)])))
+            for k in range(60)]  # fmt: skip
+    depth = np.array([p[2] for p, _ in step]) - 0.5
+    turn = np.array([float(rotation_angle(np.eye(3), R)) for _, R in step])
+    reach = lambda x, frac, full: int(np.argmax(x >= frac * full)) - k0  # noqa: E731
+    f = PoseFilter()
+    ramp = [f(k * dt, np.array([0.0, 0.0, 0.5 + 0.3 * k * dt]), exp_rotation(np.array([0, 0, 1.0 * k * dt])))
+            for k in range(60)]  # fmt: skip
+    t_end = 59 * dt
+    return {
+        "step_depth_50_90pct_frames": [reach(depth, 0.5, 0.2), reach(depth, 0.9, 0.2)],
+        "step_rotation_50_90pct_frames": [reach(turn, 0.5, 0.5), reach(turn, 0.9, 0.5)],
+        "ramp_depth_lag_frames": float((0.5 + 0.3 * t_end - ramp[-1][0][2]) / (0.3 * dt)),
+        "ramp_rotation_lag_frames": float(rotation_angle(exp_rotation(np.array([0, 0, t_end])), ramp[-1][1]) / dt),
+    }
+
+
 def experiment_row(trials: int, objects: tuple[str, ...]) -> dict:
     """Trials per minute of `synteleop experiment` (all DOF, logs recorded) with 1 and 2 jobs.
 
@@ -310,6 +372,7 @@ def run(args: argparse.Namespace) -> int:
         ("sim_rtf", lambda: sim_row(6.0 if quick else 12.0)),
         ("latency_ms", lambda: latency_row(10.0 if quick else 30.0)),
         ("filter_lag_frames", filter_lag_row),
+        ("wrist_pose", lambda: wrist_pose_row(5 if quick else 20)),
         (
             "experiment_trials_per_min",
             lambda: (
@@ -344,6 +407,10 @@ TARGETS = {
     "vector_median_ms": 0.23,  # optimisation retargeting, median per frame
     "vector_p99_ms": 1.0,
     "trials_per_min": 25.0,  # 250 trials (5 objects x 5 conditions x 10) in 10 minutes
+    "wrist_pose_ms": 1.0,  # issue 17: the pose solve on top of MediaPipe, per frame
+    "wrist_position_m": 0.01,  # issue 17: synthetic camera, median
+    "wrist_orientation_deg": 5.0,
+    "wrist_filter_lag_frames": 1.0,
 }
 FRAME_MS = 1000.0 / 30.0
 
@@ -382,6 +449,14 @@ def ratios(results: dict) -> dict:
     capture = get("latency_ms", "camera", "capture_to_applied", "median")
     if capture is not None:
         out["capture_to_applied_in_frames_at_30fps"] = capture / FRAME_MS
+    wrist = get("wrist_pose", "update_ms", "median")
+    if wrist is not None:
+        out["wrist_pose_median_vs_1ms_target"] = wrist / TARGETS["wrist_pose_ms"]
+        err = get("wrist_pose", "filtered_error")
+        out["wrist_position_error_vs_1cm_target"] = err["position_m"] / TARGETS["wrist_position_m"]
+        out["wrist_orientation_error_vs_5deg_target"] = err["orientation_deg"] / TARGETS["wrist_orientation_deg"]
+        lag = max(get("wrist_pose", "ramp_depth_lag_frames"), get("wrist_pose", "ramp_rotation_lag_frames"))
+        out["wrist_ramp_lag_vs_1frame_target"] = lag / TARGETS["wrist_filter_lag_frames"]
     for jobs in ("jobs_1", "jobs_2"):
         rate = get("experiment_trials_per_min", jobs)
         if rate is not None:
