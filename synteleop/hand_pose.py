@@ -100,8 +100,11 @@ def palm_width_ratio(world: np.ndarray) -> float:
 
 def image_spread_px(image_px: np.ndarray) -> float:
     """Standard deviation [px] of the image points (21, 2) along their minor axis: 0 when they lie on a line."""
-    centred = image_px - image_px.mean(axis=0)
-    return float(np.linalg.svd(centred, compute_uv=False)[-1] / math.sqrt(len(image_px)))
+    u, v = (image_px - image_px.mean(axis=0)).T
+    n = len(u)
+    a, b, c = float(u @ u) / n, float(u @ v) / n, float(v @ v) / n
+    # The smaller eigenvalue of the 2x2 covariance [[a, b], [b, c]].
+    return math.sqrt(max((a + c) / 2.0 - math.hypot((a - c) / 2.0, b), 0.0))
 
 
 class PalmTemplate:
@@ -136,6 +139,12 @@ class PalmTemplate:
         palm_H = (world[list(PALM)] - world[WRIST]) @ hand_frame(world)
         self.count += 1
         self.shape = palm_H if self.shape is None else self.shape + (palm_H - self.shape) / self.count
+
+
+def _det3(R: np.ndarray) -> float:
+    """Determinant of a 3x3 matrix (np.linalg.det's overhead is most of its cost at this size)."""
+    (a, b, c), (d, e, f), (g, h, i) = R.tolist()
+    return a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
 
 
 @dataclass
@@ -187,7 +196,7 @@ class PoseGate:
         return ""
 
     def _against_last(self, t: float, p_CH: np.ndarray, R_CH: np.ndarray) -> str:
-        if np.linalg.det(R_CH) < 0.5:
+        if _det3(R_CH) < 0.5:
             return "mirror_flip"
         if self.last is None:
             return ""

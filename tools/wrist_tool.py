@@ -177,7 +177,8 @@ def _text(s: dict) -> str:
 
 
 def plot_poses(poses: dict, path: str | Path) -> None:
-    """p_CH per axis and R_CH's rotation vector over time, the rejected frames marked by reason."""
+    """p_CH (lateral, depth) and R_CH relative to the first valid frame (rotation vector) over time, the rejected
+    frames marked by reason."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -185,21 +186,25 @@ def plot_poses(poses: dict, path: str | Path) -> None:
 
     t, valid = poses["t_s"], poses["valid"]
     angles = np.full((len(t), 3), np.nan)
-    for i in np.flatnonzero(valid):
-        angles[i] = np.degrees(rotvec(poses["R_CH"][i]))
-    fig, (ax_p, ax_r) = plt.subplots(2, 1, figsize=(12, 7), sharex=True)
+    good = np.flatnonzero(valid)
+    for i in good:
+        angles[i] = np.degrees(rotvec(poses["R_CH"][good[0]].T @ poses["R_CH"][i]))
+    fig, (ax_xy, ax_z, ax_r) = plt.subplots(3, 1, figsize=(12, 9), sharex=True)
+    for k, axis in enumerate("xy"):
+        ax_xy.plot(t, poses["p_CH"][:, k], lw=1, label=f"p_CH {axis}")
+    ax_z.plot(t, poses["p_CH"][:, 2], lw=1, color="C2", label="p_CH z (depth)")
     for k, axis in enumerate("xyz"):
-        ax_p.plot(t, poses["p_CH"][:, k], lw=1, label=f"p_CH {axis}")
         ax_r.plot(t, angles[:, k], lw=1, label=f"rotation vector {axis}")
-    for ax in (ax_p, ax_r):
+    for ax in (ax_xy, ax_z, ax_r):
         for j, reason in enumerate(r for r in REASONS if (poses["reason"] == r).any()):
             ticks = t[poses["reason"] == reason]
             ax.plot(ticks, np.full(len(ticks), ax.get_ylim()[0]), "|", ms=10, color=f"C{3 + j}", label=reason)
         ax.legend(fontsize=7, loc="upper right")
-    ax_p.set_ylabel("m (camera frame)")
-    ax_r.set_ylabel("deg")
+    ax_xy.set_ylabel("m (camera frame)")
+    ax_z.set_ylabel("m")
+    ax_r.set_ylabel("deg from the first valid frame")
     ax_r.set_xlabel("t [s]")
-    ax_p.set_title(f"wrist pose: {int(valid.sum())} of {len(t)} frames valid")
+    ax_xy.set_title(f"wrist pose: {int(valid.sum())} of {len(t)} frames valid")
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
