@@ -221,8 +221,9 @@ def synthetic_sequence(rng: np.random.Generator, intr: CameraIntrinsics, frames:
                        world_noise_m: float = SYNTHETIC_WORLD_NOISE_M) -> dict:  # fmt: skip
     """A synthetic hand moving smoothly in front of a pinhole camera `intr` (no distortion), MediaPipe-style.
 
-    One random posture; the palm faces the camera within 40 degrees and turns by up to about 17 degrees and
-    moves by a few cm over the sequence; the wrist at 0.45-0.75 m depth. Returns `t_s` (n,), `world` (n, 21, 3)
+    One random posture; the palm tilted up to 40 degrees from facing the camera; over the sequence the hand turns
+    by sin(t) times a random rotation vector (0.3 rad standard deviation per axis) and moves by sin(t) times a
+    random offset (0.04 m per axis); the wrist starts at 0.45-0.75 m depth. Returns `t_s` (n,), `world` (n, 21, 3)
     [m] (camera-aligned, centred on the hand, with noise), `image` (n, 21, 3) (normalised, with noise) and the
     truth `p_CH` (n, 3) [m], `R_CH` (n, 3, 3).
     """
