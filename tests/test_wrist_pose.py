@@ -234,3 +234,15 @@ def test_wrist_cli_errors_are_one_line(tmp_path, capsys):
     assert cli.main(["wrist", str(tmp_path / "none.mp4"), "--out", str(tmp_path / "p.npz")]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "no such video" in err
+
+
+def test_wrist_cli_on_a_real_clip(tmp_path, capsys):
+    """The first 20 frames of the real video through MediaPipe (lite) and the estimator."""
+    video = require_shared("media/human_hand_video.mp4")
+    out = tmp_path / "poses.npz"
+    args = ["wrist", str(video), "--out", str(out), "--json", "--max-frames", "20", "--model-complexity", "0"]
+    assert cli.main(args) == 0
+    s = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert s["frames"] == 20 and s["valid_rate"] >= 0.9 and s["mediapipe_ms_per_frame_median"] > 0
+    with np.load(out) as d:
+        assert d["p_CH"].shape == (20, 3) and (d["p_CH"][d["valid"], 2] > 0.2).all()
