@@ -40,6 +40,7 @@ from .landmarks import NUM_LANDMARKS, WRIST
 
 # The palm's near-rigid landmarks: wrist and the four MCPs.
 PALM = (0, 5, 9, 13, 17)
+_PALM = np.array(PALM)
 REASONS = ("no_hand", "degenerate_palm", "mirror_flip", "jump", "solve_failed", "reprojection")
 
 
@@ -60,8 +61,9 @@ def rotation_angle(R_a: np.ndarray, R_b: np.ndarray) -> np.ndarray:
 
 def rotvec(R: np.ndarray) -> np.ndarray:
     """Rotation vector (3,) [rad] of a rotation matrix R (3, 3) (axis times angle)."""
-    angle = float(rotation_angle(np.eye(3), R))
-    w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    (a, b, c), (d, e, f), (g, h, i) = R.tolist()
+    angle = math.acos(min(max((a + e + i - 1.0) / 2.0, -1.0), 1.0))
+    w = np.array([h - f, c - g, d - b])
     if angle < 1e-8:
         return 0.5 * w
     if angle > math.pi - 1e-6:
@@ -84,8 +86,8 @@ def exp_rotation(w: np.ndarray) -> np.ndarray:
 
 def kabsch(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """The rotation R (3, 3) minimising sum |R a_i - b_i|^2 over centred point sets a, b (n, 3)."""
-    a = a - a.mean(axis=0)
-    b = b - b.mean(axis=0)
+    a = a - a.sum(axis=0) / len(a)
+    b = b - b.sum(axis=0) / len(b)
     U, _, Vt = np.linalg.svd(b.T @ a)
     d = np.sign(np.linalg.det(U @ Vt)) or 1.0
     return U @ np.diag([1.0, 1.0, d]) @ Vt
@@ -93,14 +95,15 @@ def kabsch(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def palm_width_ratio(world: np.ndarray) -> float:
     """Second over first singular value of the centred palm points of `world` (21, 3): 0 when collinear."""
-    palm = world[list(PALM)] - world[list(PALM)].mean(axis=0)
+    palm = world[_PALM]
+    palm = palm - palm.sum(axis=0) / len(palm)
     s = np.linalg.svd(palm, compute_uv=False)
     return float(s[1] / s[0]) if s[0] > 0 else 0.0
 
 
 def image_spread_px(image_px: np.ndarray) -> float:
     """Standard deviation [px] of the image points (21, 2) along their minor axis: 0 when they lie on a line."""
-    u, v = (image_px - image_px.mean(axis=0)).T
+    u, v = (image_px - image_px.sum(axis=0) / len(image_px)).T
     n = len(u)
     a, b, c = float(u @ u) / n, float(u @ v) / n, float(v @ v) / n
     # The smaller eigenvalue of the 2x2 covariance [[a, b], [b, c]].
@@ -129,14 +132,14 @@ class PalmTemplate:
         """R_WH (3, 3): H's axes in the frame of `world` (21, 3), fitted to the template (the frame's own before any)."""
         if self.shape is None:
             return hand_frame(world)
-        return kabsch(self.shape, world[list(PALM)])
+        return kabsch(self.shape, world[_PALM])
 
     def update(self, world: np.ndarray) -> None:
         """Fold an accepted frame's palm points, in its own (noisy, unbiased) hand frame, into the mean of the first
         `max_frames` accepted frames (then the template is fixed: the palm is near rigid)."""
         if self.count >= self.max_frames:
             return
-        palm_H = (world[list(PALM)] - world[WRIST]) @ hand_frame(world)
+        palm_H = (world[_PALM] - world[WRIST]) @ hand_frame(world)
         self.count += 1
         self.shape = palm_H if self.shape is None else self.shape + (palm_H - self.shape) / self.count
 
