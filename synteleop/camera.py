@@ -122,7 +122,8 @@ class WristPoseConfig:
 
 @dataclass
 class PoseEstimate:
-    """One frame's wrist pose: p_CH (3,) [m] and R_CH (3, 3) filtered (NaN when not valid), and the counters."""
+    """One frame's wrist pose: p_CH (3,) [m] and R_CH (3, 3) filtered (NaN when not valid), and the estimator's
+    counters so far: num_valid frames with a pose, num_rejected frames without one (no_hand included)."""
 
     valid: bool
     reason: str  # "" when valid, else one of hand_pose.REASONS
