@@ -1,14 +1,21 @@
-"""Arm pose commander: Meshcat sliders or the scripted trajectory -> IK -> IIWA_COMMAND.
+"""Arm pose commander: Meshcat sliders, the scripted trajectory or the operator's wrist -> IK -> IIWA_COMMAND.
 
 Channels out: IIWA_COMMAND (drake lcmt_iiwa_command, iiwa_joint_1..7 [rad]),
 TELEOP_MODE (the page's mode buttons), SYNTELEOP_STATUS (heartbeat). Channels
 in: IIWA_STATUS, ALLEGRO_STATUS, OBJECT_STATE (to draw the live robot and
 objects on the operator's page); HAND_LANDMARKS, SYNERGY_STATE,
-TELEOP_MODE_APPLIED, CONTACT_SUMMARY, SYNTELEOP_STATUS (the page's status rows).
+TELEOP_MODE_APPLIED, CONTACT_SUMMARY, SYNTELEOP_STATUS (the page's status rows);
+with --source wrist also HAND_POSE (the wrist's pose) and HAND_LANDMARKS (the clutch gesture).
 
     synteleop arm                     # sliders for the grasp frame's pose on the operator's page
     synteleop arm --scripted          # the published trajectory, then exit 0
     synteleop arm --scripted --approach side   # ... with the palm beside the object (top|side|auto)
+    synteleop arm --source wrist      # the end effector follows the hand's pose (clutch: button or gesture)
+
+`--source sliders|script|wrist` (`--scripted` is `--source script`; sliders are the default). The
+wrist source waits for IIWA_STATUS (the start posture), then runs synteleop.sim.wrist_follow at
+100 Hz of HAND_POSE message time and publishes the newest joint target every `period` of wall time;
+its page has a Clutch button (key K) and rows for the clutch, the tracking and the IK.
 
 The operator's page (Drake Meshcat, URL printed at start, bound to localhost;
 processes/page_server.py serves it with the controls panel open) shows the
@@ -46,13 +53,16 @@ from synteleop.sim.arm_plan import (
     ScriptedTrajectory,
     TrajectoryConfig,
 )
-from synteleop_lcm import object_state_t
+from synteleop.wrist_teleop import WristConfig
+from synteleop_lcm import hand_landmarks_t, hand_pose_t, object_state_t
 
 from .operator_panel import ModeButtons, StatusPanel, StatusSources, status_rows
 from .page_server import PageServer
 from .runtime import ProcessRuntime, add_common_arguments, channels_of, now_utime, setup_logging
 
 log = logging.getLogger("synteleop.arm")
+SOURCES = ("sliders", "script", "wrist")
+CLUTCH_BUTTON = ("Clutch [K]", "KeyK")
 
 
 @dataclasses.dataclass
@@ -77,10 +87,17 @@ class ArmConfig:
     camera_target: list[float] = dataclasses.field(default_factory=lambda: [0.5, 0.0, 0.25])
     # Shortest time between two rewrites of the status rows [s].
     status_period: float = 0.25
+    # The wrist source (--source wrist): clutch, scaling, workspace box, rate limits, orientation.
+    wrist: WristConfig = dataclasses.field(default_factory=WristConfig)
+    # Wrist source: diff IK rows, "pose" (6, orientation held or followed) or "position" (3, orientation free).
+    wrist_ik_rows: str = "pose"
 
     def validate(self) -> None:
-        """Raise ValueError for a bad trajectory (approach, bounding box) or page camera."""
+        """Raise ValueError for a bad trajectory (approach, bounding box), wrist mapping or page camera."""
         self.trajectory.validate()
+        self.wrist.validate()
+        if self.wrist_ik_rows not in ("pose", "position"):
+            raise ValueError(f"wrist_ik_rows must be 'pose' or 'position', not {self.wrist_ik_rows!r}")
         camera, target = np.asarray(self.camera_position, float), np.asarray(self.camera_target, float)
         if camera.shape != (3,) or target.shape != (3,) or not np.isfinite([*camera, *target]).all():
             raise ValueError("camera_position and camera_target must be 3 finite numbers each [m]")
@@ -245,14 +262,20 @@ class LiveState:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--source", choices=SOURCES, help="what drives the arm: sliders (default), script (= --scripted), wrist"
+    )
     parser.add_argument("--scripted", action="store_true", help="run the published trajectory once, then exit")
-    parser.add_argument("--headless", action="store_true", help="no Meshcat page (scripted mode only)")
+    parser.add_argument("--headless", action="store_true", help="no Meshcat page (scripted and wrist modes)")
     parser.add_argument("--sim-config", help="scene YAML (overrides the config's sim_config)")
     parser.add_argument(
         "--aim-at-config", action="store_true", help="scripted: aim at trajectory.object_xyz, not the reported object"
     )
     parser.add_argument(
-        "--wait-timeout", type=float, default=120.0, help="scripted: wait this long for the object's state [s]"
+        "--wait-timeout",
+        type=float,
+        default=120.0,
+        help="scripted: wait this long for the object's state; wrist: for IIWA_STATUS [s]",
     )
     parser.add_argument("--prompt", help="a line of instructions for the operator, shown on the page and printed")
     parser.add_argument(
@@ -274,7 +297,10 @@ def run(args: argparse.Namespace) -> int:
     ik = ArmIK(make_control_plant(sim_config), config.p_HG)
     rt = ProcessRuntime("arm", args.lcm_url, channels=channels_of(args), duration=args.duration)
     live = LiveState(rt)
-    if args.scripted:
+    source = source_of(args)
+    if source == "wrist":
+        return _run_wrist(rt, config, sim_config, live, args, headless)
+    if source == "script":
         if args.approach:
             config.trajectory.approach = args.approach
         name = None
@@ -317,6 +343,13 @@ def run(args: argparse.Namespace) -> int:
         return _run_sliders(rt, ik, q, config, live, page, panel)
     finally:
         page.close()
+
+
+def source_of(args: argparse.Namespace) -> str:
+    """The arm's source from --source and --scripted (which is --source script); SystemExit if they disagree."""
+    if args.scripted and args.source not in (None, "script"):
+        raise SystemExit(f"arm: --scripted contradicts --source {args.source}")
+    return "script" if args.scripted else args.source or "sliders"
 
 
 def _print_url(page: OperatorPage) -> None:
@@ -430,3 +463,126 @@ def _run_sliders(rt, ik: ArmIK, q: np.ndarray, config: ArmConfig, live: LiveStat
             next_draw = now + config.draw_period
         rt.spin_until(now + config.period)
     return 0
+
+
+class WristInput:
+    """HAND_POSE and HAND_LANDMARKS -> the follower (bad messages counted, ignored)."""
+
+    def __init__(self, rt: ProcessRuntime, follower):
+        self.rt, self.follower = rt, follower
+        rt.lcm.subscribe(rt.channels.hand_pose, self._on_pose)
+        rt.lcm.subscribe(rt.channels.hand_landmarks, self._on_landmarks)
+
+    def _on_pose(self, channel, data):
+        msg = self.rt.decode(hand_pose_t, data, channel)
+        if msg is not None:
+            handle_hand_pose(self.follower, msg)
+
+    def _on_landmarks(self, channel, data):
+        msg = self.rt.decode(hand_landmarks_t, data, channel)
+        if msg is not None:
+            handle_landmarks(self.follower, msg)
+
+
+def handle_hand_pose(follower, msg: hand_pose_t) -> None:
+    """One decoded HAND_POSE into the follower (the one path of the process and of replays)."""
+    p, R = np.asarray(msg.p_CH, float), np.asarray(msg.R_CH, float)
+    follower.on_hand_pose(msg.utime, bool(msg.valid) and p.shape == (3,) and R.shape == (3, 3), p, R)
+
+
+def handle_landmarks(follower, msg: hand_landmarks_t) -> None:
+    """One decoded HAND_LANDMARKS into the follower's clutch gesture."""
+    tracking = msg.tracking_state == hand_landmarks_t.TRACKING
+    follower.on_landmarks(msg.utime, np.asarray(msg.world_landmarks, float) if tracking else None)
+
+
+def make_follower(config: ArmConfig, sim_config, q0: np.ndarray):
+    """The wrist follower of this config from arm joints q0 [rad]."""
+    from synteleop.sim.controllers import make_control_plant
+    from synteleop.sim.wrist_follow import WristDiffIK, WristFollower
+
+    ik = WristDiffIK(make_control_plant(sim_config), config.p_HG, config.period, rows=config.wrist_ik_rows)
+    return WristFollower(config.wrist, ik, q0)
+
+
+def wrist_rows(follower) -> list[str]:
+    """The wrist source's status rows: clutch, tracking, IK."""
+    m, c = follower.mapper, follower.counters
+    clutch = "ENGAGED" if m.engaged else "free"
+    ik = follower.ik_status if c.ik_failures == 0 else f"{follower.ik_status} ({c.ik_failures} failures)"
+    return [
+        f"clutch: {clutch} (button K or thumb-little touch)",
+        f"wrist: {m.status}, {c.poses} poses ({c.invalid} invalid, {c.stale} stale)",
+        f"wrist IK: {ik}",
+    ]
+
+
+def _wait_for_posture(rt: ProcessRuntime, live: LiveState, timeout_s: float):
+    """The arm's measured joints from IIWA_STATUS [rad], or None after timeout_s (or a stop request)."""
+    rt.state = f"waiting for {rt.channels.iiwa_status}"
+    deadline = time.monotonic() + timeout_s
+    while rt.running and time.monotonic() < deadline and live.iiwa_q is None:
+        rt.drain(0.1)
+        rt.heartbeat()
+    return None if live.iiwa_q is None else live.iiwa_q.copy()
+
+
+def _run_wrist(rt, config: ArmConfig, sim_config, live: LiveState, args, headless: bool) -> int:
+    q0 = _wait_for_posture(rt, live, args.wait_timeout)
+    if q0 is None:
+        if not rt.running:
+            return 0
+        log.error("arm: no %s within %.0f s; is the simulation running?", rt.channels.iiwa_status, args.wait_timeout)
+        return 1
+    follower = make_follower(config, sim_config, q0)
+    WristInput(rt, follower)
+    page = None if headless else OperatorPage(sim_config, config=config, sliders=False)
+    panel = None
+    if page is not None:
+        page.meshcat.AddButton(*CLUTCH_BUTTON)
+        _print_url(page)
+        panel = StatusSources(rt)
+    print(f"arm: following the wrist from q = {np.round(q0, 3).tolist()}", flush=True)
+    try:
+        return _loop_wrist(rt, config, follower, live, page, panel)
+    finally:
+        if page is not None:
+            page.close()
+
+
+def _loop_wrist(rt, config: ArmConfig, follower, live: LiveState, page, panel) -> int:
+    clicks, next_draw = 0, 0.0
+    while rt.running:
+        if page is not None:
+            clicks = _poll_clutch(page, follower, clicks)
+        rt.lcm.publish(rt.channels.iiwa_command, iiwa_command(now_utime(), follower.q).encode())
+        rt.count("commands")
+        _wrist_counters(rt, follower)
+        rt.heartbeat()
+        now = time.monotonic()
+        if page is not None and now >= next_draw:
+            _draw(rt, page, live, None)
+            page.show_status([*(status_rows(panel, now) if panel else []), *wrist_rows(follower)])
+            next_draw = now + config.draw_period
+        rt.spin_until(now + config.period)
+    _wrist_counters(rt, follower)
+    rt.heartbeat(force=True)
+    return 0
+
+
+def _poll_clutch(page: OperatorPage, follower, clicks: int) -> int:
+    """Toggle the clutch once per new click of the page's Clutch button; the click count."""
+    now = page.meshcat.GetButtonClicks(CLUTCH_BUTTON[0])
+    if now > clicks:
+        follower.mapper.toggle()
+    return now
+
+
+def _wrist_counters(rt: ProcessRuntime, follower) -> None:
+    c, m = follower.counters, follower.mapper
+    rt.state = f"wrist {'engaged' if m.engaged else 'free'}: {m.status}"
+    for key, value in (("wrist_poses", c.poses), ("wrist_invalid", c.invalid), ("wrist_stale", c.stale),
+                       ("wrist_ticks", c.ticks), ("wrist_holds", c.holds), ("ik_failures", c.ik_failures),
+                       ("ik_stuck", c.ik_stuck), ("ik_no_solution", c.ik_no_solution),
+                       ("clutch_toggles", m.toggles), ("gesture_toggles", c.gesture_toggles)):  # fmt: skip
+        rt.counters[key] = value

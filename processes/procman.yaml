@@ -31,6 +31,9 @@ variables:
   MESHCAT: "on"  # the simulation's Meshcat page: on or off
   SIM_SUMMARY: out/logs/sim_summary.json  # the simulation writes its summary (objects, latency) here at exit
   K: 0  # synergies of the trial group's retargeting service (0 = all DOF)
+  # What drives the teleop group's arm: sliders (the page's), wrist (the hand's pose on HAND_POSE,
+  # behind the clutch) or script.
+  ARM_SOURCE: sliders
   PROMPT: "Close your hand around the object when the arm stops above it; keep it closed while it rises."
   # Local copy of Drake's drake_models package (the environment variable of the
   # same name wins): without it Drake would try to download the models. The
@@ -63,7 +66,8 @@ groups:
         auto_respawn: true
         stop_time_allowed: 3
 
-  # Live teleoperation: the hand in front of the camera, the arm on sliders.
+  # Live teleoperation: the hand in front of the camera, the arm on sliders (--set ARM_SOURCE=wrist:
+  # the arm follows the hand).
   - name: teleop
     include: [logger, core]
     commands:
@@ -73,7 +77,7 @@ groups:
         auto_respawn: true
         stop_time_allowed: 3
       - name: arm
-        exec: ["${PYTHON}", "-m", "synteleop.cli", "arm", "--lcm-url", "${LCM_URL}"]
+        exec: ["${PYTHON}", "-m", "synteleop.cli", "arm", "--lcm-url", "${LCM_URL}", "--source", "${ARM_SOURCE}"]
         env: *drake
         auto_respawn: true
         stop_time_allowed: 3

@@ -55,6 +55,9 @@ CHOICES = {
     ("TrajectoryConfig", "approach"): "side",
     ("TrajectoryConfig", "object_size"): [0.06, 0.07, 0.2],
     ("VisualFeedbackConfig", "start_phase"): "approach",
+    ("WristConfig", "R_WC"): [0.0, -1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0],
+    ("WristConfig", "orientation"): "follow",
+    ("ArmConfig", "wrist_ik_rows"): "position",
     ("CalibrationConfig", "grasps"): {
         g: GraspPair(human_prototype={"index_mcp": 0.5}, allegro={"joint_1": 0.5}) for g in GRASPS
     },

@@ -1,0 +1,438 @@
+"""The arm follows the hand (`synteleop arm --source wrist`): the mapping's rules, the diff IK, the real process
+over LCM, and replay determinism.
+
+Frames: C camera (x right, y down, z forward), H hand, W world, E the grasp frame G the arm drives. The
+scripted wrist paths are hand positions in C [m] at 30 frames a second.
+"""
+
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from synteleop.wrist_teleop import (
+    ClutchGesture,
+    GestureConfig,
+    HandPose,
+    WristConfig,
+    WristMapper,
+    rotation_matrix,
+    rotation_vector,
+)
+
+from .conftest import stop_process, wait_until
+
+US = 1_000_000
+P_WE0 = np.array([0.55, 0.0, 0.3])
+P_CH0 = np.array([0.0, 0.0, 0.6])
+R_WC = np.asarray(WristConfig().R_WC).reshape(3, 3)
+
+
+def mapper(**fields) -> WristMapper:
+    return WristMapper(WristConfig(**fields), P_WE0, np.eye(3))
+
+
+def pose(t_s: float, p_CH=P_CH0, R_CH=None, valid=True) -> HandPose:
+    return HandPose(int(round(t_s * US)), valid, np.asarray(p_CH, float), np.eye(3) if R_CH is None else R_CH)
+
+
+def run(m: WristMapper, t0: float, seconds: float, p_CH, R_CH=None) -> np.ndarray:
+    """Feed one fixed pose at 100 Hz for `seconds` from t0 [s]; the last target position."""
+    for k in range(int(round(seconds * 100))):
+        t = t0 + k * 0.01
+        m.on_pose(pose(t, p_CH, R_CH))
+        p, _ = m.step(int(round(t * US)))
+    return p
+
+
+# --- the mapping's rules -------------------------------------------------------------------------------
+
+
+def test_engaging_and_disengaging_keep_the_target_still():
+    m = mapper()
+    far = P_CH0 + [0.2, -0.1, 0.1]  # the hand is nowhere near where the anchor will be
+    assert np.array_equal(run(m, 0.0, 0.5, far), P_WE0)  # free: still
+    m.set_engaged(True)
+    assert np.array_equal(run(m, 0.5, 0.5, far), P_WE0)  # engaged on a still hand: still
+    m.set_engaged(False)
+    assert np.array_equal(run(m, 1.0, 0.5, far + 0.1), P_WE0)  # free again: the hand moves, the robot does not
+    assert m.toggles == 2
+
+
+def test_every_engage_re_anchors():
+    m = mapper(start_engaged=True)
+    run(m, 0.0, 0.1, P_CH0)
+    p1 = run(m, 0.1, 1.0, P_CH0 + [0.0, -0.1, 0.0])  # hand up 10 cm
+    np.testing.assert_allclose(p1, P_WE0 + [0, 0, 0.1], atol=1e-12)
+    m.set_engaged(False)
+    run(m, 1.1, 0.5, P_CH0 + [0.0, 0.1, 0.0])  # free: the hand goes back down 20 cm
+    m.set_engaged(True)
+    assert np.array_equal(run(m, 1.6, 0.1, P_CH0 + [0.0, 0.1, 0.0]), p1)
+    p2 = run(m, 1.7, 1.0, P_CH0 + [0.0, 0.05, 0.0])  # from the new anchor, the hand up 5 cm
+    np.testing.assert_allclose(p2, p1 + [0, 0, 0.05], atol=1e-12)
+
+
+def test_default_camera_rotation_moves_the_robot_with_the_hand():
+    """Camera facing the operator: the operator's right is -x_C (image left), up is -y_C, towards the camera -z_C."""
+    for d_C, d_W in (([-0.05, 0, 0], [0, 0.05, 0]), ([0, -0.05, 0], [0, 0, 0.05]), ([0, 0, -0.05], [-0.05, 0, 0])):
+        m = mapper(start_engaged=True)
+        np.testing.assert_allclose(run(m, 0.0, 1.0, P_CH0 + d_C) - P_WE0, 0.0, atol=1e-12)  # anchored here
+        np.testing.assert_allclose(run(m, 1.0, 1.0, P_CH0 + 2 * np.asarray(d_C)) - P_WE0, d_W, atol=1e-12)
+
+
+@pytest.mark.parametrize("scale", [0.5, 2.0])
+def test_scaling(scale):
+    m = mapper(start_engaged=True, scale=scale)
+    run(m, 0.0, 0.1, P_CH0)
+    d_C = np.array([0.03, -0.04, 0.02])
+    np.testing.assert_allclose(run(m, 0.1, 1.5, P_CH0 + d_C) - P_WE0, scale * R_WC @ d_C, atol=1e-12)
+
+
+def test_the_workspace_box_clips_the_target():
+    m = mapper(start_engaged=True, box_upper=[0.8, 0.45, 0.4])
+    run(m, 0.0, 0.1, P_CH0)
+    p = run(m, 0.1, 3.0, P_CH0 + [0.0, -0.5, 0.0])  # 50 cm up, the box's top is 10 cm above
+    np.testing.assert_allclose(p, [0.55, 0.0, 0.4], atol=1e-12)
+
+
+def test_the_rate_limit_bounds_every_step():
+    m = mapper(start_engaged=True, max_speed=0.2)
+    run(m, 0.0, 0.1, P_CH0)
+    previous, steps = P_WE0, []
+    for k in range(30):
+        m.on_pose(pose(0.1 + k * 0.01, P_CH0 + [0.0, -0.3, 0.0]))
+        p, _ = m.step(int(round((0.1 + k * 0.01) * US)))
+        steps.append(np.linalg.norm(p - previous))
+        previous = p
+    np.testing.assert_allclose(steps, 0.2 * 0.01, rtol=1e-9)  # far from the target: exactly the limit
+
+
+def test_invalid_stale_and_lost_poses_hold_and_the_return_re_anchors():
+    m = mapper(start_engaged=True, stale_after=0.25)
+    run(m, 0.0, 0.1, P_CH0)
+    held = run(m, 0.1, 0.5, P_CH0 + [0, -0.05, 0])  # up 5 cm
+    m.on_pose(pose(0.6, P_CH0 + [0, -0.2, 0], valid=False))  # invalid: the pose is dropped
+    p, _ = m.step(int(0.61 * US))
+    assert np.array_equal(p, held) and m.status == "hold: no pose"
+    assert not m.on_pose(pose(0.62, [np.nan, 0, 0.6]))  # unusable numbers: dropped too
+    m.on_pose(pose(0.7, P_CH0 + [0, -0.2, 0]))
+    p, _ = m.step(int(0.7 * US + 0.26 * US))  # a good pose, but 0.26 s old at the tick
+    assert np.array_equal(p, held) and m.status == "hold: stale pose"
+    # The pose comes back 15 cm higher: no jump, the motion continues from there.
+    assert np.array_equal(run(m, 1.0, 0.3, P_CH0 + [0, -0.2, 0]), held) and m.status == "following"
+    np.testing.assert_allclose(run(m, 1.3, 0.5, P_CH0 + [0, -0.23, 0]), held + [0, 0, 0.03], atol=1e-12)
+
+
+def test_orientation_is_held_by_default_and_follows_when_asked():
+    turn = rotation_matrix([0.0, 0.0, 0.5])  # the hand turns 0.5 rad about z_C
+    m = mapper(start_engaged=True)
+    run(m, 0.0, 0.1, P_CH0)
+    run(m, 0.1, 1.0, P_CH0, turn)
+    assert np.array_equal(m.R_WE, np.eye(3))
+    m = mapper(start_engaged=True, orientation="follow", max_angular_speed=1.0)
+    run(m, 0.0, 0.1, P_CH0)
+    m.on_pose(pose(0.1, P_CH0, turn))
+    m.step(int(0.1 * US))
+    np.testing.assert_allclose(np.linalg.norm(rotation_vector(m.R_WE)), 0.01, rtol=1e-9)  # rate-limited
+    run(m, 0.11, 1.0, P_CH0, turn)
+    np.testing.assert_allclose(m.R_WE, R_WC @ turn @ R_WC.T, atol=1e-12)  # the turn, in W: about -x_W
+
+
+def hand_landmarks(thumb_little_m: float) -> np.ndarray:
+    """World landmarks [m] with a 9 cm wrist to middle-MCP length and the thumb and little tips this far apart."""
+    x = np.zeros((21, 3))
+    x[:, 1] = np.linspace(0.0, 0.15, 21)
+    x[9] = [0.0, 0.09, 0.0]
+    x[4] = [-0.5 * thumb_little_m, 0.1, 0.03]
+    x[20] = [0.5 * thumb_little_m, 0.1, 0.03]
+    return x
+
+
+def test_the_gesture_toggles_once_per_touch_with_hysteresis_and_a_refractory_time():
+    g = ClutchGesture(GestureConfig(touch_ratio=0.35, release_ratio=0.6, hold_frames=6, refractory=2.0))
+    touch, between, open_ = hand_landmarks(0.02), hand_landmarks(0.045), hand_landmarks(0.09)
+    frame = iter(range(10_000))
+
+    def feed(x, n):
+        return [g.update(next(frame) * US // 30, x) for _ in range(n)]
+
+    assert feed(open_, 10) == [False] * 10
+    assert feed(touch, 5) == [False] * 5  # shorter than hold_frames: nothing
+    assert feed(open_, 1) == [False]
+    assert feed(touch, 6) == [False] * 5 + [True]  # held for 6 frames: one toggle
+    assert not any(feed(touch, 30))  # still touching: no second toggle
+    assert not any(feed(between, 3) + feed(touch, 10))  # opened only to the hysteresis band: no toggle
+    assert not any(feed(open_, 1) + feed(touch, 10))  # released, touched again within 2 s: refractory
+    feed(open_, 60)
+    assert feed(touch, 6)[-1]  # after the refractory time: toggles again
+    assert not any(feed(None, 1))  # a lost hand is no touch
+
+
+# --- the differential IK ---------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def diff_ik(drake_models_dir):
+    from synteleop.processes.arm import ArmConfig
+    from synteleop.sim.config import load_sim_config
+    from synteleop.sim.controllers import make_control_plant
+    from synteleop.sim.wrist_follow import WristDiffIK
+
+    return WristDiffIK(make_control_plant(load_sim_config(None)), ArmConfig().p_HG, 0.01)
+
+
+def circle(t: np.ndarray, radius: float = 0.1, period_s: float = 4.0) -> np.ndarray:
+    """A circle in the y-z plane of W about the start [m]: (len(t), 3) offsets."""
+    a = 2 * np.pi * t / period_s
+    return np.stack([0.0 * a, radius * np.sin(a), radius * (1 - np.cos(a))], axis=1)
+
+
+def test_diff_ik_follows_a_reachable_path(diff_ik):
+    from synteleop.sim.arm_plan import DEFAULT_SEED
+    from synteleop.sim.wrist_follow import SOLVED
+
+    q, v = DEFAULT_SEED.copy(), np.zeros(7)
+    R0, p0 = diff_ik.pose_of(q)
+    errors, statuses = [], set()
+    for p in p0 + circle(np.arange(400) * 0.01):  # 4 s, 0.16 m/s
+        q, v, status = diff_ik.step(q, v, p, R0)
+        statuses.add(status)
+        R, p_now = diff_ik.pose_of(q)
+        errors.append(np.linalg.norm(p_now - p))
+    print(f"diff IK on a 10 cm circle: max position error {max(errors) * 1e3:.4f} mm, statuses {statuses}")
+    assert statuses == {SOLVED}
+    assert max(errors) < 1e-3
+    assert np.linalg.norm(rotation_vector(R @ R0.T)) < 1e-3
+
+
+def test_diff_ik_respects_the_joint_limits(diff_ik):
+    from synteleop.sim.arm_plan import DEFAULT_SEED
+    from synteleop.sim.wrist_follow import STUCK
+
+    q, v = DEFAULT_SEED.copy(), np.zeros(7)
+    R0, p0 = diff_ik.pose_of(q)
+    q_all, statuses = [], []
+    for k in range(400):  # the target walks towards the base at 0.2 m/s: the elbow (joint 4) runs into its limit
+        q, v, status = diff_ik.step(q, v, p0 + [-0.002 * k, 0.0, 0.0], R0)
+        q_all.append(q)
+        statuses.append(status)
+        assert np.all(v <= diff_ik.v_max + 1e-9) and np.all(v >= diff_ik.v_min - 1e-9)
+    q_all = np.array(q_all)
+    margins = np.minimum(q_all - diff_ik.lower, diff_ik.upper - q_all)
+    print(f"joint-limit margin over the run: {margins.min():.2e} rad (joint {np.argmin(margins.min(0)) + 1}), "
+          f"{statuses.count(STUCK)} of 400 steps stuck")  # fmt: skip
+    assert margins.min() >= 0.0
+    assert margins[:, 3].min() < 1e-6  # it did push joint 4 to its limit
+    assert statuses[-1] == STUCK  # and then held there
+
+
+def test_diff_ik_holds_at_unreachable_and_singular_targets(diff_ik):
+    from synteleop.sim.arm_plan import DEFAULT_SEED
+    from synteleop.sim.wrist_follow import SOLVED
+
+    for q0, offset in ((DEFAULT_SEED, [3.0, 0.0, 0.0]), (np.zeros(7), [0.0, 0.0, 0.5]), (np.zeros(7), [0.2, 0, 0])):
+        q, v = np.array(q0, float), np.zeros(7)
+        R0, p0 = diff_ik.pose_of(q)
+        statuses = []
+        for _ in range(200):
+            q, v, status = diff_ik.step(q, v, p0 + offset, R0)
+            statuses.append(status)
+            assert np.isfinite(q).all() and np.isfinite(v).all()
+        assert np.all(q >= diff_ik.lower) and np.all(q <= diff_ik.upper)
+        if offset[2] == 0.5:  # straight up from the stretched arm: no motion at all, held
+            assert SOLVED not in statuses and np.array_equal(q, q0)
+
+
+# --- the real process over LCM, and replay ---------------------------------------------------------------
+
+
+def wrist_path(n: int, fps: float = 30.0) -> np.ndarray:
+    """(n, 3) hand positions in C [m]: a 6 cm circle in the image plane at 0.6 m, after a still second."""
+    t = np.maximum(np.arange(n) / fps - 1.0, 0.0)
+    a = 2 * np.pi * t / 4.0
+    return P_CH0 + np.stack([0.06 * np.sin(a), -0.06 * (1 - np.cos(a)), 0.0 * a], axis=1)
+
+
+def hand_pose_message(utime: int, p_CH, valid: bool = True, frame: int = 0):
+    from synteleop_lcm import hand_pose_t
+
+    msg = hand_pose_t()
+    msg.utime = msg.capture_utime = int(utime)
+    msg.frame_index = frame
+    msg.valid = valid
+    msg.reject_reason = "" if valid else "no_hand"
+    msg.quality = 1.0 if valid else 0.0
+    msg.p_CH = [float(v) for v in p_CH]
+    msg.R_CH = np.eye(3).tolist()
+    return msg
+
+
+def iiwa_status_message(q):
+    from drake import lcmt_iiwa_status
+
+    msg = lcmt_iiwa_status()
+    msg.utime = int(time.time() * US)
+    msg.num_joints = 7
+    zeros = [0.0] * 7
+    msg.joint_position_measured = msg.joint_position_commanded = msg.joint_position_ipo = [float(v) for v in q]
+    msg.joint_velocity_estimated = msg.joint_torque_measured = zeros
+    msg.joint_torque_commanded = msg.joint_torque_external = zeros
+    return msg
+
+
+def follower_for(config_text: str, q0):
+    from synteleop.config import load_config
+    from synteleop.processes.arm import ArmConfig, make_follower
+    from synteleop.sim.config import load_sim_config
+
+    return make_follower(load_config(ArmConfig, text=config_text), load_sim_config(None), q0)
+
+
+ENGAGED_HALF_SCALE = "wrist:\n  start_engaged: true\n  scale: 0.5\n"
+
+
+def test_a_replay_gives_the_same_arm_commands(drake_models_dir):
+    """The same HAND_POSE/HAND_LANDMARKS bytes through the process's handlers give bit-identical joint targets
+    (message time drives everything); a changed message changes them."""
+    from synteleop.processes.arm import handle_hand_pose, handle_landmarks
+    from synteleop.sim.arm_plan import DEFAULT_SEED
+    from synteleop_lcm import hand_landmarks_t, hand_pose_t
+
+    def messages(bump: float = 0.0):
+        out = []
+        for k, p in enumerate(wrist_path(150)):
+            utime = 1_700_000_000_000_000 + k * 33_333
+            lm = hand_landmarks_t()
+            lm.utime = lm.capture_utime = utime
+            lm.tracking_state = hand_landmarks_t.TRACKING
+            lm.world_landmarks = hand_landmarks(0.02 if 10 <= k < 20 else 0.09).tolist()  # the gesture engages
+            lm.image_landmarks = np.zeros((21, 3)).tolist()
+            lm.source = "test"
+            out.append(("lm", lm.encode()))
+            p = p + (bump if k == 100 else 0.0)
+            out.append(("pose", hand_pose_message(utime, p, valid=k % 37 != 5, frame=k).encode()))
+        return out
+
+    def replay(sequence):
+        follower = follower_for("wrist:\n  scale: 0.5\n", DEFAULT_SEED)
+        follower.keep_history = True
+        for kind, data in sequence:
+            if kind == "lm":
+                handle_landmarks(follower, hand_landmarks_t.decode(data))
+            else:
+                handle_hand_pose(follower, hand_pose_t.decode(data))
+        return np.array([q for _, q in follower.history]), follower
+
+    a, fa = replay(messages())
+    b, _ = replay(messages())
+    c, _ = replay(messages(bump=0.01))
+    print(f"replay: {len(a)} ticks, {fa.counters}, arm moved {np.abs(a - a[0]).max():.4f} rad")
+    assert fa.counters.gesture_toggles == 1 and fa.mapper.engaged
+    assert np.abs(a - a[0]).max() > 0.02  # it did follow
+    assert np.array_equal(a, b)
+    assert not np.array_equal(a, c)
+
+
+class ArmBus:
+    """Feeds IIWA_STATUS at 100 Hz and records IIWA_COMMAND (receive time) and the arm's heartbeats."""
+
+    def __init__(self, lcm_url: str, q0):
+        import lcm
+        from drake import lcmt_iiwa_command
+
+        from synteleop.channels import Channels
+        from synteleop_lcm import process_status_t
+
+        self.channels = Channels()
+        self.lc = lcm.LCM(lcm_url)
+        self.commands: list[tuple[float, np.ndarray]] = []
+        self.counters: dict[str, int] = {}
+        self.q0 = q0
+        self._stop = threading.Event()
+
+        def on_command(_, data):
+            self.commands.append((time.monotonic(), np.array(lcmt_iiwa_command.decode(data).joint_position)))
+
+        def on_status(_, data):
+            msg = process_status_t.decode(data)
+            if msg.process == "arm":
+                self.counters = dict(zip(msg.counter_names, msg.counter_values, strict=True))
+
+        self.lc.subscribe(self.channels.iiwa_command, on_command)
+        self.lc.subscribe(self.channels.process_status, on_status)
+        self._thread = threading.Thread(target=self._loop, daemon=True)
+        self._thread.start()
+
+    def _loop(self):
+        next_status = 0.0
+        while not self._stop.is_set():
+            if time.monotonic() >= next_status:
+                self.lc.publish(self.channels.iiwa_status, iiwa_status_message(self.q0).encode())
+                next_status = time.monotonic() + 0.01
+            self.lc.handle_timeout(5)
+
+    def publish_pose(self, msg) -> None:
+        self.lc.publish(self.channels.hand_pose, msg.encode())
+
+    def close(self):
+        self._stop.set()
+        self._thread.join(timeout=2)
+
+
+def test_the_arm_process_follows_a_wrist_path_over_lcm(tmp_path, lcm_url, drake_models_dir):
+    """`synteleop arm --source wrist` (clutch engaged from its config, scale 0.5): by forward kinematics of its
+    IIWA_COMMANDs the end effector follows the scaled path, no IK failure, and every command is one of the
+    joint targets of the same messages replayed offline."""
+    import os
+    import subprocess
+    import sys
+
+    from synteleop.processes.arm import handle_hand_pose
+    from synteleop.sim.arm_plan import DEFAULT_SEED
+
+    config = tmp_path / "arm.yaml"
+    config.write_text(ENGAGED_HALF_SCALE)
+    env = dict(os.environ, SYNTELEOP_DRAKE_MODELS=str(drake_models_dir))
+    argv = [sys.executable, "-m", "synteleop.cli", "arm", "--source", "wrist", "--headless", "--lcm-url", lcm_url,
+            "--config", str(config), "--duration", "90", "--wait-timeout", "60"]  # fmt: skip
+    bus = ArmBus(lcm_url, DEFAULT_SEED)
+    proc = subprocess.Popen(argv, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    path, sent = wrist_path(5 * 30), []
+    try:
+        assert wait_until(lambda: "wrist_ticks" in bus.counters, 60), bus.counters
+        start = time.monotonic()
+        for k, p in enumerate(path):
+            msg = hand_pose_message(int(time.time() * US), p, frame=k)
+            bus.publish_pose(msg)
+            sent.append(msg)
+            time.sleep(max(0.0, start + (k + 1) / 30 - time.monotonic()))
+        assert wait_until(lambda: bus.counters.get("wrist_poses", 0) == len(path), 10), bus.counters
+        done = time.monotonic()
+        assert wait_until(lambda: bus.commands and bus.commands[-1][0] > done + 0.2, 10)
+    finally:
+        bus.close()
+        stop_process(proc)
+    counters = bus.counters
+    offline = follower_for(ENGAGED_HALF_SCALE, DEFAULT_SEED)
+    offline.keep_history = True
+    for msg in sent:
+        handle_hand_pose(offline, msg)
+    ticks = {q.tobytes() for _, q in offline.history} | {DEFAULT_SEED.tobytes()}
+    commands = np.array([q for _, q in bus.commands])
+    p_WE0 = offline.ik.pose_of(DEFAULT_SEED)[1]
+    scaled = p_WE0 + 0.5 * (path - path[0]) @ R_WC.T
+    dense = np.concatenate([np.linspace(a, b, 20) for a, b in zip(scaled[:-1], scaled[1:], strict=True)])
+    fk = np.array([offline.ik.pose_of(q)[1] for q in commands[::5]])
+    to_path = np.min(np.linalg.norm(fk[:, None, :] - dense[None, :, :], axis=2), axis=1)
+    final = np.linalg.norm(offline.ik.pose_of(commands[-1])[1] - scaled[-1])
+    travel = np.ptp(fk, axis=0)
+    print(f"arm over LCM: {len(commands)} commands, {counters}; end effector to the scaled path: max "
+          f"{to_path.max() * 1e6:.1f} um, median {np.median(to_path) * 1e6:.1f} um; final {final * 1e6:.1f} um; "
+          f"travel {np.round(travel, 4).tolist()} m")  # fmt: skip
+    assert counters["ik_failures"] == 0 and counters["wrist_invalid"] == 0 and counters["wrist_holds"] == 0
+    assert travel[1] > 0.055 and travel[2] > 0.055  # it moved: 6 cm (half the 12 cm circle) along y_W and z_W
+    assert to_path.max() < 2e-3
+    assert final < 1e-3
+    assert all(q.tobytes() in ticks for q in commands)  # the process's follower ran in message time
+    assert proc.returncode is not None
