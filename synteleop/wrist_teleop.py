@@ -33,7 +33,7 @@ class GestureConfig:
     """The clutch gesture: thumb tip to little-finger tip, in units of the wrist-to-middle-MCP length."""
 
     # Touching below this distance ratio, released above release_ratio (hysteresis).
-    touch_ratio: float = 0.35
+    touch_ratio: float = 0.25
     release_ratio: float = 0.6
     # Consecutive touching frames that toggle the clutch.
     hold_frames: int = 6

@@ -150,7 +150,7 @@ def hand_landmarks(thumb_little_m: float) -> np.ndarray:
 
 
 def test_the_gesture_toggles_once_per_touch_with_hysteresis_and_a_refractory_time():
-    g = ClutchGesture(GestureConfig(touch_ratio=0.35, release_ratio=0.6, hold_frames=6, refractory=2.0))
+    g = ClutchGesture(GestureConfig(touch_ratio=0.25, release_ratio=0.6, hold_frames=6, refractory=2.0))
     touch, between, open_ = hand_landmarks(0.02), hand_landmarks(0.045), hand_landmarks(0.09)
     frame = iter(range(10_000))
 
@@ -428,7 +428,7 @@ def test_the_arm_process_follows_a_wrist_path_over_lcm(tmp_path, lcm_url, drake_
     final = np.linalg.norm(offline.ik.pose_of(commands[-1])[1] - scaled[-1])
     travel = np.ptp(fk, axis=0)
     print(f"arm over LCM: {len(commands)} commands, {counters}; end effector to the scaled path: max "
-          f"{to_path.max() * 1e6:.1f} um, median {np.median(to_path) * 1e6:.1f} um; final {final * 1e6:.1f} um; "
+          f"{to_path.max() * 1e6:.3f} um, median {np.median(to_path) * 1e6:.3f} um; final {final * 1e6:.3f} um; "
           f"travel {np.round(travel, 4).tolist()} m")  # fmt: skip
     assert counters["ik_failures"] == 0 and counters["wrist_invalid"] == 0 and counters["wrist_holds"] == 0
     assert travel[1] > 0.055 and travel[2] > 0.055  # it moved: 6 cm (half the 12 cm circle) along y_W and z_W
@@ -436,3 +436,69 @@ def test_the_arm_process_follows_a_wrist_path_over_lcm(tmp_path, lcm_url, drake_
     assert final < 1e-3
     assert all(q.tobytes() in ticks for q in commands)  # the process's follower ran in message time
     assert proc.returncode is not None
+
+
+# --- the clutch's inputs, the source flag, synteleop up --------------------------------------------------
+
+
+def test_no_grasp_of_the_synthetic_operator_touches_thumb_to_little_finger():
+    """The gesture's premise: every scripted posture and grasp keeps the thumb tip off the little tip."""
+    from synteleop.synthetic_operator import SCRIPT_NAMES, SyntheticOperator, make_script
+
+    touch = GestureConfig().touch_ratio
+    lowest = {}
+    for name in SCRIPT_NAMES:
+        frames = SyntheticOperator(make_script(name, close_at_s=1.0)).frames(np.arange(0.0, 20.0, 1 / 30))
+        lowest[name] = min(ClutchGesture.ratio(f.world) for f in frames)
+    print("lowest thumb-little ratio per script:", {k: round(v, 3) for k, v in lowest.items()}, "touch:", touch)
+    assert min(lowest.values()) > 1.5 * touch
+
+
+class FakeMeshcat:
+    def __init__(self):
+        self.clicks = 0
+
+    def GetButtonClicks(self, name):  # noqa: N802 - Meshcat's name
+        return self.clicks
+
+
+def test_the_page_button_toggles_the_clutch_once_per_click(drake_models_dir):
+    from types import SimpleNamespace
+
+    from synteleop.processes.arm import _poll_clutch, wrist_rows
+    from synteleop.sim.arm_plan import DEFAULT_SEED
+
+    follower = follower_for("wrist: {}\n", DEFAULT_SEED)
+    page = SimpleNamespace(meshcat=FakeMeshcat())
+    clicks = _poll_clutch(page, follower, 0)
+    assert not follower.mapper.engaged and "clutch: free" in wrist_rows(follower)[0]
+    page.meshcat.clicks = 1
+    clicks = _poll_clutch(page, follower, clicks)
+    assert follower.mapper.engaged and "clutch: ENGAGED" in wrist_rows(follower)[0]
+    assert _poll_clutch(page, follower, clicks) == 1 and follower.mapper.engaged  # no new click: unchanged
+    page.meshcat.clicks = 2
+    _poll_clutch(page, follower, clicks)
+    assert not follower.mapper.engaged and follower.mapper.toggles == 2
+
+
+def test_the_source_flag_keeps_sliders_the_default_and_scripted_working():
+    import argparse
+
+    from synteleop.processes.arm import add_arguments, source_of
+
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    assert source_of(parser.parse_args([])) == "sliders"
+    assert source_of(parser.parse_args(["--scripted"])) == "script"
+    assert source_of(parser.parse_args(["--source", "wrist"])) == "wrist"
+    with pytest.raises(SystemExit):
+        source_of(parser.parse_args(["--scripted", "--source", "wrist"]))
+
+
+def test_up_selects_the_arm_source_of_the_teleop_group(capsys):
+    from synteleop import cli
+
+    assert cli.main(["up", "--dry-run", "teleop"]) == 0
+    assert "arm --lcm-url 'udpm://239.255.76.67:7667?ttl=0' --source sliders" in capsys.readouterr().out
+    assert cli.main(["up", "--dry-run", "teleop", "--set", "ARM_SOURCE=wrist"]) == 0
+    assert "--source wrist" in capsys.readouterr().out
