@@ -275,7 +275,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--wait-timeout",
         type=float,
         default=120.0,
-        help="scripted: wait this long for the object's state; wrist: for IIWA_STATUS [s]",
+        help="scripted: wait this long for the object's state; wrist: for the arm's status [s]",
     )
     parser.add_argument("--prompt", help="a line of instructions for the operator, shown on the page and printed")
     parser.add_argument(
@@ -487,7 +487,8 @@ class WristInput:
 def handle_hand_pose(follower, msg: hand_pose_t) -> None:
     """One decoded HAND_POSE into the follower (the one path of the process and of replays)."""
     p, R = np.asarray(msg.p_CH, float), np.asarray(msg.R_CH, float)
-    follower.on_hand_pose(msg.utime, bool(msg.valid) and p.shape == (3,) and R.shape == (3, 3), p, R)
+    valid = bool(msg.valid) and p.shape == (3,) and R.shape == (3, 3)
+    follower.on_hand_pose(msg.utime, valid, p, R, capture_utime=msg.capture_utime)
 
 
 def handle_landmarks(follower, msg: hand_landmarks_t) -> None:

@@ -138,12 +138,21 @@ class WristFollower:
     def period_us(self) -> int:
         return int(round(self.ik.period * 1e6))
 
-    def on_hand_pose(self, utime: int, valid: bool, p_CH, R_CH) -> None:
-        """One HAND_POSE: take it (invalid or out-of-date ones hold the arm), then run the ticks up to utime."""
-        utime = int(utime)
+    def on_hand_pose(self, utime: int, valid: bool, p_CH, R_CH, capture_utime: int | None = None) -> None:
+        """One HAND_POSE [us, m]: the ticks before it run on the previous pose (which goes stale over a gap, so a
+        pose after a gap re-anchors), then the pose is taken and the tick at its utime runs. Out-of-order,
+        stale (by utime, or captured longer than `stale_after` before it) and invalid poses hold the arm."""
+        utime, stale_us = int(utime), int(self.config.stale_after * 1e6)
         self.counters.poses += 1
-        if self.clock is not None and utime < self.clock - self.config.stale_after * 1e6:
+        if self.clock is None:
+            self.clock = utime - self.period_us
+        self.advance_to(utime - self.period_us)
+        latest = self.mapper.pose
+        late = capture_utime is not None and utime - int(capture_utime) > stale_us
+        if (latest is not None and utime <= latest.utime) or utime < self.clock - stale_us or late:
             self.counters.stale += 1
+            if late:
+                self.mapper.on_pose(HandPose(utime, False, np.zeros(3), np.eye(3)))
         elif not self.mapper.on_pose(HandPose(utime, bool(valid), np.asarray(p_CH, float), np.asarray(R_CH, float))):
             self.counters.invalid += 1
         self.advance_to(utime)
@@ -155,9 +164,13 @@ class WristFollower:
             self.mapper.toggle()
 
     def advance_to(self, utime: int) -> None:
-        """Run every tick of the fixed period up to message time utime [us]."""
+        """Run every tick of the fixed period up to message time utime [us]. Over a gap longer than
+        `stale_after` the ticks that would only hold are skipped (the pose is stale for the rest)."""
         if self.clock is None:
-            self.clock = utime - self.period_us
+            return
+        gap = utime - self.clock - int(self.config.stale_after * 1e6)
+        if gap > self.period_us:
+            self.clock += (gap // self.period_us) * self.period_us
         while self.clock + self.period_us <= utime:
             self.clock += self.period_us
             self.tick(self.clock)

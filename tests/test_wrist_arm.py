@@ -334,6 +334,29 @@ def test_a_replay_gives_the_same_arm_commands(drake_models_dir):
     assert not np.array_equal(a, c)
 
 
+def test_a_gap_in_the_poses_holds_and_the_next_pose_re_anchors(drake_models_dir):
+    """A 2 s gap in HAND_POSE while the hand moves 20 cm: no jump when the poses come back; a pose captured
+    longer ago than stale_after holds."""
+    from synteleop.sim.arm_plan import DEFAULT_SEED
+
+    follower = follower_for(ENGAGED_HALF_SCALE, DEFAULT_SEED)
+    t0 = 1_000_000_000
+    for k in range(30):
+        follower.on_hand_pose(t0 + k * 33_333, True, P_CH0, np.eye(3))
+    before, ticks = follower.ik.pose_of(follower.q)[1], follower.counters.ticks
+    t1 = t0 + 29 * 33_333 + 2 * US
+    follower.on_hand_pose(t1, True, P_CH0 + [0.0, -0.2, 0.0], np.eye(3))
+    assert np.linalg.norm(follower.ik.pose_of(follower.q)[1] - before) < 1e-9
+    # Of the gap's 200 ticks only the last 0.25 s (stale_after) run, and they hold.
+    assert follower.counters.holds == 25 and follower.counters.ticks - ticks == 26
+    for k in range(1, 31):
+        follower.on_hand_pose(t1 + k * 33_333, True, P_CH0 + [0.0, -0.22, 0.0], np.eye(3))
+    np.testing.assert_allclose(follower.ik.pose_of(follower.q)[1], before + [0, 0, 0.01], atol=1e-6)
+    late = t1 + 31 * 33_333
+    follower.on_hand_pose(late, True, P_CH0, np.eye(3), capture_utime=late - US)
+    assert follower.counters.stale == 1 and follower.mapper.status == "hold: no pose"
+
+
 class ArmBus:
     """Feeds IIWA_STATUS at 100 Hz and records IIWA_COMMAND (receive time) and the arm's heartbeats."""
 
