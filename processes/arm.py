@@ -585,5 +585,6 @@ def _wrist_counters(rt: ProcessRuntime, follower) -> None:
     for key, value in (("wrist_poses", c.poses), ("wrist_invalid", c.invalid), ("wrist_stale", c.stale),
                        ("wrist_ticks", c.ticks), ("wrist_holds", c.holds), ("ik_failures", c.ik_failures),
                        ("ik_stuck", c.ik_stuck), ("ik_no_solution", c.ik_no_solution),
-                       ("clutch_toggles", m.toggles), ("gesture_toggles", c.gesture_toggles)):  # fmt: skip
+                       ("clutch_toggles", m.toggles), ("gesture_toggles", c.gesture_toggles),
+                       ("wrist_resyncs", c.resyncs)):  # fmt: skip
         rt.counters[key] = value

@@ -23,6 +23,8 @@ from synteleop.robot import HAND_FRAME, IIWA_JOINT_NAMES
 from synteleop.wrist_teleop import ClutchGesture, HandPose, WristConfig, WristMapper, rotation_vector
 
 SOLVED, NO_SOLUTION, STUCK = "solved", "no solution", "stuck"
+# Consecutive poses older than the follower's clock by more than stale_after that resynchronise the clock to them.
+RESYNC_AFTER = 30
 
 
 class WristDiffIK:
@@ -111,6 +113,7 @@ class FollowerCounters:
     ik_no_solution: int = 0
     ik_stuck: int = 0
     gesture_toggles: int = 0
+    resyncs: int = 0
 
     @property
     def ik_failures(self) -> int:
@@ -131,6 +134,7 @@ class WristFollower:
         self.counters = FollowerCounters()
         self.ik_status = SOLVED
         self.clock: int | None = None  # the last tick [us]
+        self._behind = 0
         self.history: list[tuple[int, np.ndarray]] = []
         self.keep_history = False
 
@@ -147,9 +151,14 @@ class WristFollower:
         if self.clock is None:
             self.clock = utime - self.period_us
         self.advance_to(utime - self.period_us)
-        latest = self.mapper.pose
         late = capture_utime is not None and utime - int(capture_utime) > stale_us
-        if (latest is not None and utime <= latest.utime) or utime < self.clock - stale_us or late:
+        behind = utime < self.clock - stale_us
+        self._behind = self._behind + 1 if behind else 0
+        if self._behind >= RESYNC_AFTER:  # the clock ran ahead (a message from the future, a restarted source)
+            self.counters.resyncs += 1
+            self.clock, self._behind, self.mapper.pose, behind = utime - self.period_us, 0, None, False
+        latest = self.mapper.pose
+        if behind or late or (latest is not None and utime <= latest.utime):
             self.counters.stale += 1
             if late:
                 self.mapper.on_pose(HandPose(utime, False, np.zeros(3), np.eye(3)))

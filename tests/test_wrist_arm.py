@@ -525,3 +525,58 @@ def test_up_selects_the_arm_source_of_the_teleop_group(capsys):
     assert "arm --lcm-url 'udpm://239.255.76.67:7667?ttl=0' --source sliders" in capsys.readouterr().out
     assert cli.main(["up", "--dry-run", "teleop", "--set", "ARM_SOURCE=wrist"]) == 0
     assert "--source wrist" in capsys.readouterr().out
+
+
+def test_the_wrist_arm_survives_bad_messages_and_resynchronises(tmp_path, lcm_url, drake_models_dir):
+    """Undecodable bytes, NaN or non-rotation poses, NaN landmarks and a pose from the far future: the process
+    counts them, keeps publishing finite commands, and the still hand never moves the engaged arm."""
+    import os
+    import subprocess
+    import sys
+
+    from synteleop.sim.arm_plan import DEFAULT_SEED
+    from synteleop_lcm import hand_landmarks_t
+
+    config = tmp_path / "arm.yaml"
+    config.write_text(ENGAGED_HALF_SCALE)
+    env = dict(os.environ, SYNTELEOP_DRAKE_MODELS=str(drake_models_dir))
+    argv = [sys.executable, "-m", "synteleop.cli", "arm", "--source", "wrist", "--headless", "--lcm-url", lcm_url,
+            "--config", str(config), "--duration", "90", "--wait-timeout", "60"]  # fmt: skip
+    bus = ArmBus(lcm_url, DEFAULT_SEED)
+    proc = subprocess.Popen(argv, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    channels = bus.channels
+    try:
+        assert wait_until(lambda: "wrist_ticks" in bus.counters, 60), bus.counters
+        rng = np.random.default_rng(0)
+        now = int(time.time() * US)
+        for _ in range(20):
+            bus.lc.publish(channels.hand_pose, rng.bytes(int(rng.integers(0, 400))))
+            bus.lc.publish(channels.hand_landmarks, rng.bytes(int(rng.integers(0, 1200))))
+        nan_pose = hand_pose_message(now, [np.nan, 0.0, 0.6])
+        bad_rotation = hand_pose_message(now + 1, P_CH0)
+        bad_rotation.R_CH = (2 * np.eye(3)).tolist()
+        lm = hand_landmarks_t()
+        lm.utime, lm.tracking_state, lm.source = now, hand_landmarks_t.TRACKING, "test"
+        lm.world_landmarks = np.full((21, 3), np.nan).tolist()
+        lm.image_landmarks = np.zeros((21, 3)).tolist()
+        for msg in (nan_pose, bad_rotation):
+            bus.publish_pose(msg)
+        bus.lc.publish(channels.hand_landmarks, lm.encode())
+        bus.publish_pose(hand_pose_message(now + 3_000 * US, P_CH0))  # from 50 min in the future
+        for k in range(45):  # then the right time again: held, until the clock resynchronises
+            bus.publish_pose(hand_pose_message(int(time.time() * US), P_CH0, frame=k))
+            time.sleep(1 / 30)
+        assert wait_until(lambda: bus.counters.get("wrist_poses", 0) == 48, 10), bus.counters
+        done = time.monotonic()
+        assert wait_until(lambda: bus.commands and bus.commands[-1][0] > done + 1.2, 10)  # a fresh heartbeat
+        assert proc.poll() is None
+    finally:
+        bus.close()
+        stop_process(proc)
+    c = bus.counters
+    print("bad messages:", {k: v for k, v in c.items() if k != "commands"})
+    assert c["HAND_POSE_rejected_decode"] > 0 and c["HAND_LANDMARKS_rejected_decode"] > 0
+    assert c["wrist_invalid"] == 2 and c["wrist_resyncs"] == 1 and c["wrist_stale"] >= 29
+    commands = np.array([q for _, q in bus.commands])
+    assert np.isfinite(commands).all()
+    assert np.abs(commands - DEFAULT_SEED).max() < 1e-9
