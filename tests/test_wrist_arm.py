@@ -5,6 +5,9 @@ Frames: C camera (x right, y down, z forward), H hand, W world, E the grasp fram
 scripted wrist paths are hand positions in C [m] at 30 frames a second.
 """
 
+import os
+import subprocess
+import sys
 import threading
 import time
 
@@ -407,10 +410,6 @@ def test_the_arm_process_follows_a_wrist_path_over_lcm(tmp_path, lcm_url, drake_
     """`synteleop arm --source wrist` (clutch engaged from its config, scale 0.5): by forward kinematics of its
     IIWA_COMMANDs the end effector follows the scaled path, no IK failure, and every command is one of the
     joint targets of the same messages replayed offline."""
-    import os
-    import subprocess
-    import sys
-
     from synteleop.processes.arm import handle_hand_pose
     from synteleop.sim.arm_plan import DEFAULT_SEED
 
@@ -530,10 +529,6 @@ def test_up_selects_the_arm_source_of_the_teleop_group(capsys):
 def test_the_wrist_arm_survives_bad_messages_and_resynchronises(tmp_path, lcm_url, drake_models_dir):
     """Undecodable bytes, NaN or non-rotation poses, NaN landmarks and a pose from the far future: the process
     counts them, keeps publishing finite commands, and the still hand never moves the engaged arm."""
-    import os
-    import subprocess
-    import sys
-
     from synteleop.sim.arm_plan import DEFAULT_SEED
     from synteleop_lcm import hand_landmarks_t
 
@@ -580,3 +575,76 @@ def test_the_wrist_arm_survives_bad_messages_and_resynchronises(tmp_path, lcm_ur
     commands = np.array([q for _, q in bus.commands])
     assert np.isfinite(commands).all()
     assert np.abs(commands - DEFAULT_SEED).max() < 1e-9
+
+
+def test_the_simulated_arm_follows_a_wrist_path(tmp_path, lcm_url, drake_models_dir):
+    """`synteleop sim` and `synteleop arm --source wrist` over LCM: by forward kinematics of the simulation's
+    measured joints (IIWA_STATUS), the end effector follows the scaled wrist path; no IK failure."""
+    import lcm
+    from drake import lcmt_iiwa_status
+
+    from synteleop.channels import Channels
+    from synteleop.sim.arm_plan import DEFAULT_SEED
+    from synteleop.tools.page_shot import Child, synteleop
+
+    config = tmp_path / "arm.yaml"
+    config.write_text(ENGAGED_HALF_SCALE)
+    channels = Channels()
+    lc = lcm.LCM(lcm_url)
+    measured, counters = [], {}
+
+    def on_status(_, data):
+        measured.append((time.monotonic(), np.array(lcmt_iiwa_status.decode(data).joint_position_measured)))
+
+    def on_heartbeat(_, data):
+        from synteleop_lcm import process_status_t
+
+        msg = process_status_t.decode(data)
+        counters[msg.process] = dict(zip(msg.counter_names, msg.counter_values, strict=True))
+
+    lc.subscribe(channels.iiwa_status, on_status)
+    lc.subscribe(channels.process_status, on_heartbeat)
+    stop = threading.Event()
+
+    def handle():
+        while not stop.is_set():
+            lc.handle_timeout(20)
+
+    thread = threading.Thread(target=handle, daemon=True)
+    thread.start()
+    env = dict(os.environ, SYNTELEOP_DRAKE_MODELS=str(drake_models_dir))
+    url = ["--lcm-url", lcm_url]
+    children = []
+    path = wrist_path(7 * 30)
+    try:
+        children.append(Child("sim", synteleop("sim", *url, "--meshcat", "off"), env))
+        children.append(Child("arm", synteleop("arm", "--source", "wrist", "--headless", *url, "--config",
+                                               str(config), "--wait-timeout", "170"), env))  # fmt: skip
+        assert wait_until(lambda: "wrist_ticks" in counters.get("arm", {}), 180), [c.lines[-5:] for c in children]
+        start = time.monotonic()
+        for k, p in enumerate(path):
+            lc.publish(channels.hand_pose, hand_pose_message(int(time.time() * US), p, frame=k).encode())
+            time.sleep(max(0.0, start + (k + 1) / 30 - time.monotonic()))
+        done = time.monotonic()
+        assert wait_until(lambda: measured[-1][0] > done + 2.0, 30)
+        assert wait_until(lambda: counters["arm"].get("wrist_poses", 0) == len(path), 5), counters["arm"]
+    finally:
+        for child in reversed(children):
+            child.stop()
+        stop.set()
+        thread.join(timeout=2)
+    follower = follower_for(ENGAGED_HALF_SCALE, DEFAULT_SEED)
+    p_WE0 = follower.ik.pose_of(DEFAULT_SEED)[1]
+    scaled = p_WE0 + 0.5 * (path - path[0]) @ R_WC.T
+    dense = np.concatenate([np.linspace(a, b, 20) for a, b in zip(scaled[:-1], scaled[1:], strict=True)])
+    during = [q for t, q in measured if start <= t <= done + 2.0]
+    fk = np.array([follower.ik.pose_of(q)[1] for q in during[::10]])
+    to_path = np.min(np.linalg.norm(fk[:, None, :] - dense[None, :, :], axis=2), axis=1)
+    final = np.linalg.norm(follower.ik.pose_of(measured[-1][1])[1] - scaled[-1])
+    travel = np.ptp(fk, axis=0)
+    print(f"simulated arm: {len(during)} IIWA_STATUS; end effector to the scaled path: max {to_path.max() * 1e3:.2f} "
+          f"mm, median {np.median(to_path) * 1e3:.2f} mm; final {final * 1e3:.2f} mm; travel "
+          f"{np.round(travel, 4).tolist()} m; arm {counters['arm']}")  # fmt: skip
+    assert counters["arm"]["ik_failures"] == 0
+    assert travel[1] > 0.05 and travel[2] > 0.05
+    assert to_path.max() < 0.01 and final < 0.005
