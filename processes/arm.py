@@ -53,6 +53,7 @@ from synteleop.sim.arm_plan import (
     ScriptedTrajectory,
     TrajectoryConfig,
 )
+from synteleop.sim.wrist_follow import SOLVED
 from synteleop.wrist_teleop import WristConfig
 from synteleop_lcm import hand_landmarks_t, hand_pose_t, object_state_t
 
@@ -563,6 +564,7 @@ def _loop_wrist(rt, config: ArmConfig, follower, live: LiveState, page, panel) -
         now = time.monotonic()
         if page is not None and now >= next_draw:
             _draw(rt, page, live, None)
+            page.draw_target(follower.mapper.p_WE, follower.ik_status == SOLVED)
             page.show_status([*(status_rows(panel, now) if panel else []), *wrist_rows(follower)])
             next_draw = now + config.draw_period
         rt.spin_until(now + config.period)

@@ -23,7 +23,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "roundtrip": ("synteleop.tools.roundtrip_tool", "accuracy of landmarks -> angles on the synthetic hand"),
     "tracker": ("synteleop.processes.tracker", "hand tracker process: camera/video/synthetic -> hand landmarks"),
     "retarget": ("synteleop.processes.retarget", "retargeting process: hand landmarks -> Allegro command"),
-    "arm": ("synteleop.processes.arm", "arm commander process: sliders/scripted -> IK -> iiwa command"),
+    "arm": ("synteleop.processes.arm", "arm commander process: sliders/scripted/wrist -> IK -> iiwa command"),
     "mode": (
         "synteleop.tools.mode",
         "switch the retargeting service's k, projection, retargeter, map or pause; print what it applied",
