@@ -123,7 +123,8 @@ class FollowerCounters:
 class WristFollower:
     """The clutch, mapping and diff IK at a fixed period of message time; `q` is the newest joint target."""
 
-    def __init__(self, config: WristConfig, ik: WristDiffIK, q0: np.ndarray):
+    def __init__(self, config: WristConfig, ik: WristDiffIK, q0: np.ndarray, *, keep_history: bool = False):
+        """From arm joints q0 [rad]; keep_history records (tick utime [us], q) of every tick (replays, tests)."""
         self.config, self.ik = config, ik
         self.q = np.asarray(q0, float).copy()
         self.v = np.zeros_like(self.q)
@@ -136,7 +137,7 @@ class WristFollower:
         self.clock: int | None = None  # the last tick [us]
         self._behind = 0
         self.history: list[tuple[int, np.ndarray]] = []
-        self.keep_history = False
+        self.keep_history = keep_history
 
     @property
     def period_us(self) -> int:

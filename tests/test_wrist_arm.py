@@ -247,6 +247,28 @@ def test_diff_ik_holds_at_unreachable_and_singular_targets(diff_ik):
             assert SOLVED not in statuses and np.array_equal(q, q0)
 
 
+def test_position_only_ik_leaves_the_orientation_free(diff_ik):
+    """wrist_ik_rows: position: the three translational rows only; the orientation target is ignored."""
+    from synteleop.sim.arm_plan import DEFAULT_SEED
+    from synteleop.sim.wrist_follow import SOLVED, WristDiffIK
+
+    ik = WristDiffIK(diff_ik.plant, diff_ik.p_HG, 0.01, rows="position")
+    q, v = DEFAULT_SEED.copy(), np.zeros(7)
+    R0, p0 = ik.pose_of(q)
+    turned = rotation_matrix([0.0, 0.0, 1.0]) @ R0  # asks for a 1 rad turn that the rows do not see
+    errors = []
+    for p in p0 + circle(np.arange(200) * 0.01):
+        q, v, status = ik.step(q, v, p, turned)
+        assert status == SOLVED
+        errors.append(np.linalg.norm(ik.pose_of(q)[1] - p))
+    R, _ = ik.pose_of(q)
+    angle_to_turned = np.linalg.norm(rotation_vector(turned @ R.T))
+    print(f"position-only IK: max position error {max(errors) * 1e3:.4f} mm, {angle_to_turned:.3f} rad from the turn")
+    assert max(errors) < 1e-3 and angle_to_turned > 0.5
+    with pytest.raises(ValueError):
+        WristDiffIK(diff_ik.plant, diff_ik.p_HG, 0.01, rows="angles")
+
+
 # --- the real process over LCM, and replay ---------------------------------------------------------------
 
 
