@@ -1,12 +1,18 @@
-"""Hand tracker process: camera, video file or synthetic operator -> HAND_LANDMARKS.
+"""Hand tracker process: camera, video file or synthetic operator -> HAND_LANDMARKS and HAND_POSE.
 
 Channels out: HAND_LANDMARKS (hand_landmarks_t, one per frame, also when no
-hand is found: tracking_state LOST), SYNTELEOP_STATUS (heartbeat).
+hand is found: tracking_state LOST), HAND_POSE (hand_pose_t, the wrist's pose
+in the camera frame from the same frame, valid or with the reason it was
+rejected; see synteleop.camera), SYNTELEOP_STATUS (heartbeat).
 Channels in: none.
 
-    synteleop tracker --camera 0
+    synteleop tracker --camera 0 [--intrinsics cam.yaml]
     synteleop tracker --video hand.mp4 [--fast]
-    synteleop tracker --synthetic power_grasp [--close-at 8] [--noise-mm 2] [--dropout 0.02]
+    synteleop tracker --synthetic power_grasp [--close-at 8] [--noise-mm 2] [--dropout 0.02] [--wrist-path sweep]
+
+The camera's intrinsics come from --intrinsics (`synteleop calibrate-camera`
+writes them), else from the image size (synteleop.camera.default_intrinsics);
+the synthetic operator's are its own pinhole's.
 
 MediaPipe Hands runs with one hand by default; with `max_num_hands: 2` a
 second hand whose box overlaps the first (IoU above `overlap_iou`) is dropped
@@ -21,10 +27,13 @@ import time
 
 import numpy as np
 
-from synteleop.channels import Channels
+from synteleop.camera import CameraIntrinsics, PoseEstimate, WristPoseConfig, WristPoseEstimator, default_intrinsics
+from synteleop.camera import load_intrinsics
+from synteleop.channels import Channels, message_utime
 from synteleop.config import load_config
 from synteleop.landmarks import NUM_LANDMARKS
-from synteleop_lcm import hand_landmarks_t
+from synteleop.synthetic_operator import WRIST_PATH_NAMES
+from synteleop_lcm import hand_landmarks_t, hand_pose_t
 
 from .runtime import ProcessRuntime, add_common_arguments, channels_of, now_utime, setup_logging
 
@@ -49,6 +58,10 @@ class TrackerConfig:
     noise_mm: float = 0.0
     dropout: float = 0.0
     seed: int = 0
+    # Publish HAND_POSE (the wrist's pose from each frame) beside HAND_LANDMARKS.
+    publish_pose: bool = True
+    # The pose solve's rejection bounds and filter (synteleop.camera.WristPoseConfig).
+    wrist: WristPoseConfig = dataclasses.field(default_factory=WristPoseConfig)
 
 
 def box_iou(a: np.ndarray, b: np.ndarray) -> float:
@@ -100,6 +113,47 @@ def landmarks_message(
     return msg
 
 
+def pose_message(estimate: PoseEstimate, msg: hand_landmarks_t) -> hand_pose_t:
+    """The HAND_POSE message of one frame's pose estimate, stamped like that frame's HAND_LANDMARKS `msg`."""
+    out = hand_pose_t()
+    out.utime, out.capture_utime, out.frame_index = msg.utime, msg.capture_utime, msg.frame_index
+    out.valid, out.reject_reason = bool(estimate.valid), estimate.reason
+    out.quality, out.reprojection_px = float(estimate.quality), float(estimate.reprojection_px)
+    out.p_CH = np.asarray(estimate.p_CH, dtype=float).tolist()
+    out.R_CH = np.asarray(estimate.R_CH, dtype=float).tolist()
+    out.num_valid, out.num_rejected = int(estimate.num_valid), int(estimate.num_rejected)
+    return out
+
+
+class PoseSource:
+    """Each frame's HAND_LANDMARKS -> its HAND_POSE, through one WristPoseEstimator (made at the first frame,
+    when the image size is known, unless the intrinsics are given)."""
+
+    def __init__(self, config: WristPoseConfig, intrinsics: CameraIntrinsics | None):
+        self.config, self.intrinsics, self.estimator = config, intrinsics, None
+
+    def __call__(self, msg: hand_landmarks_t) -> hand_pose_t:
+        if self.estimator is None:
+            intrinsics = self.intrinsics or default_intrinsics(msg.image_width, msg.image_height)
+            self.estimator = WristPoseEstimator(intrinsics, self.config)
+        tracking = msg.tracking_state == hand_landmarks_t.TRACKING
+        world = np.asarray(msg.world_landmarks, dtype=float) if tracking else None
+        image = np.asarray(msg.image_landmarks, dtype=float) if tracking else None
+        return pose_message(self.estimator.update(msg.capture_utime * 1e-6, world, image), msg)
+
+
+def _intrinsics(args) -> CameraIntrinsics | None:
+    """--intrinsics FILE, or the synthetic operator's pinhole, or None (the default from the image size)."""
+    if args.intrinsics:
+        return load_intrinsics(args.intrinsics)
+    if args.synthetic:
+        from synteleop.synthetic_operator import FOCAL_PX, IMAGE_SIZE
+
+        width, height = IMAGE_SIZE
+        return CameraIntrinsics(width, height, FOCAL_PX, FOCAL_PX, width / 2.0, height / 2.0)
+    return None
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     src = parser.add_mutually_exclusive_group(required=True)
     src.add_argument("--camera", help="camera index (OpenCV); a video file path is played as if it were a camera")
@@ -115,6 +169,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--noise-mm", type=float, help="synthetic: landmark noise sigma [mm] (overrides config)")
     parser.add_argument("--dropout", type=float, help="synthetic: probability of a lost frame (overrides config)")
     parser.add_argument("--max-frames", type=int, help="stop after this many frames")
+    parser.add_argument("--intrinsics", help="camera intrinsics YAML (synteleop calibrate-camera) for the published wrist pose")
+    parser.add_argument(
+        "--wrist-path", default="still", choices=WRIST_PATH_NAMES, help="synthetic: the wrist's path in the camera"
+    )
+    parser.add_argument(
+        "--clock",
+        choices=("wall", "sim"),
+        default="wall",
+        help="synthetic: pace the script by the wall clock, or by the simulation's (the utime of the iiwa's status "
+        "messages), so the operator keeps step with the robot on a loaded host",
+    )
     parser.add_argument(
         "--start-on",
         metavar="CHANNEL",
@@ -136,6 +201,7 @@ def run(args: argparse.Namespace) -> int:
         config.noise_mm = args.noise_mm
     if args.dropout is not None:
         config.dropout = args.dropout
+    poses = PoseSource(config.wrist, _intrinsics(args)) if config.publish_pose else None
     rt = ProcessRuntime("tracker", args.lcm_url, channels=channels_of(args), duration=args.duration)
     rt.state = "running"
     try:
@@ -144,7 +210,8 @@ def run(args: argparse.Namespace) -> int:
         else:
             frames = _camera_frames(args, config)
         period = 1.0 / config.fps
-        paced = not args.fast and args.camera is None  # a live camera paces itself
+        # A live camera paces itself; on the sim clock the frames wait for the simulation's time.
+        paced = not args.fast and args.camera is None and not (args.synthetic and args.clock == "sim")
         start = time.monotonic()
         for frame_index, msg_fn, frame_period in frames:
             if not rt.running or (args.max_frames is not None and frame_index >= args.max_frames):
@@ -153,6 +220,10 @@ def run(args: argparse.Namespace) -> int:
             rt.lcm.publish(rt.channels.hand_landmarks, msg.encode())
             rt.count("frames")
             rt.count("tracking" if msg.tracking_state == hand_landmarks_t.TRACKING else "lost")
+            if poses is not None:
+                pose = poses(msg)
+                rt.lcm.publish(rt.channels.hand_pose, pose.encode())
+                rt.count("poses" if pose.valid else "poses_rejected")
             rt.heartbeat()
             if paced:
                 delay = start + (frame_index + 1) * (frame_period or period) - time.monotonic()
@@ -181,23 +252,55 @@ class StartTrigger:
         return 0.0 if self.index is None else (index - self.index) * period
 
 
+class SimClock:
+    """The simulation's time [s], from the utime of its IIWA_STATUS messages; None before the first."""
+
+    def __init__(self) -> None:
+        self.t: float | None = None
+
+    def on_status(self, _channel: str, data: bytes) -> None:
+        utime = message_utime(data)
+        if utime is not None and utime >= 0:
+            self.t = utime * 1e-6
+
+    def wait_for(self, rt: ProcessRuntime, t: float | None) -> float | None:
+        """Handle messages until the simulation's time reaches t [s] (any time when t is None), or the
+        process stops; the time reached, None if stopped first."""
+        while rt.running:
+            if self.t is not None and (t is None or self.t >= t):
+                return self.t
+            rt.drain(0.05)
+            rt.heartbeat()
+        return None
+
+
 def _synthetic_frames(args, config: TrackerConfig, rt: ProcessRuntime):
-    from synteleop.synthetic_operator import IMAGE_SIZE, SyntheticOperator, make_script
+    from synteleop.synthetic_operator import IMAGE_SIZE, SyntheticOperator, make_script, make_wrist_path
 
     op = SyntheticOperator(
         make_script(args.synthetic, close_at_s=args.close_at),
         noise_m=config.noise_mm / 1000.0,
         dropout=config.dropout,
         seed=config.seed,
+        wrist=None if args.wrist_path == "still" else make_wrist_path(args.wrist_path),
     )
     period = 1.0 / config.fps
     trigger = StartTrigger(None if args.start_on else 0)
     if args.start_on:
         rt.lcm.subscribe(rt.channels.names()[args.start_on], lambda _c, _d: trigger.fire(index))
+    clock = SimClock() if args.clock == "sim" else None
+    if clock is not None:
+        rt.lcm.subscribe(rt.channels.iiwa_status, clock.on_status)
+    sim_start = clock.wait_for(rt, None) if clock is not None else None
+    if clock is not None and sim_start is None:
+        return
     t0 = now_utime()
     index = 0
     while True:
-        if args.start_on:
+        if clock is not None:
+            if clock.wait_for(rt, sim_start + index * period) is None:
+                return
+        elif args.start_on:
             rt.drain(0.0)
         script_t = trigger.script_time(index, period)
         # Capture = when the frame is rendered (paced), or its nominal time in --fast mode (reproducible stamps).

@@ -20,8 +20,38 @@ from .synthetic_hand import POSTURES, forward_kinematics, project_to_image
 # Hand frame H -> camera frame: fingers up (camera -y), palm towards the camera (-z).
 R_CAMERA_HAND = np.diag([1.0, -1.0, -1.0])
 HAND_DISTANCE_M = 0.5
+# The wrist's resting position in the camera frame [m].
+P_CAMERA_WRIST = np.array([0.0, 0.05, HAND_DISTANCE_M])
 IMAGE_SIZE = (640, 480)
 FOCAL_PX = 600.0
+
+# A wrist path: script time t [s] -> (R_CH (3, 3), p_CH (3,) [m]), the hand frame in the camera frame.
+WristPath = Callable[[float], tuple[np.ndarray, np.ndarray]]
+WRIST_PATH_NAMES = ("still", "sweep")
+
+
+def make_wrist_path(name: str, period_s: float = 8.0) -> WristPath:
+    """A named wrist path in the camera frame.
+
+    - `still`: the resting pose (R_CAMERA_HAND at P_CAMERA_WRIST), the tracker's default;
+    - `sweep`: from rest, a smooth loop 8 cm left-right, 5 cm up-down and 10 cm in depth
+      (camera x, y, z), one loop per period_s, the hand turning up to 15 degrees about the
+      camera's y axis with it; it starts and ends each loop at rest.
+    """
+    if name == "still":
+        return lambda t: (R_CAMERA_HAND.copy(), P_CAMERA_WRIST.copy())
+    if name == "sweep":
+
+        def sweep(t: float) -> tuple[np.ndarray, np.ndarray]:
+            phase = 2.0 * np.pi * max(t, 0.0) / period_s
+            offset = np.array([0.08 * np.sin(phase), -0.05 * np.sin(2.0 * phase), 0.05 * (1.0 - np.cos(phase))])
+            yaw = np.radians(15.0) * np.sin(phase)
+            c, s = np.cos(yaw), np.sin(yaw)
+            turn = np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+            return turn @ R_CAMERA_HAND, P_CAMERA_WRIST + offset
+
+        return sweep
+    raise ValueError(f"unknown wrist path {name!r}; use one of {list(WRIST_PATH_NAMES)}")
 
 
 def _smoothstep(s: np.ndarray | float) -> np.ndarray | float:
@@ -91,9 +121,16 @@ class SyntheticOperator:
     """
 
     def __init__(
-        self, script: Callable[[float], np.ndarray], *, noise_m: float = 0.0, dropout: float = 0.0, seed: int = 0
+        self,
+        script: Callable[[float], np.ndarray],
+        *,
+        noise_m: float = 0.0,
+        dropout: float = 0.0,
+        seed: int = 0,
+        wrist: WristPath | None = None,
     ):
         self.script = script
+        self.wrist = wrist  # None: the resting pose
         self.noise_m = np.asarray(noise_m, dtype=float)
         self.dropout = float(dropout)
         self.rng = np.random.default_rng(seed)
@@ -102,12 +139,18 @@ class SyntheticOperator:
         """frame(t) for each t of `times` in order, the hand rendered in one batch [m]; the noise and
         dropout draws are those of calling frame() at the same times in the same order."""
         angles = np.array([self.script(float(t)) for t in times])
-        cameras = forward_kinematics(angles, rotation=R_CAMERA_HAND, translation=np.array([0.0, 0.05, HAND_DISTANCE_M]))
+        if self.wrist is None:
+            cameras = forward_kinematics(angles, rotation=R_CAMERA_HAND, translation=P_CAMERA_WRIST)
+        else:
+            poses = [self.wrist(float(t)) for t in times]
+            rotations = np.array([R for R, _ in poses]).reshape(len(poses), 3, 3)
+            translations = np.array([p for _, p in poses]).reshape(len(poses), 3)
+            cameras = forward_kinematics(angles, rotation=rotations, translation=translations)
         return [self._render(camera) for camera in cameras]
 
     def frame(self, t: float) -> RenderedFrame:
-        angles = self.script(t)
-        camera = forward_kinematics(angles, rotation=R_CAMERA_HAND, translation=np.array([0.0, 0.05, HAND_DISTANCE_M]))
+        R_CH, p_CH = (R_CAMERA_HAND, P_CAMERA_WRIST) if self.wrist is None else self.wrist(t)
+        camera = forward_kinematics(self.script(t), rotation=R_CH, translation=p_CH)
         return self._render(camera)
 
     def _render(self, camera: np.ndarray) -> RenderedFrame:

@@ -11,7 +11,8 @@ plot: a PNG with one panel per selected stream, against the log's event time
 - iiwa joint targets (IIWA_COMMAND, dashed) vs measured (IIWA_STATUS);
 - synergy coefficients (SYNERGY_STATE);
 - human hand angles (HAND_ANGLES);
-- object height (OBJECT_STATE, z of each object in W).
+- object height (OBJECT_STATE, z of each object in W);
+- the wrist's position in the camera frame (HAND_POSE, p_CH per axis; rejected frames marked at the foot).
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ from .logio import Decoder, read_log
 # The log's channels, by their default names (synteleop.channels).
 C = Channels()
 PLOT_CHANNELS = (C.allegro_command, C.allegro_status, C.iiwa_command, C.iiwa_status, C.synergy_state, C.hand_angles,
-                 C.object_state)  # fmt: skip
+                 C.object_state, C.hand_pose)  # fmt: skip
 FINGERS = (("index", range(0, 4)), ("middle", range(4, 8)), ("ring", range(8, 12)), ("thumb", range(12, 16)))
 
 
@@ -119,7 +120,7 @@ def plot_log(path, out_png, channels=None) -> Path:
         panels += [("hand", finger, joints) for finger, joints in FINGERS]
     if C.iiwa_command in data or C.iiwa_status in data:
         panels.append(("arm", "iiwa", range(7)))
-    for channel in (C.synergy_state, C.hand_angles, C.object_state):
+    for channel in (C.synergy_state, C.hand_angles, C.object_state, C.hand_pose):
         if channel in data:
             panels.append((channel, None, None))
     if not panels:
@@ -163,6 +164,8 @@ def plot_log(path, out_png, channels=None) -> Path:
             for k, name in enumerate(msgs[0].name if msgs else []):
                 ax.plot(t, [m.position[k][2] for m in msgs], label=f"{name} z")
             ax.set_ylabel("object height [m]")
+        elif kind == C.hand_pose:
+            _plot_hand_pose(ax, *data[kind])
         ax.grid(alpha=0.3)
         handles, _ = ax.get_legend_handles_labels()
         if handles:
@@ -175,6 +178,19 @@ def plot_log(path, out_png, channels=None) -> Path:
     fig.savefig(out_png, dpi=90)
     plt.close(fig)
     return out_png
+
+
+def _plot_hand_pose(ax, t: np.ndarray, msgs: list) -> None:
+    """p_CH [m] per camera axis over time (gaps where invalid) and a tick at the foot for each rejected frame."""
+    valid = np.array([bool(m.valid) for m in msgs])
+    p = np.array([m.p_CH for m in msgs], dtype=float).reshape(len(msgs), 3)
+    p[~valid] = np.nan
+    for k, axis in enumerate("xyz"):
+        ax.plot(t, p[:, k], label=f"p_CH {axis}")
+    if (~valid).any():
+        low = np.nanmin(p) if valid.any() else 0.0
+        ax.plot(t[~valid], np.full((~valid).sum(), low), "|", color="red", label="rejected")
+    ax.set_ylabel("wrist in camera [m]")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
