@@ -5,6 +5,7 @@ Frames: C camera (x right, y down, z forward), H hand, W world, E the grasp fram
 scripted wrist paths are hand positions in C [m] at 30 frames a second.
 """
 
+import json
 import os
 import subprocess
 import sys
@@ -673,3 +674,58 @@ def test_the_simulated_arm_follows_a_wrist_path(tmp_path, lcm_url, drake_models_
     assert counters["arm"]["ik_failures"] == 0
     assert travel[1] > 0.04 and travel[2] > 0.04  # it moved (6 cm; a slow simulation skips some of the path)
     assert to_path.max() < 0.01 and final < 0.005
+
+
+# The centre of the Clutch button on the page, as JSON {x, y} [CSS px].
+CLUTCH_RECT_JS = """(() => { const n = [...document.querySelectorAll('.property-name')]
+  .find(e => e.textContent.startsWith('Clutch')); if (!n) return null;
+  const r = n.getBoundingClientRect(); return JSON.stringify({x: r.left + r.width / 2, y: r.top + r.height / 2}); })()"""
+
+
+@pytest.fixture
+def page_browser(tmp_path):
+    """Headless Chromium's DevTools (as tests/test_operator_page.py's `browser`)."""
+    from synteleop.tools.headless_chromium import Chromium
+
+    from .test_operator_page import chromium_executable
+
+    try:
+        chromium = Chromium(chromium_executable(), tmp_path)
+    except RuntimeError as exc:
+        pytest.fail(str(exc))
+    try:
+        yield chromium.devtools
+    finally:
+        chromium.close()
+
+
+def test_the_page_clutch_key_engages_the_wrist_arm(tmp_path, lcm_url, drake_models_dir, page_browser):
+    """On the wrist arm's real page (headless Chromium), a mouse click on the Clutch button engages the clutch:
+    the row says so and the heartbeat counts the toggle."""
+    from synteleop.sim.arm_plan import DEFAULT_SEED
+    from synteleop.tools.page_shot import Child, page_url, synteleop
+
+    from .test_operator_page import _arm_env, _rows
+
+    browser = page_browser
+    bus = ArmBus(lcm_url, DEFAULT_SEED)
+    arm = Child("arm", synteleop("arm", "--source", "wrist", "--lcm-url", lcm_url, "--duration", "120"),
+                _arm_env(drake_models_dir))  # fmt: skip
+    try:
+        url = page_url(arm, 90)
+        browser.call("Page.enable")
+        browser.call("Page.navigate", url=url)
+        assert wait_until(lambda: any(r.startswith("clutch: free") for r in _rows(browser)), 45), _rows(browser)
+        assert bus.counters.get("clutch_toggles") == 0
+        rect = json.loads(browser.evaluate(CLUTCH_RECT_JS) or "null")
+        assert rect, "no Clutch button on the page"
+        hit = browser.evaluate(f"document.elementFromPoint({rect['x']}, {rect['y']}).textContent")
+        assert hit.startswith("Clutch"), f"the point to click is on {hit!r}"
+        for kind in ("mousePressed", "mouseReleased"):
+            browser.call("Input.dispatchMouseEvent", type=kind, x=rect["x"], y=rect["y"], button="left", clickCount=1)
+        assert wait_until(lambda: any(r.startswith("clutch: ENGAGED") for r in _rows(browser)), 30), _rows(browser)
+        assert wait_until(lambda: bus.counters.get("clutch_toggles") == 1, 5), bus.counters
+        print("wrist page rows:", [r for r in _rows(browser) if r.startswith(("clutch", "wrist"))])
+    finally:
+        arm.stop()
+        bus.close()

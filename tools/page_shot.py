@@ -34,7 +34,8 @@ PANEL_LABELS_JS = (
 )
 # Resolves after two animation frames: the page has painted what its DOM holds now.
 NEXT_FRAME_JS = "new Promise(done => requestAnimationFrame(() => requestAnimationFrame(() => done(true))))"
-STATUS_PREFIXES = ("tracking:", "mode:", "sim real-time factor:", "latency capture->applied:", "contact:", "IK status:")
+STATUS_PREFIXES = ("tracking:", "mode:", "sim real-time factor:", "latency capture->applied:", "contact:", "IK status:",
+                   "clutch:", "wrist:", "wrist IK:")  # fmt: skip
 
 
 class Child:
