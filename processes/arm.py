@@ -218,6 +218,7 @@ class LiveState:
         self.rt = rt
         self.iiwa_q = None
         self.hand_q = None
+        self.sim_t: float | None = None  # the simulation's time [s]: the utime of its last IIWA_STATUS
         self.objects: dict[str, tuple[np.ndarray, np.ndarray]] = {}
         rt.lcm.subscribe(rt.channels.iiwa_status, self._on_iiwa)
         rt.lcm.subscribe(rt.channels.allegro_status, self._on_allegro)
@@ -227,6 +228,8 @@ class LiveState:
         msg = self.rt.decode(lcmt_iiwa_status, data, channel)
         if msg is not None:
             self.iiwa_q = self._joints(channel, msg, 7, self.iiwa_q)
+            if msg.utime >= 0:
+                self.sim_t = msg.utime * 1e-6
 
     def _on_allegro(self, channel, data):
         msg = self.rt.decode(lcmt_allegro_status, data, channel)
@@ -282,6 +285,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--approach", choices=["top", "side", "auto"], help="scripted: the arm's approach (overrides the config's)"
     )
+    parser.add_argument(
+        "--clock",
+        choices=("wall", "sim"),
+        default="wall",
+        help="scripted: follow the trajectory by the wall clock, or by the simulation's (the utime of the iiwa's "
+        "status messages), so the arm keeps step with the simulated robot on a loaded host",
+    )
     add_common_arguments(parser)
 
 
@@ -326,7 +336,7 @@ def run(args: argparse.Namespace) -> int:
             print(f"arm: {args.prompt}", flush=True)
         panel = None if page is None else StatusSources(rt)
         try:
-            return _run_scripted(rt, trajectory, config, live, page, panel)
+            return _run_scripted(rt, trajectory, config, live, page, panel, sim_clock=args.clock == "sim")
         finally:
             if page is not None:
                 page.close()
@@ -411,14 +421,30 @@ def _no_object(rt: ProcessRuntime, timeout_s: float) -> int:
     return 1
 
 
-def _run_scripted(rt, trajectory: ScriptedTrajectory, config: ArmConfig, live: LiveState, page, panel=None) -> int:
+def _wait_for_sim_time(rt: ProcessRuntime, live: LiveState, t: float | None) -> bool:
+    """Handle messages until the simulation's time reaches t [s] (any time when None); False if stopped first."""
+    while rt.running:
+        if live.sim_t is not None and (t is None or live.sim_t >= t):
+            return True
+        rt.drain(0.05)
+        rt.heartbeat()
+    return False
+
+
+def _run_scripted(
+    rt, trajectory: ScriptedTrajectory, config: ArmConfig, live: LiveState, page, panel=None, sim_clock=False
+) -> int:
+    """Publish the trajectory every config.period seconds of the wall clock, or of the simulation's clock."""
     rt.state = "scripted"
     start = time.monotonic()
+    sim_start = live.sim_t if sim_clock and _wait_for_sim_time(rt, live, None) else None
     next_draw = 0.0
     step = 0
     while rt.running:
         t = step * config.period
         if t > trajectory.config.duration:
+            break
+        if sim_clock and not _wait_for_sim_time(rt, live, sim_start + t):
             break
         rt.lcm.publish(rt.channels.iiwa_command, iiwa_command(now_utime(), trajectory(t)).encode())
         rt.count("commands")
@@ -427,7 +453,8 @@ def _run_scripted(rt, trajectory: ScriptedTrajectory, config: ArmConfig, live: L
             _draw(rt, page, live, panel)
             next_draw = t + config.draw_period
         step += 1
-        rt.spin_until(start + step * config.period)
+        if not sim_clock:
+            rt.spin_until(start + step * config.period)
     rt.state = "done"
     rt.heartbeat(force=True)
     log.info("arm: scripted trajectory done (%d commands)", rt.counters["commands"])

@@ -28,6 +28,9 @@ variables:
   LOG_FILE: ${LOG_DIR}/run.lcmlog
   SYNTHETIC_SCRIPT: top_grasp  # the synthetic operator's script (see synteleop/synthetic_operator.py)
   CLOSE_AT: "8.8"  # when the synthetic operator starts to close the hand, seconds after the arm starts
+  # The demo's scripted arm and synthetic operator follow the simulation's clock (sim) or the wall clock
+  # (wall): on sim, a loaded host slows the run down but does not change what happens in it.
+  DEMO_CLOCK: sim
   MESHCAT: "on"  # the simulation's Meshcat page: on or off
   SIM_SUMMARY: out/logs/sim_summary.json  # the simulation writes its summary (objects, latency) here at exit
   K: 0  # synergies of the trial group's retargeting service (0 = all DOF)
@@ -84,7 +87,8 @@ groups:
         headless: skip  # the slider window needs a display
 
   # Scripted demo: the published arm trajectory and a synthetic operator that
-  # starts its script when the arm starts (--start-on iiwa_command). The arm
+  # starts its script when the arm starts (--start-on iiwa_command), both on
+  # the simulation's clock (DEMO_CLOCK). The arm
   # exits 0 when its trajectory is done (on_failure: respawned only when it
   # crashes or is killed); the script then stops everything. Run it with
   # `synteleop demo`, which sets SIM_CONFIG to the demo's scene (sim/scene_cube.yaml).
@@ -93,13 +97,14 @@ groups:
     commands:
       - name: arm-scripted
         exec: ["${PYTHON}", "-m", "synteleop.cli", "arm", "--lcm-url", "${LCM_URL}",
-               "--scripted", "--sim-config", "${SIM_CONFIG}"]
+               "--scripted", "--sim-config", "${SIM_CONFIG}", "--clock", "${DEMO_CLOCK}"]
         env: *drake
         auto_respawn: on_failure
         stop_time_allowed: 3
       - name: tracker-synthetic
         exec: ["${PYTHON}", "-m", "synteleop.cli", "tracker", "--lcm-url", "${LCM_URL}",
-               "--synthetic", "${SYNTHETIC_SCRIPT}", "--close-at", "${CLOSE_AT}", "--start-on", "iiwa_command"]
+               "--synthetic", "${SYNTHETIC_SCRIPT}", "--close-at", "${CLOSE_AT}", "--start-on", "iiwa_command",
+               "--clock", "${DEMO_CLOCK}"]
         env: *drake
         auto_respawn: on_failure
         stop_time_allowed: 3

@@ -32,6 +32,7 @@ def _decode_log(path):
         contact_summary_t,
         hand_angles_t,
         hand_landmarks_t,
+        hand_pose_t,
         object_state_t,
         process_status_t,
         synergy_state_t,
@@ -40,7 +41,7 @@ def _decode_log(path):
     types = {"IIWA_COMMAND": lcmt_iiwa_command, "IIWA_STATUS": lcmt_iiwa_status, "ALLEGRO_COMMAND": lcmt_allegro_command,
              "ALLEGRO_STATUS": lcmt_allegro_status, "OBJECT_STATE": object_state_t, "HAND_LANDMARKS": hand_landmarks_t,
              "HAND_ANGLES": hand_angles_t, "SYNERGY_STATE": synergy_state_t, "SYNTELEOP_STATUS": process_status_t,
-             "CONTACT_SUMMARY": contact_summary_t}  # fmt: skip
+             "CONTACT_SUMMARY": contact_summary_t, "HAND_POSE": hand_pose_t}  # fmt: skip
     out = {}
     for event in lcm.EventLog(str(path), "r"):
         if event.channel in types:
@@ -48,14 +49,29 @@ def _decode_log(path):
     return out
 
 
+@pytest.fixture
+def busy_cores():
+    """Every core kept busy by a spinning process at normal priority while the test runs (a loaded host)."""
+    import os
+
+    spinners = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(os.cpu_count() or 2)]
+    try:
+        yield len(spinners)
+    finally:
+        for spinner in spinners:
+            stop_process(spinner)
+
+
 @pytest.mark.slow
-def test_scripted_grasp_through_synteleop_up(tmp_path, lcm_url, drake_models_dir):
-    """`synteleop demo` = `synteleop up --script demo`: every channel valid, at rate; the cube lifted; clean stop."""
+def test_scripted_grasp_through_synteleop_up(tmp_path, lcm_url, drake_models_dir, busy_cores):
+    """`synteleop demo` = `synteleop up --script demo`, with every core kept busy by other processes: every channel
+    valid, at rate; the cube lifted (the arm and the operator follow the simulation's clock, so a slow host slows
+    the run down without changing it); clean stop."""
     cmd = [sys.executable, "-m", "synteleop.cli", "demo", "--meshcat", "off", "--lcm-port", str(_port(lcm_url)),
            "--out", str(tmp_path)]  # fmt: skip
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
-        output, _ = proc.communicate(timeout=240)
+        output, _ = proc.communicate(timeout=420)
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -84,6 +100,13 @@ def test_scripted_grasp_through_synteleop_up(tmp_path, lcm_url, drake_models_dir
     # How many are stale depends on the host's load (89.8 % answered with a mutation run beside it), so only a
     # majority is required here; the drop rate is a `synteleop bench` figure.
     assert len(commands) >= 0.5 * len(landmarks), (len(commands), len(landmarks))
+    # One HAND_POSE per landmarks frame, same utime, in order (the logger may drop a few of either on a loaded
+    # host); the still synthetic wrist is found in (almost) every frame.
+    poses = [msg for _, msg in messages["HAND_POSE"]]
+    pose_utimes = [msg.utime for msg in poses]
+    assert pose_utimes == sorted(set(pose_utimes))
+    assert len(set(pose_utimes) & set(landmarks)) >= 0.95 * len(landmarks), (len(poses), len(landmarks))
+    assert np.mean([msg.valid for msg in poses]) >= 0.9
     assert len(messages["IIWA_COMMAND"]) > 0
     for _, msg in messages["ALLEGRO_COMMAND"]:
         assert msg.num_joints == 16 and np.isfinite(msg.joint_position).all()

@@ -38,6 +38,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--synthetic", action="store_true", help="with --hand-core: the synthetic hand, not the video")
     parser.add_argument("--meshcat", choices=["on", "off"], default="on", help="the simulation's Meshcat page")
     parser.add_argument("--lcm-port", type=int, help="LCM multicast port (default: one derived from the process id)")
+    parser.add_argument(
+        "--clock",
+        choices=["sim", "wall"],
+        default="sim",
+        help="the scripted arm and the synthetic operator follow the simulation's clock (default: the result does "
+        "not depend on the host's speed) or the wall clock",
+    )
 
 
 def synthetic_track():
@@ -74,7 +81,7 @@ def log_counts(path: Path) -> tuple[Counter, int]:
     return counts, errors
 
 
-def run_pipeline(out: Path, *, meshcat: str = "on", lcm_port: int | None = None) -> dict:
+def run_pipeline(out: Path, *, meshcat: str = "on", lcm_port: int | None = None, clock: str = "sim") -> dict:
     """Run the demo script of procman.yaml; returns the summary dict."""
     out.mkdir(parents=True, exist_ok=True)
     port = lcm_port or 20000 + os.getpid() % 20000
@@ -86,7 +93,8 @@ def run_pipeline(out: Path, *, meshcat: str = "on", lcm_port: int | None = None)
             "--set", f"LCM_URL=udpm://239.255.76.67:{port}?ttl=0",
             "--set", f"SIM_CONFIG={DEMO_CONFIG_PATH}",
             "--set", f"LOG_FILE={log_file.resolve()}", "--set", f"LOG_DIR={out.resolve()}",
-            "--set", f"SIM_SUMMARY={summary_file.resolve()}", "--set", f"MESHCAT={meshcat}"]  # fmt: skip
+            "--set", f"SIM_SUMMARY={summary_file.resolve()}", "--set", f"MESHCAT={meshcat}",
+            "--set", f"DEMO_CLOCK={clock}"]  # fmt: skip
     start = time.perf_counter()
     code = subprocess.call(argv)
     wall = time.perf_counter() - start
@@ -112,7 +120,7 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if args.hand_core:
         return _hand_core(out, synthetic=args.synthetic)
-    result = run_pipeline(out, meshcat=args.meshcat, lcm_port=args.lcm_port)
+    result = run_pipeline(out, meshcat=args.meshcat, lcm_port=args.lcm_port, clock=args.clock)
     print()
     print("demo summary")
     for name, obj in result["objects"].items():
