@@ -37,8 +37,10 @@ config's object of the name OBJECT_STATE reports (its first object with
 
 import argparse
 import dataclasses
+import json
 import logging
 import time
+from pathlib import Path
 
 import numpy as np
 from drake import lcmt_allegro_status, lcmt_iiwa_command, lcmt_iiwa_status
@@ -59,11 +61,12 @@ from synteleop_lcm import hand_landmarks_t, hand_pose_t, object_state_t
 
 from .operator_panel import ModeButtons, StatusPanel, StatusSources, status_rows
 from .page_server import PageServer
-from .runtime import ProcessRuntime, add_common_arguments, channels_of, now_utime, setup_logging
+from .runtime import ProcessRuntime, add_common_arguments, channels_of, latency_stats, now_utime, setup_logging
 
 log = logging.getLogger("synteleop.arm")
 SOURCES = ("sliders", "script", "wrist")
 CLUTCH_BUTTON = ("Clutch [K]", "KeyK")
+LATENCY_SAMPLES = 100_000  # at most this many latency samples are kept (an hour at 30 frames a second)
 
 
 @dataclasses.dataclass
@@ -292,6 +295,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="scripted: follow the trajectory by the wall clock, or by the simulation's (the utime of the iiwa's "
         "status messages), so the arm keeps step with the simulated robot on a loaded host",
     )
+    parser.add_argument("--summary", help="wrist: write counters and latencies (JSON) here at exit")
     add_common_arguments(parser)
 
 
@@ -494,17 +498,37 @@ def _run_sliders(rt, ik: ArmIK, q: np.ndarray, config: ArmConfig, live: LiveStat
 
 
 class WristInput:
-    """HAND_POSE and HAND_LANDMARKS -> the follower (bad messages counted, ignored)."""
+    """HAND_POSE and HAND_LANDMARKS -> the follower (bad messages counted, ignored). A pose the follower takes is
+    answered at once by `publish` (the joint target it gives), and its latency is kept: frame capture and pose
+    publish -> that command's publish [ms]."""
 
-    def __init__(self, rt: ProcessRuntime, follower):
-        self.rt, self.follower = rt, follower
+    def __init__(self, rt: ProcessRuntime, follower, publish):
+        self.rt, self.follower, self.publish = rt, follower, publish
+        self.from_capture: list[float] = []
+        self.from_pose: list[float] = []
         rt.lcm.subscribe(rt.channels.hand_pose, self._on_pose)
         rt.lcm.subscribe(rt.channels.hand_landmarks, self._on_landmarks)
 
     def _on_pose(self, channel, data):
         msg = self.rt.decode(hand_pose_t, data, channel)
-        if msg is not None:
-            handle_hand_pose(self.follower, msg)
+        if msg is None:
+            return
+        handle_hand_pose(self.follower, msg)
+        latest = self.follower.mapper.pose
+        if latest is not None and latest.utime == msg.utime:
+            self.publish()
+            self._keep_latency(now_utime(), msg)
+
+    def _keep_latency(self, now: int, msg: hand_pose_t) -> None:
+        if len(self.from_pose) >= LATENCY_SAMPLES:
+            return
+        self.from_pose.append((now - msg.utime) / 1e3)
+        if 0 < msg.capture_utime <= msg.utime:
+            self.from_capture.append((now - msg.capture_utime) / 1e3)
+
+    def summary(self) -> dict:
+        """{"from_capture": stats, "from_pose": stats} [ms] (processes.runtime.latency_stats)."""
+        return {"from_capture": latency_stats(self.from_capture), "from_pose": latency_stats(self.from_pose)}
 
     def _on_landmarks(self, channel, data):
         msg = self.rt.decode(hand_landmarks_t, data, channel)
@@ -564,7 +588,7 @@ def _run_wrist(rt, config: ArmConfig, sim_config, live: LiveState, args, headles
         log.error("arm: no %s within %.0f s; is the simulation running?", rt.channels.iiwa_status, args.wait_timeout)
         return 1
     follower = make_follower(config, sim_config, q0)
-    WristInput(rt, follower)
+    wrist_input = WristInput(rt, follower, lambda: publish_target(rt, follower))
     page = None if headless else OperatorPage(sim_config, config=config, sliders=False)
     panel = None
     if page is not None:
@@ -577,6 +601,21 @@ def _run_wrist(rt, config: ArmConfig, sim_config, live: LiveState, args, headles
     finally:
         if page is not None:
             page.close()
+        if args.summary:
+            write_summary(args.summary, rt, wrist_input)
+
+
+def publish_target(rt: ProcessRuntime, follower) -> None:
+    """The follower's joint target on IIWA_COMMAND, stamped now."""
+    rt.lcm.publish(rt.channels.iiwa_command, iiwa_command(now_utime(), follower.q).encode())
+    rt.count("commands")
+
+
+def write_summary(path: str, rt: ProcessRuntime, wrist_input: WristInput) -> None:
+    """The wrist run's counters and latencies [ms] as JSON."""
+    summary = {"counters": dict(rt.counters), "wrist_latency_ms": wrist_input.summary()}
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    Path(path).write_text(json.dumps(summary, indent=1) + "\n")
 
 
 def _loop_wrist(rt, config: ArmConfig, follower, live: LiveState, page, panel) -> int:
@@ -584,8 +623,7 @@ def _loop_wrist(rt, config: ArmConfig, follower, live: LiveState, page, panel) -
     while rt.running:
         if page is not None:
             clicks = _poll_clutch(page, follower, clicks)
-        rt.lcm.publish(rt.channels.iiwa_command, iiwa_command(now_utime(), follower.q).encode())
-        rt.count("commands")
+        publish_target(rt, follower)
         _wrist_counters(rt, follower)
         rt.heartbeat()
         now = time.monotonic()

@@ -21,6 +21,7 @@ from collections import Counter
 from typing import Any
 
 import lcm
+import numpy as np
 
 from synteleop.channels import ENV_VAR, Channels, default_channels_file, load_channels
 from synteleop_lcm import process_status_t
@@ -59,6 +60,15 @@ def channels_of(args: argparse.Namespace) -> Channels:
 def now_utime() -> int:
     """Wall-clock time [microseconds]."""
     return int(time.time() * 1e6)
+
+
+def latency_stats(samples) -> dict:
+    """{"median", "p99", "max", "count"} of latency samples [ms] (None for each figure when there are none)."""
+    if len(samples) == 0:
+        return {"median": None, "p99": None, "max": None, "count": 0}
+    a = np.asarray(samples, float)
+    return {"median": float(np.median(a)), "p99": float(np.percentile(a, 99)), "max": float(a.max()),
+            "count": int(a.size)}  # fmt: skip
 
 
 class ProcessRuntime:
@@ -142,10 +152,14 @@ class ProcessRuntime:
             try:
                 if self.lcm.handle_timeout(wait_ms) <= 0:
                     break
-            except OSError:
-                # A signal interrupted the wait (EINTR), or the socket hiccuped: not fatal.
+            except OSError as exc:
+                # A signal interrupted the wait, or the socket hiccuped: not fatal. LCM reports both as -1;
+                # sleep(0) runs a pending signal handler first, so a stop request's own signal is not counted.
+                time.sleep(0)
                 if not self.stop_requested:
                     self.count("lcm_handle_errors")
+                    if self.counters["lcm_handle_errors"] == 1:
+                        log.warning("%s: LCM handle failed (counted): %r", self.name, exc)
                 break
             if handled == 0:
                 busy_until = time.monotonic() + max_busy_s

@@ -36,7 +36,7 @@ import numpy as np
 
 from synteleop.channels import message_utime
 
-from .runtime import ProcessRuntime, add_common_arguments, channels_of, now_utime, setup_logging
+from .runtime import ProcessRuntime, add_common_arguments, channels_of, latency_stats, now_utime, setup_logging
 
 log = logging.getLogger("synteleop.sim")
 CHUNK_S = 0.05  # sim time advanced per paced step [s]
@@ -130,8 +130,8 @@ class CommandLatency:
                 self.applied_from_capture.append((now - capture) / 1e3)
 
     def applied_summary(self) -> dict:
-        """{"from_publish": {median, p99, count}, "from_capture": {...}} [ms]."""
-        return {"from_publish": _stats(self.applied_from_publish), "from_capture": _stats(self.applied_from_capture)}
+        """{"from_publish": {median, p99, max, count}, "from_capture": {...}} [ms]."""
+        return {"from_publish": latency_stats(self.applied_from_publish), "from_capture": latency_stats(self.applied_from_capture)}
 
     def _loop(self) -> None:
         while not self._stop.is_set():
@@ -145,14 +145,7 @@ class CommandLatency:
         self._thread.join(timeout=2.0)
 
     def summary(self) -> dict:
-        return _stats(self.samples)
-
-
-def _stats(samples: list[float]) -> dict:
-    if not samples:
-        return {"median": None, "p99": None, "count": 0}
-    a = np.array(samples)
-    return {"median": float(np.median(a)), "p99": float(np.percentile(a, 99)), "count": int(a.size)}
+        return latency_stats(self.samples)
 
 
 def object_summary(server, initial_z: dict[str, float]) -> dict:
@@ -278,12 +271,12 @@ def _publish_counters(rt: ProcessRuntime, server, latency: CommandLatency) -> No
         rt.counters[f"{channel}_received_bad"] = n
     # The heartbeat's latency figures are over the newest 1000 samples (bounded work per 50 ms chunk);
     # the --summary at exit is over all of them.
-    stats = _stats(latency.samples[-1000:])
+    stats = latency_stats(latency.samples[-1000:])
     if stats["count"]:
         rt.counters["latency_median_us"] = int(stats["median"] * 1e3)
         rt.counters["latency_p99_us"] = int(stats["p99"] * 1e3)
     rt.counters[f"{rt.channels.hand_landmarks}_rejected_decode"] = latency.landmarks_rejected_decode
-    capture = _stats(latency.applied_from_capture[-1000:])
+    capture = latency_stats(latency.applied_from_capture[-1000:])
     # How many capture -> applied samples there are: a reader tells a fresh median from an old one.
     rt.counters["capture_to_applied_samples"] = len(latency.applied_from_capture)
     if capture["count"]:

@@ -729,3 +729,52 @@ def test_the_page_clutch_key_engages_the_wrist_arm(tmp_path, lcm_url, drake_mode
     finally:
         arm.stop()
         bus.close()
+
+
+def test_the_tracker_drives_the_arm_over_lcm(tmp_path, lcm_url, drake_models_dir):
+    """`synteleop tracker --synthetic open --wrist-path sweep --noise-mm 2` (the synthetic hand rendered through the
+    pinhole with 2 mm of landmark noise, about 2 px in the image, its pose solved from the landmarks) drives `synteleop arm --source wrist` over LCM: by forward kinematics of
+    the commanded joints, the end effector follows the true wrist path at half scale within 1 cm and comes back to
+    rest within 1 cm (2.4 and 3.5 mm measured), without IK failures; every usable pose is answered by a command
+    (the arm's summary)."""
+    from synteleop.sim.arm_plan import DEFAULT_SEED
+    from synteleop.synthetic_operator import make_wrist_path
+    from synteleop.tools.page_shot import Child, synteleop
+
+    config = tmp_path / "arm.yaml"
+    config.write_text(ENGAGED_HALF_SCALE)
+    summary = tmp_path / "arm_summary.json"
+    env = dict(os.environ, SYNTELEOP_DRAKE_MODELS=str(drake_models_dir))
+    frames = 240  # one 8 s loop of the sweep, from rest to rest
+    bus = ArmBus(lcm_url, DEFAULT_SEED)
+    arm = Child("arm", synteleop("arm", "--source", "wrist", "--headless", "--lcm-url", lcm_url, "--config",
+                                 str(config), "--summary", str(summary)), env)  # fmt: skip
+    try:
+        assert wait_until(lambda: "wrist_ticks" in bus.counters, 60), arm.lines[-5:]
+        tracker = subprocess.run(synteleop("tracker", "--synthetic", "open", "--wrist-path", "sweep", "--dropout",
+                                           "0", "--noise-mm", "2", "--max-frames", str(frames), "--lcm-url", lcm_url),
+                                 env=env, capture_output=True, text=True, timeout=120)  # fmt: skip
+        assert tracker.returncode == 0, tracker.stdout[-2000:] + tracker.stderr[-2000:]
+        assert wait_until(lambda: bus.counters.get("wrist_poses", 0) == frames, 10), bus.counters
+        time.sleep(0.5)
+    finally:
+        arm.stop()
+        bus.close()
+    result = json.loads(summary.read_text())
+    counters, latency = result["counters"], result["wrist_latency_ms"]
+    follower = follower_for(ENGAGED_HALF_SCALE, DEFAULT_SEED)
+    p_WE = np.array([follower.ik.pose_of(q)[1] for _, q in bus.commands])
+    p_WE0 = follower.ik.pose_of(DEFAULT_SEED)[1]
+    path = make_wrist_path("sweep")
+    truth = np.array([path(t)[1] for t in np.linspace(0.0, frames / 30, 2000)])
+    scaled = p_WE0 + 0.5 * (truth - truth[0]) @ R_WC.T
+    to_path = np.linalg.norm(p_WE[:, None, :] - scaled[None, :, :], axis=2).min(axis=1)
+    travel = p_WE.max(axis=0) - p_WE.min(axis=0)
+    final = np.linalg.norm(p_WE[-1] - p_WE0)
+    print(f"tracker -> arm: {len(p_WE)} commands; to the scaled true path: median {np.median(to_path) * 1e3:.2f} mm, "
+          f"max {to_path.max() * 1e3:.2f} mm; final {final * 1e3:.2f} mm; travel {np.round(travel, 4).tolist()} m; "
+          f"capture -> command {latency['from_capture']}; counters {counters}")
+    assert counters["ik_failures"] == 0 and counters["wrist_invalid"] == 0
+    assert latency["from_capture"]["count"] >= frames - counters["wrist_stale"] - 1
+    assert travel.max() > 0.07  # the 16 cm left-right sweep at half scale
+    assert to_path.max() < 0.01 and final < 0.01

@@ -18,6 +18,9 @@ Rows (each measured in this run):
   (tools/wrist_tool.synthetic_sequence: 640x480, fx 600 px, 0.45-0.75 m, 1.5 px and 2 mm noise): cost per frame
   of the checks, solve and filter [ms], and of the solve alone; median position [m] and orientation [deg] error,
   filtered and per-frame (no gate, no filter); the pose filter's step response and ramp lag at 30 fps [frames].
+- `wrist_latency_ms`: frame capture -> IIWA_COMMAND publish with `synteleop arm --source wrist` following the
+  tracker's HAND_POSE (clutch engaged; the arm answers each pose at once), with the synthetic operator's sweep
+  path and with MediaPipe on the real video played as a camera; median, p99 and max.
 - `experiment_trials_per_min`: experiment throughput with 1 and 2 jobs.
 """
 
@@ -144,6 +147,9 @@ def background_processes(names: list[str], lcm_url: str, duration_s: float, out_
         "tracker_synthetic": [*base, "tracker", "--synthetic", "tour", *common],
         "retarget": [*base, "retarget", *common],
         "arm": [*base, "arm", "--scripted", "--headless", *common],
+        "tracker_sweep": [*base, "tracker", "--synthetic", "open", "--wrist-path", "sweep", *common],
+        "arm_wrist": [*base, "arm", "--source", "wrist", "--headless", "--config", str(out_dir / "arm_wrist.yaml"),
+                      "--summary", str(out_dir / "arm_summary.json"), *common],  # fmt: skip
         "sim": [*base, "sim", "--meshcat", "off", "--summary", str(out_dir / "sim_summary.json"), *common],
     }
     procs = {}
@@ -346,6 +352,34 @@ def latency_row(seconds: float) -> dict:
     return row
 
 
+def wrist_latency_row(seconds: float) -> dict:
+    """Frame capture -> IIWA_COMMAND publish [ms] with the arm following the wrist (clutch engaged), each over
+    `seconds` of sim + tracker + `arm --source wrist`: `synthetic` (the synthetic operator's sweep path; capture =
+    when a frame is rendered) and `camera` (MediaPipe on the real video played as a camera). Also HAND_POSE publish
+    -> command publish, the arm's IK failures and how many poses it answered."""
+    import tempfile
+
+    row = {}
+    for label, tracker in (("synthetic", "tracker_sweep"), ("camera", "tracker")):
+        if tracker == "tracker" and shared.real_video() is None:
+            row[label] = {"skipped": "real video not in the shared folder"}
+            continue
+        with tempfile.TemporaryDirectory() as tmp:
+            (Path(tmp) / "arm_wrist.yaml").write_text("wrist:\n  start_engaged: true\n")
+            with background_processes(["sim", "arm_wrist", tracker], _private_lcm_url(), seconds, Path(tmp)) as procs:
+                for proc in procs.values():
+                    proc.wait(timeout=seconds + 60.0)
+            summary_file = Path(tmp) / "arm_summary.json"
+            if not summary_file.exists():
+                row[label] = {"error": "no arm summary: " + (Path(tmp) / "arm_wrist.log").read_text()[-500:]}
+                continue
+            arm = json.loads(summary_file.read_text())
+        latency, counters = arm["wrist_latency_ms"], arm["counters"]
+        row[label] = {"capture_to_command": latency["from_capture"], "pose_to_command": latency["from_pose"],
+                      "ik_failures": counters.get("ik_failures", 0), "poses": counters.get("wrist_poses", 0)}  # fmt: skip
+    return row
+
+
 def retarget_row(frames: np.ndarray) -> dict:
     try:
         from synteleop.tools.retarget_bench import retarget_vs_dex
@@ -373,6 +407,7 @@ def run(args: argparse.Namespace) -> int:
         ("latency_ms", lambda: latency_row(10.0 if quick else 30.0)),
         ("filter_lag_frames", filter_lag_row),
         ("wrist_pose", lambda: wrist_pose_row(5 if quick else 20)),
+        ("wrist_latency_ms", lambda: wrist_latency_row(10.0 if quick else 30.0)),
         (
             "experiment_trials_per_min",
             lambda: (
@@ -457,6 +492,10 @@ def ratios(results: dict) -> dict:
         out["wrist_orientation_error_vs_5deg_target"] = err["orientation_deg"] / TARGETS["wrist_orientation_deg"]
         lag = max(get("wrist_pose", "ramp_depth_lag_frames"), get("wrist_pose", "ramp_rotation_lag_frames"))
         out["wrist_ramp_lag_vs_1frame_target"] = lag / TARGETS["wrist_filter_lag_frames"]
+    for label in ("synthetic", "camera"):
+        p99 = get("wrist_latency_ms", label, "capture_to_command", "p99")
+        if p99 is not None:
+            out[f"wrist_{label}_capture_to_command_p99_in_frames_at_30fps"] = p99 / FRAME_MS
     for jobs in ("jobs_1", "jobs_2"):
         rate = get("experiment_trials_per_min", jobs)
         if rate is not None:
