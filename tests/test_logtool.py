@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from synteleop import cli
@@ -63,3 +64,39 @@ def test_plot_writes_png(tmp_path):
         cli.main(["log", "plot", str(GOLDEN / "postures.lcmlog"), "--channels", "OBJECT_STATE", "--out", str(out2)])
         == 1
     )
+
+
+def test_plot_draws_the_wrist_pose(tmp_path):
+    """HAND_POSE in a log: p_CH per axis with gaps at rejected frames, each rejected frame ticked at the foot."""
+    import lcm
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from synteleop.tools.logtool import _plot_hand_pose, streams
+    from synteleop_lcm import hand_pose_t
+
+    path = tmp_path / "pose.lcmlog"
+    log = lcm.EventLog(str(path), "w", overwrite=True)
+    for k in range(30):
+        msg = hand_pose_t()
+        msg.utime = msg.capture_utime = 1_000_000 + k * 33_333
+        msg.frame_index, msg.valid = k, k % 10 != 5
+        msg.reject_reason = "" if msg.valid else "jump"
+        msg.p_CH = [0.01 * k, 0.05, 0.6]
+        msg.R_CH = np.eye(3).tolist()
+        log.write_event(msg.utime, "HAND_POSE", msg.encode())
+    log.close()
+    t, msgs = streams(path, ("HAND_POSE",))["HAND_POSE"]
+    assert len(msgs) == 30
+    fig, ax = plt.subplots()
+    _plot_hand_pose(ax, t, msgs)
+    lines = {line.get_label(): line for line in ax.get_lines()}
+    x = np.asarray(lines["p_CH x"].get_ydata(), float)
+    assert np.isnan(x[[5, 15, 25]]).all() and np.isfinite(np.delete(x, [5, 15, 25])).all()
+    assert len(lines["rejected"].get_xdata()) == 3
+    plt.close(fig)
+    out = tmp_path / "pose.png"
+    assert cli.main(["log", "plot", str(path), "--channels", "HAND_POSE", "--out", str(out)]) == 0
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
