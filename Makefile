@@ -32,7 +32,7 @@ $(STAMP): pyproject.toml
 		echo "$(VENV) holds another Python than $(PYTHON_VERSION): rebuilding it"; rm -rf $(VENV); fi
 	test -x $(PY) || $(PYTHON_EXE) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet -e '.[dev]'
+	$(PY) -m pip install --quiet -e '.[dev,cluster]'
 	$(PY) -m pip install --quiet --no-deps $$($(PY) -c "import tomllib; print(' '.join(tomllib.load(open('pyproject.toml','rb'))['tool']['synteleop']['install-no-deps']))")
 	@echo "compiling the retargeter's numba kernel once (cached in synteleop/__pycache__)"
 	$(PY) -m synteleop.vector_kernel

@@ -21,7 +21,7 @@ Rows (each measured in this run):
 - `wrist_latency_ms`: frame capture -> IIWA_COMMAND publish with `synteleop arm --source wrist` following the
   tracker's HAND_POSE (clutch engaged; the arm answers each pose at once), with the synthetic operator's sweep
   path and with MediaPipe on the real video played as a camera; median, p99 and max.
-- `experiment_trials_per_min`: experiment throughput with 1 and 2 jobs.
+- `experiment_trials_per_min`: experiment throughput with 1 and 2 jobs, and with `--executor ray` (2 CPUs).
 """
 
 from __future__ import annotations
@@ -29,6 +29,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import dataclasses
+import importlib.util
 import json
 import os
 import platform
@@ -293,7 +294,8 @@ def pose_filter_lag() -> dict:
 
 
 def experiment_row(trials: int, objects: tuple[str, ...]) -> dict:
-    """Trials per minute of `synteleop experiment` (all DOF, logs recorded) with 1 and 2 jobs.
+    """Trials per minute of `synteleop experiment` (all DOF, logs recorded) with 1 and 2 local jobs, and with
+    `--executor ray` on a Ray of 2 CPUs started for the run (its start and stop included), when Ray is installed.
 
     The default operator (real West & Hogan movements) when its data is there, else the scripted top
     grasp; `trials` per object, grouped by object as in a sweep (each worker builds one scene per object).
@@ -304,16 +306,20 @@ def experiment_row(trials: int, objects: tuple[str, ...]) -> dict:
 
     operator = "human" if shared.west_hogan_file("X_R2G_bySubject.mat") is not None else "top_grasp"
     row = {"operator": operator, "objects": list(objects)}
-    for jobs in (1, 2):
+    runs = [("local", 1), ("local", 2)] + ([("ray", 2)] if importlib.util.find_spec("ray") else [])
+    for executor, jobs in runs:
+        key = f"jobs_{jobs}" if executor == "local" else f"ray_jobs_{jobs}"
         with tempfile.TemporaryDirectory() as tmp:
             specs = [TrialSpec(o, "all", i, 0, operator, "pd", 0.002, 0.01, tmp, True)
                      for o in objects for i in range(trials * jobs)]  # fmt: skip
             start = time.perf_counter()
-            rows = _run_all(specs, jobs, quiet=True)
-            row[f"jobs_{jobs}"] = len(specs) / (time.perf_counter() - start) * 60.0
+            rows = _run_all(specs, jobs, executor)
+            row[key] = len(specs) / (time.perf_counter() - start) * 60.0
             errors = [r["error"] for r in rows if r["error"]]
             if errors:
-                row[f"jobs_{jobs}_errors"] = errors[:3]
+                row[f"{key}_errors"] = errors[:3]
+    if "ray_jobs_2" not in row:
+        row["ray"] = "skipped: Ray is not installed (the cluster extra)"
     return row
 
 
@@ -500,6 +506,9 @@ def ratios(results: dict) -> dict:
         rate = get("experiment_trials_per_min", jobs)
         if rate is not None:
             out[f"trials_per_min_{jobs}_vs_25_target"] = rate / TARGETS["trials_per_min"]
+    ray_rate, local_rate = get("experiment_trials_per_min", "ray_jobs_2"), get("experiment_trials_per_min", "jobs_2")
+    if ray_rate is not None and local_rate:
+        out["ray_over_local_throughput_jobs_2"] = ray_rate / local_rate
     return out
 
 

@@ -66,6 +66,8 @@ import numpy as np
 
 from synteleop.object_spec import PRESETS, ObjectSpecError, parse_object_spec, ycb_names
 
+from .executors import EXECUTORS
+
 # The published protocol's five objects: key -> (sim/objects.py object_preset, mu).
 OBJECTS = PRESETS
 CONDITIONS = {"all": 0, "1": 1, "2": 2, "3": 3, "4": 4}
@@ -349,7 +351,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--conditions", default="all,1,2,3,4", help="comma-separated: all (all DOF), 1, 2, 3, 4")
     parser.add_argument("--trials", type=int, default=10, help="trials per object and condition")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--jobs", type=int, default=min(2, os.cpu_count() or 1), help="parallel processes")
+    parser.add_argument(
+        "--jobs", type=int, default=min(2, os.cpu_count() or 1),
+        help="parallel processes (local), or the CPUs of the Ray cluster started for the sweep (--executor ray)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--executor", default="local", choices=EXECUTORS,
+        help="local: this machine's processes; ray: one Ray task per trial, on a Ray started here or, with "
+             "--address, an existing cluster (pip install 'synergy-teleop[cluster]')",
+    )  # fmt: skip
+    parser.add_argument("--address", help="--executor ray: an existing cluster's address (HOST:PORT, or auto)")
     parser.add_argument("--out", default="out/experiment")
     parser.add_argument(
         "--operator", default="human", choices=["human", "top_grasp", "power_grasp", "pinch_grasp", "camera"]
@@ -415,6 +426,10 @@ def run(args: argparse.Namespace) -> int:
     if bad:
         print(f"synteleop experiment: unknown objects/conditions {bad} (other objects: --object SPEC)", file=sys.stderr)
         return 2
+    executor_error = check_executor(args.executor, args.address, args.operator)
+    if executor_error:
+        print(f"synteleop experiment: {executor_error}", file=sys.stderr)
+        return 2
     try:
         objects = resolve_objects(keys, args.object)
         basis_file = check_synergy_space(args.synergy_space, args.basis, args.retargeter, conditions)
@@ -440,7 +455,7 @@ def run(args: argparse.Namespace) -> int:
                             args.operator_config or "", args.approach, args.synergy_space, basis_file)
                   for o in objects for i in range(args.trials)]  # fmt: skip
     start = time.perf_counter()
-    rows = _run_all(specs, args.jobs, quiet=args.json)
+    rows = _run_all(specs, args.jobs, args.executor, args.address)
     wall = time.perf_counter() - start
     rows.sort(key=lambda r: (_object_order(r["object"], objects), r["condition"], r["trial"]))
     summary = summarise(rows, objects, conditions + ([CONTROL] if args.control_row else []))
@@ -463,6 +478,19 @@ def run(args: argparse.Namespace) -> int:
         print(json.dumps({"lift_rate": summary["lift_rate"], "grasp_rate": summary["grasp_rate"], "wall_time_s": wall,
                           "errors": len(failed), "landmarks_rejected": summary["landmarks_rejected"]}))  # fmt: skip
     return 1 if failed else 0
+
+
+def check_executor(executor: str, address: str | None, operator: str) -> str:
+    """Why the executor options cannot run ("" when they can), before any trial."""
+    import importlib.util
+
+    if operator == "camera" and executor != "local":
+        return "camera trials run here, with the person at the camera (--executor local)"
+    if address and executor != "ray":
+        return "--address is for --executor ray"
+    if executor == "ray" and importlib.util.find_spec("ray") is None:
+        return "--executor ray needs Ray: pip install 'synergy-teleop[cluster]' (make install has it)"
+    return ""
 
 
 def check_synergy_space(space: str, basis: str | None, retargeter: str, conditions: list[str]) -> str:
@@ -514,33 +542,36 @@ def _object_order(key: str, objects: list[str]) -> tuple[int, int]:
     return (list(OBJECTS).index(key), 0) if key in OBJECTS else (len(OBJECTS), objects.index(key))
 
 
-def _run_all(specs, jobs: int, *, quiet: bool) -> list[dict]:
-    from tqdm import tqdm
+def _run_all(specs, jobs: int, executor: str = "local", address: str | None = None) -> list[dict]:
+    """Every trial on the executor (tools/executors.py), with one progress bar. Under Ray a trial writes its
+    log in the worker's own temporary folder and sends it back with its row; it is written here, to the path
+    the local executor writes it to, so both give the same rows and files."""
+    from .executors import run_tasks
 
-    bar = tqdm(total=len(specs), unit="trial", desc="experiment", file=sys.stderr, disable=False)
+    if executor == "local":
+        return run_tasks(run_one, specs, jobs=jobs, desc="experiment", unit="trial")
     rows = []
-    try:
-        if jobs <= 1:
-            for spec in specs:
-                rows.append(run_one(spec))
-                bar.update()
-        else:
-            import multiprocessing as mp
-
-            with mp.get_context("spawn").Pool(jobs, initializer=_worker_init) as pool:
-                for row in pool.imap_unordered(run_one, specs, chunksize=1):
-                    rows.append(row)
-                    bar.update()
-    finally:
-        bar.close()
+    for row, log_bytes in run_tasks(run_one_portable, specs, jobs=jobs, executor=executor, address=address,
+                                    desc="experiment", unit="trial"):  # fmt: skip
+        if row["log"]:
+            path = Path(row["log"])
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_bytes(log_bytes)
+        rows.append(row)
     return rows
 
 
-def _worker_init() -> None:
-    import logging
+def run_one_portable(spec: TrialSpec) -> tuple[dict, bytes]:
+    """run_one on a machine that need not share the driver's files: (its row with the driver's log path,
+    the log's bytes; b"" without a log)."""
+    import tempfile
 
-    logging.getLogger().setLevel(logging.WARNING)
-    logging.getLogger("drake").setLevel(logging.WARNING)
+    with tempfile.TemporaryDirectory(prefix="synteleop-trial-") as tmp:
+        row = run_one(dataclasses.replace(spec, out_dir=tmp))
+        log_bytes = Path(row["log"]).read_bytes() if row["log"] and Path(row["log"]).exists() else b""
+    if row["log"]:
+        row["log"] = str(Path(spec.out_dir) / "logs" / Path(row["log"]).name)
+    return row, log_bytes
 
 
 def summarise(rows: list[dict], objects: list[str], conditions: list[str]) -> dict:

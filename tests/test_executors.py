@@ -1,0 +1,123 @@
+"""tools/executors.py and `synteleop experiment --executor local|ray [--address ADDR]`."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from synteleop import cli
+from synteleop.tools.executors import run_tasks
+
+from .conftest import require, wait_until
+
+SWEEP = ["--operator", "top_grasp", "--objects", "cube_mu0.8", "--conditions", "all,2", "--trials", "2", "--seed", "3"]
+ONE_TRIAL = ["--operator", "top_grasp", "--objects", "cube_mu0.8", "--conditions", "2", "--trials", "1", "--seed", "3"]
+TIMING_KEYS = ("wall_time_s",)
+
+
+def _square(x: int) -> int:
+    return x * x
+
+
+def test_local_tasks_in_any_order_and_bad_options():
+    assert sorted(run_tasks(_square, range(5), jobs=1)) == [0, 1, 4, 9, 16]
+    assert sorted(run_tasks(_square, range(5), jobs=2)) == [0, 1, 4, 9, 16]
+    with pytest.raises(ValueError, match="unknown executor"):
+        run_tasks(_square, [1], executor="dask")
+    with pytest.raises(ValueError, match="--address is for --executor ray"):
+        run_tasks(_square, [1], address="127.0.0.1:6379")
+
+
+def test_executor_options_are_checked_before_any_trial(tmp_path, capsys):
+    out = tmp_path / "never"
+    assert cli.main(["experiment", *SWEEP, "--address", "auto", "--out", str(out)]) == 2
+    assert "--address is for --executor ray" in capsys.readouterr().err
+    assert cli.main(["experiment", "--operator", "camera", "--executor", "ray", "--out", str(out)]) == 2
+    assert "--executor local" in capsys.readouterr().err
+    assert not out.exists()
+
+
+def _sweep(out: Path, *extra: str, sweep=SWEEP) -> tuple[list[dict], dict[str, bytes]]:
+    """Rows of a small sweep (timing keys dropped) and its logs' bytes by file name."""
+    cmd = [sys.executable, "-m", "synteleop.cli", "experiment", *sweep, "--out", str(out), "--json", *extra]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-3000:]
+    assert "experiment: 100%" in proc.stderr  # the progress bar ran to the end
+    rows = json.loads((out / "results.json").read_text())["trials"]
+    for row in rows:
+        for key in TIMING_KEYS:
+            row.pop(key)
+    logs = {p.name: p.read_bytes() for p in sorted((out / "logs").glob("*.lcmlog"))}
+    return rows, logs
+
+
+def _ray_processes() -> list[str]:
+    """Command lines of Ray's daemons still running on this machine."""
+    found = []
+    for proc in Path("/proc").iterdir():
+        if proc.name.isdigit():
+            try:
+                cmdline = (proc / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+            except OSError:
+                continue
+            if "raylet" in cmdline or "gcs_server" in cmdline:
+                found.append(f"{proc.name}: {cmdline[:120]}")
+    return found
+
+
+def _require_ray() -> None:
+    import importlib.util
+
+    require(importlib.util.find_spec("ray") is not None, "Python package ray", "make install (the cluster extra)")
+
+
+@pytest.mark.slow
+def test_ray_gives_the_local_rows_and_logs(tmp_path, drake_models_dir):
+    """The same seeds on a Ray of 2 CPUs started for the sweep give bit-identical rows and logs (this host), the
+    logs written to the driver's --out; the Ray is gone afterwards."""
+    _require_ray()
+    assert _ray_processes() == []
+    local_rows, local_logs = _sweep(tmp_path / "local", "--jobs", "2")
+    ray_rows, ray_logs = _sweep(tmp_path / "ray", "--jobs", "2", "--executor", "ray")
+    key = lambda r: (r["object"], r["condition"], r["trial"])  # noqa: E731
+    for row in ray_rows + local_rows:
+        row["log"] = Path(row["log"]).name
+    assert sorted(ray_rows, key=key) == sorted(local_rows, key=key)
+    assert len(local_logs) == 4 and ray_logs == local_logs
+    assert {r["lifted"] for r in local_rows} == {True, False}  # all DOF lifts the cube, 2 synergies do not
+    assert wait_until(lambda: _ray_processes() == [], 20), _ray_processes()
+
+
+@pytest.mark.slow
+def test_ray_runs_on_an_existing_cluster(tmp_path, drake_models_dir):
+    """`ray start --head` as a user would (2 CPUs, a private port), then `--executor ray --address`: the same row
+    and log as the local executor for one trial; the cluster is stopped by its process group afterwards, leaving no Ray daemon behind."""
+    _require_ray()
+    assert _ray_processes() == []
+    ray = Path(sys.executable).with_name("ray")
+    port = 20000 + os.getpid() % 20000
+    head = subprocess.Popen([str(ray), "start", "--head", "--num-cpus", "2", "--port", str(port), "--block",
+                             "--include-dashboard", "false", "--disable-usage-stats"],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            start_new_session=True)  # fmt: skip
+    try:
+        assert wait_until(lambda: any("raylet" in p for p in _ray_processes()), 60), "no raylet started"
+        ray_rows, ray_logs = _sweep(tmp_path / "cluster", "--executor", "ray", "--address", f"127.0.0.1:{port}",
+                                    sweep=ONE_TRIAL)  # fmt: skip
+    finally:
+        os.killpg(head.pid, signal.SIGINT)  # `ray start --block` stops its daemons on SIGINT (SIGTERM: after 30 s)
+        try:
+            head.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            os.killpg(head.pid, signal.SIGKILL)
+            head.wait(timeout=10)
+    local_rows, local_logs = _sweep(tmp_path / "local", "--jobs", "1", sweep=ONE_TRIAL)
+    key = lambda r: (r["object"], r["condition"], r["trial"])  # noqa: E731
+    for row in ray_rows + local_rows:
+        row["log"] = Path(row["log"]).name
+    assert sorted(ray_rows, key=key) == sorted(local_rows, key=key) and ray_logs == local_logs
+    assert wait_until(lambda: _ray_processes() == [], 20), _ray_processes()

@@ -1,0 +1,106 @@
+"""Where a sweep's independent tasks run: this machine's processes, or a Ray cluster.
+
+    run_tasks(fn, items, jobs=2)                               # local: a spawn Pool of `jobs` processes
+    run_tasks(fn, items, jobs=2, executor="ray")               # a Ray cluster of `jobs` CPUs, started and stopped here
+    run_tasks(fn, items, executor="ray", address="HOST:6379")  # an existing cluster (`ray start --head`)
+
+`fn(item)` must be a module-level function whose result pickles; results come back in completion order
+(callers sort them), one progress bar for both executors. With Ray each item is one task of one CPU;
+the workers see the driver's SYNTELEOP_* settings (the Drake models folder, the shared data) through
+the job's runtime environment, so on a cluster of several machines those paths must exist on every
+node, as the project must be installed there (README, "Sweeps on a Ray cluster"). Ray is the optional
+`cluster` extra and is imported only here, only for `executor="ray"`.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import sys
+from collections.abc import Callable, Iterable, Iterator
+from typing import Any
+
+EXECUTORS = ("local", "ray")
+# Settings a worker needs to find what the driver finds (synteleop.drake_models, synteleop.shared, channels).
+FORWARDED_ENV_PREFIX = "SYNTELEOP_"
+
+
+def run_tasks(
+    fn: Callable[[Any], Any],
+    items: Iterable[Any],
+    *,
+    jobs: int = 1,
+    executor: str = "local",
+    address: str | None = None,
+    desc: str = "tasks",
+    unit: str = "task",
+) -> list[Any]:
+    """fn over items on the executor, with a progress bar on stderr; the results in completion order."""
+    from tqdm import tqdm
+
+    items = list(items)
+    if executor not in EXECUTORS:
+        raise ValueError(f"unknown executor {executor!r}; use one of {list(EXECUTORS)}")
+    if address and executor != "ray":
+        raise ValueError("--address is for --executor ray")
+    run = _ray if executor == "ray" else _local
+    results = []
+    with tqdm(total=len(items), unit=unit, desc=desc, file=sys.stderr) as bar:
+        for result in run(fn, items, jobs, address):
+            results.append(result)
+            bar.update()
+    return results
+
+
+def quiet_worker() -> None:
+    """Warnings and worse only, in a worker process (Drake's and ours)."""
+    logging.getLogger().setLevel(logging.WARNING)
+    logging.getLogger("drake").setLevel(logging.WARNING)
+
+
+def _local(fn, items: list, jobs: int, _address) -> Iterator[Any]:
+    if jobs <= 1:
+        yield from map(fn, items)
+        return
+    import multiprocessing as mp
+
+    with mp.get_context("spawn").Pool(jobs, initializer=quiet_worker) as pool:
+        yield from pool.imap_unordered(fn, items, chunksize=1)
+
+
+def forwarded_env() -> dict[str, str]:
+    """The driver's SYNTELEOP_* environment, for the workers."""
+    return {k: v for k, v in os.environ.items() if k.startswith(FORWARDED_ENV_PREFIX)}
+
+
+def _ray(fn, items: list, jobs: int, address: str | None) -> Iterator[Any]:
+    try:
+        import ray
+    except ImportError:
+        raise RuntimeError(
+            "--executor ray needs Ray: pip install 'synergy-teleop[cluster]' (make install has it)"
+        ) from None
+    if ray.is_initialized():
+        raise RuntimeError("Ray is already initialised in this process; run_tasks starts and stops its own")
+    start_local = not address
+    ray.init(
+        address=address or "local",  # "local": always a new Ray of our own, never one found running
+        num_cpus=max(1, jobs) if start_local else None,
+        include_dashboard=False,
+        log_to_driver=False,
+        logging_level=logging.WARNING,
+        runtime_env={"env_vars": forwarded_env()},
+    )
+    try:
+        task = ray.remote(num_cpus=1, max_retries=0)(_in_worker)
+        pending = [task.remote(fn, item) for item in items]
+        while pending:
+            done, pending = ray.wait(pending, num_returns=1)
+            yield ray.get(done[0])
+    finally:
+        ray.shutdown()
+
+
+def _in_worker(fn, item):
+    quiet_worker()
+    return fn(item)
