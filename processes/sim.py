@@ -19,6 +19,11 @@ Allegro receiver reports the moment each command becomes the plant's joint
 target, which gives `applied_latency_ms`: camera-frame capture -> target
 applied in the plant, and landmarks publish -> applied.
 
+Real time: after each paced chunk of CHUNK_S sim seconds the simulation's lag behind the wall clock
+(wall time since start x the real-time rate, minus sim time since start) is taken; its largest value is
+the heartbeat's `behind_max_ms` and the summary's `behind_max_s`, and `kept_realtime` is whether it
+stayed within KEPT_REALTIME_S.
+
     synteleop sim [--config sim/scene.yaml] [--meshcat on|off] [--duration S] [--summary out.json]
 """
 
@@ -40,6 +45,8 @@ from .runtime import ProcessRuntime, add_common_arguments, channels_of, latency_
 
 log = logging.getLogger("synteleop.sim")
 CHUNK_S = 0.05  # sim time advanced per paced step [s]
+# The simulation kept real time if it was never further behind the wall clock than this [s] (two chunks).
+KEPT_REALTIME_S = 2 * CHUNK_S
 CAPTURE_MEMORY = 300  # landmarks frames remembered for the capture -> applied latency (10 s at 30 fps)
 
 
@@ -229,11 +236,14 @@ def run(args: argparse.Namespace) -> int:
     )
     server.allegro_receiver.on_accept = latency.on_applied
     rt.state = "running"
-    wall_start = time.perf_counter()
+    wall_start, sim_start, behind_max = time.perf_counter(), server.time, 0.0
     try:
         while rt.running:
             server.run_paced(CHUNK_S, args.realtime_rate)
+            behind_max = max(behind_max, (time.perf_counter() - wall_start) * args.realtime_rate
+                             - (server.time - sim_start))  # fmt: skip
             _publish_counters(rt, server, latency)
+            rt.counters["behind_max_ms"] = int(behind_max * 1e3)
             rt.heartbeat()
     finally:
         latency.stop()
@@ -242,6 +252,8 @@ def run(args: argparse.Namespace) -> int:
             "sim_time_s": server.time,
             "wall_time_s": wall,
             "realtime_factor": server.time / wall if wall > 0 else None,
+            "behind_max_s": behind_max,
+            "kept_realtime": behind_max <= KEPT_REALTIME_S,
             "objects": object_summary(server, initial_z),
             "latency_ms": latency.summary(),
             "applied_latency_ms": latency.applied_summary(),

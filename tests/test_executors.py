@@ -95,7 +95,8 @@ def test_ray_gives_the_local_rows_and_logs(tmp_path, drake_models_dir):
 @pytest.mark.slow
 def test_ray_runs_on_an_existing_cluster(tmp_path, drake_models_dir):
     """`ray start --head` as a user would (2 CPUs, a private port), then `--executor ray --address`: the same row
-    and log as the local executor for one trial; the cluster is stopped by its process group afterwards, leaving no Ray daemon behind."""
+    and log as the local executor for one trial; the cluster is stopped by its process group afterwards,
+    leaving no Ray daemon behind."""
     _require_ray()
     assert _ray_processes() == []
     ray = Path(sys.executable).with_name("ray")

@@ -88,3 +88,16 @@ def test_arm_ik_and_scripted_trajectory_reach_their_poses(drake_models_dir):
     assert np.abs(np.diff(q, axis=0)).max() < 0.05  # smooth: no jumps between 45 ms samples
     with pytest.raises(ArmIKError):
         ik.solve(R_WH_PALM_DOWN, np.array([3.0, 0.0, 0.5]), q[0])
+
+
+def test_the_demo_says_whether_the_simulation_kept_real_time():
+    from synteleop.tools.demo import realtime_verdict
+
+    kept = {"behind_max_s": 0.03, "kept_realtime": True, "sim_realtime_factor": 1.0, "clock": "sim"}
+    assert realtime_verdict(kept) == "kept real time: yes (never more than 0.030 s behind the wall clock)"
+    late = {"behind_max_s": 4.2, "kept_realtime": False, "sim_realtime_factor": 0.61, "clock": "sim"}
+    line = realtime_verdict(late)
+    assert line.startswith("kept real time: NO, the simulation fell up to 4.20 s behind") and "0.61" in line
+    assert "does not depend on it" in line
+    assert "ran ahead of the simulation" in realtime_verdict(dict(late, clock="wall"))
+    assert realtime_verdict({}) == "real time: not measured (no simulation summary)"

@@ -4,7 +4,9 @@ Runs `synteleop up --script demo --headless` (procman.yaml): the Drake
 simulation with one cube, the retargeting service, the scripted arm (start
 above the cube, descend, hold, lift) and the synthetic operator, who grasps
 the cube from above when the arm holds, all recorded with lcm-logger. Then
-prints a summary and, as its last line, the same as JSON: `lifted`, `log`
+prints a summary and, as its last line, the same as JSON: `lifted`, `kept_realtime`
+and `behind_max_s` (whether the simulation kept real time, and its largest lag behind the wall
+clock [s]; processes/sim.py), `log`
 (the recorded log), `messages` (channel -> count in the log), `latency_ms`
 ({median, p99} from HAND_LANDMARKS publish to ALLEGRO_COMMAND receipt in the
 simulation process), `applied_latency_ms` (frame capture and landmarks publish ->
@@ -111,9 +113,26 @@ def run_pipeline(out: Path, *, meshcat: str = "on", lcm_port: int | None = None,
         "objects": objects,
         "wall_time_s": wall,
         "sim_realtime_factor": sim.get("realtime_factor"),
+        "kept_realtime": sim.get("kept_realtime"),
+        "clock": clock,
+        "behind_max_s": sim.get("behind_max_s"),
         "up_exit_code": code,
         "log_read_errors": read_errors,
     }
+
+
+def realtime_verdict(result: dict) -> str:
+    """One line: did the simulation keep real time, and how far behind did it fall at worst."""
+    behind = result.get("behind_max_s")
+    if behind is None:
+        return "real time: not measured (no simulation summary)"
+    if result.get("kept_realtime"):
+        return f"kept real time: yes (never more than {behind:.3f} s behind the wall clock)"
+    line = (f"kept real time: NO, the simulation fell up to {behind:.2f} s behind the wall clock"
+            f" (real-time factor {result['sim_realtime_factor']:.2f})")  # fmt: skip
+    if result.get("clock") == "sim":
+        return line + "; the arm and the operator follow the simulation's clock, so the result does not depend on it"
+    return line + "; with --clock wall the arm and the operator ran ahead of the simulation"
 
 
 def run(args: argparse.Namespace) -> int:
@@ -136,7 +155,9 @@ def run(args: argparse.Namespace) -> int:
               f"p99 {applied['p99']:.2f} ms")  # fmt: skip
     print(f"  log {result['log']}: " + ", ".join(f"{c} {n}" for c, n in result["messages"].items()))
     print(f"  wall time {result['wall_time_s']:.1f} s, simulation real-time factor {result['sim_realtime_factor']}")
-    print(json.dumps({k: result[k] for k in ("lifted", "log", "messages", "latency_ms", "applied_latency_ms")}))
+    print(f"  {realtime_verdict(result)}")
+    keys = ("lifted", "kept_realtime", "behind_max_s", "log", "messages", "latency_ms", "applied_latency_ms")
+    print(json.dumps({k: result[k] for k in keys}))
     return 0 if result["up_exit_code"] == 0 else 1
 
 
