@@ -138,7 +138,10 @@ class CommandLatency:
 
     def applied_summary(self) -> dict:
         """{"from_publish": {median, p99, max, count}, "from_capture": {...}} [ms]."""
-        return {"from_publish": latency_stats(self.applied_from_publish), "from_capture": latency_stats(self.applied_from_capture)}
+        return {
+            "from_publish": latency_stats(self.applied_from_publish),
+            "from_capture": latency_stats(self.applied_from_capture),
+        }
 
     def _loop(self) -> None:
         while not self._stop.is_set():

@@ -27,8 +27,14 @@ import time
 
 import numpy as np
 
-from synteleop.camera import CameraIntrinsics, PoseEstimate, WristPoseConfig, WristPoseEstimator, default_intrinsics
-from synteleop.camera import load_intrinsics
+from synteleop.camera import (
+    CameraIntrinsics,
+    PoseEstimate,
+    WristPoseConfig,
+    WristPoseEstimator,
+    default_intrinsics,
+    load_intrinsics,
+)
 from synteleop.channels import Channels, message_utime
 from synteleop.config import load_config
 from synteleop.landmarks import NUM_LANDMARKS
@@ -169,7 +175,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--noise-mm", type=float, help="synthetic: landmark noise sigma [mm] (overrides config)")
     parser.add_argument("--dropout", type=float, help="synthetic: probability of a lost frame (overrides config)")
     parser.add_argument("--max-frames", type=int, help="stop after this many frames")
-    parser.add_argument("--intrinsics", help="camera intrinsics YAML (synteleop calibrate-camera) for the published wrist pose")
+    parser.add_argument(
+        "--intrinsics", help="camera intrinsics YAML (synteleop calibrate-camera) for the published wrist pose"
+    )
     parser.add_argument(
         "--wrist-path", default="still", choices=WRIST_PATH_NAMES, help="synthetic: the wrist's path in the camera"
     )

@@ -771,9 +771,11 @@ def test_the_tracker_drives_the_arm_over_lcm(tmp_path, lcm_url, drake_models_dir
     to_path = np.linalg.norm(p_WE[:, None, :] - scaled[None, :, :], axis=2).min(axis=1)
     travel = p_WE.max(axis=0) - p_WE.min(axis=0)
     final = np.linalg.norm(p_WE[-1] - p_WE0)
-    print(f"tracker -> arm: {len(p_WE)} commands; to the scaled true path: median {np.median(to_path) * 1e3:.2f} mm, "
-          f"max {to_path.max() * 1e3:.2f} mm; final {final * 1e3:.2f} mm; travel {np.round(travel, 4).tolist()} m; "
-          f"capture -> command {latency['from_capture']}; counters {counters}")
+    print(
+        f"tracker -> arm: {len(p_WE)} commands; to the scaled true path: median {np.median(to_path) * 1e3:.2f} mm, "
+        f"max {to_path.max() * 1e3:.2f} mm; final {final * 1e3:.2f} mm; travel {np.round(travel, 4).tolist()} m; "
+        f"capture -> command {latency['from_capture']}; counters {counters}"
+    )
     assert counters["ik_failures"] == 0 and counters["wrist_invalid"] == 0
     assert latency["from_capture"]["count"] >= frames - counters["wrist_stale"] - 1
     assert travel.max() > 0.07  # the 16 cm left-right sweep at half scale

@@ -8,8 +8,9 @@ Rows (each measured in this run):
   call timed separately with perf_counter_ns after a warm-up.
 - `retarget_vs_dex`: optimisation retargeting vs dex-retargeting (when installed).
 - `tracker_ms`: MediaPipe ms/frame, lite and full models, on the real video.
-- `sim_rtf`: real-time factor of the full scene during a grasp (queue clock), with and without Meshcat,
-  and while the tracker, retargeting and arm processes run.
+- `sim_rtf`: real-time factor of the full scene during a grasp (queue clock) at the live server's step, with and
+  without Meshcat, and while the tracker, retargeting and arm processes run; and at 1 ms when the live step
+  is larger.
 - `latency_ms`: HAND_LANDMARKS publish -> ALLEGRO_COMMAND receipt in the sim process and frame capture ->
   joint target applied in the plant, over 30 s at 30 Hz, with the synthetic operator and with the real
   video played as a camera.
@@ -149,8 +150,18 @@ def background_processes(names: list[str], lcm_url: str, duration_s: float, out_
         "retarget": [*base, "retarget", *common],
         "arm": [*base, "arm", "--scripted", "--headless", *common],
         "tracker_sweep": [*base, "tracker", "--synthetic", "open", "--wrist-path", "sweep", *common],
-        "arm_wrist": [*base, "arm", "--source", "wrist", "--headless", "--config", str(out_dir / "arm_wrist.yaml"),
-                      "--summary", str(out_dir / "arm_summary.json"), *common],  # fmt: skip
+        "arm_wrist": [
+            *base,
+            "arm",
+            "--source",
+            "wrist",
+            "--headless",
+            "--config",
+            str(out_dir / "arm_wrist.yaml"),
+            "--summary",
+            str(out_dir / "arm_summary.json"),
+            *common,
+        ],  # fmt: skip
         "sim": [*base, "sim", "--meshcat", "off", "--summary", str(out_dir / "sim_summary.json"), *common],
     }
     procs = {}
@@ -175,32 +186,25 @@ def background_processes(names: list[str], lcm_url: str, duration_s: float, out_
 
 
 def sim_row(sim_seconds: float) -> dict:
-    """Real-time factor of the full scene (1 ms step) during a grasp: with and without Meshcat, and with
-    the tracker (MediaPipe on the real video, as a camera), the retargeting service and the scripted arm
-    running as processes at the same time (on their own LCM URL; the measured simulation is this process's)."""
+    """Real-time factor of the full scene during a grasp at the live server's step (sim/scene.yaml): with and
+    without Meshcat, and with the tracker (MediaPipe on the real video, as a camera), the retargeting service
+    and the scripted arm running as processes at the same time (on their own LCM URL; the measured simulation
+    is this process's). When the live step is not 1 ms, also without Meshcat at 1 ms (`no_meshcat_at_1ms`)."""
     import tempfile
 
     from synteleop.sim.config import load_sim_config
-    from synteleop.sim.objects import object_preset
-    from synteleop.tools.deterministic import TrialConfig, run_trial
+    from synteleop.tools.deterministic import run_trial
 
-    row = {}
-    cases = [("no_meshcat", False, False), ("meshcat", True, False)]
+    live_step = load_sim_config().plant.time_step
+    cases = [("no_meshcat", live_step, False, False), ("meshcat", live_step, True, False)]
     if shared.real_video() is not None:
-        cases.append(("no_meshcat_with_other_processes", False, True))
-    for label, with_meshcat, with_others in cases:
-        config = load_sim_config()
-        config.objects = [object_preset("cube", 0.8).object]
-        trial = TrialConfig(operator_script="top_grasp", close_at_s=2.5, tail_s=0.0)
-        trial.trajectory = dataclasses.replace(trial.trajectory, start_height=0.1, wait_s=0.2, descend_s=1.0,
-                                               approach_s=1.0, hold_s=max(1.0, sim_seconds - 4.2), rise_s=2.0)  # fmt: skip
-        meshcat = None
-        if with_meshcat:
-            from pydrake.geometry import Meshcat, MeshcatParams
-
-            params = MeshcatParams()
-            params.host = "localhost"
-            meshcat = Meshcat(params)
+        cases.append(("no_meshcat_with_other_processes", live_step, False, True))
+    if live_step != 0.001:
+        cases.append(("no_meshcat_at_1ms", 0.001, False, False))
+    row = {}
+    for label, step, with_meshcat, with_others in cases:
+        config, trial = _grasp_scene(step, sim_seconds)
+        meshcat = _bench_meshcat() if with_meshcat else None
         if with_others:
             with tempfile.TemporaryDirectory() as tmp:
                 with background_processes(["tracker", "retarget", "arm"], _private_lcm_url(), 60.0, Path(tmp)):
@@ -208,9 +212,32 @@ def sim_row(sim_seconds: float) -> dict:
                     result = run_trial(config, trial)
         else:
             result = run_trial(config, trial, meshcat=meshcat)
-        row[label] = {"realtime_factor": result["realtime_factor"], "sim_time_s": result["sim_time_s"],
-                      "lifted": result["lifted"]}  # fmt: skip
+        row[label] = {"realtime_factor": result["realtime_factor"], "time_step_s": step,
+                      "sim_time_s": result["sim_time_s"], "lifted": result["lifted"]}  # fmt: skip
     return row
+
+
+def _grasp_scene(time_step: float, sim_seconds: float):
+    """(SimConfig, TrialConfig): the cube (mu 0.8) grasped from above by the scripted top grasp, at time_step."""
+    from synteleop.sim.config import load_sim_config
+    from synteleop.sim.objects import object_preset
+    from synteleop.tools.deterministic import TrialConfig
+
+    config = load_sim_config()
+    config.plant.time_step = time_step
+    config.objects = [object_preset("cube", 0.8).object]
+    trial = TrialConfig(operator_script="top_grasp", close_at_s=2.5, tail_s=0.0)
+    trial.trajectory = dataclasses.replace(trial.trajectory, start_height=0.1, wait_s=0.2, descend_s=1.0,
+                                           approach_s=1.0, hold_s=max(1.0, sim_seconds - 4.2), rise_s=2.0)  # fmt: skip
+    return config, trial
+
+
+def _bench_meshcat():
+    from pydrake.geometry import Meshcat, MeshcatParams
+
+    params = MeshcatParams()
+    params.host = "localhost"
+    return Meshcat(params)
 
 
 def filter_lag_row() -> dict:
@@ -483,7 +510,7 @@ def ratios(results: dict) -> dict:
         if speedup is not None:
             out[f"dex_over_ours_{name}_median"] = speedup
             out[f"ours_over_dex_{name}_tip_error"] = get("retarget_vs_dex", f"ratio_{name}", "error_ratio")
-    for label in ("no_meshcat", "meshcat", "no_meshcat_with_other_processes"):
+    for label in ("no_meshcat", "meshcat", "no_meshcat_with_other_processes", "no_meshcat_at_1ms"):
         rtf = get("sim_rtf", label, "realtime_factor")
         if rtf is not None:
             out[f"sim_{label}_vs_realtime"] = rtf
