@@ -11,6 +11,8 @@ Rows (each measured in this run):
 - `sim_rtf`: real-time factor of the full scene during a grasp (queue clock) at the live server's step, with and
   without Meshcat, and while the tracker, retargeting and arm processes run; and at 1 ms when the live step
   is larger.
+- `sim_step_options`: the same grasp without Meshcat for Drake's contact approximations sap, similar and
+  lagged at 1, 2 and 4 ms: real-time factor, the cube's rise and the lift verdict.
 - `latency_ms`: HAND_LANDMARKS publish -> ALLEGRO_COMMAND receipt in the sim process and frame capture ->
   joint target applied in the plant, over 30 s at 30 Hz, with the synthetic operator and with the real
   video played as a camera.
@@ -240,6 +242,28 @@ def _bench_meshcat():
     return Meshcat(params)
 
 
+STEP_OPTIONS_S = (0.001, 0.002, 0.004)
+CONTACT_APPROXIMATIONS = ("sap", "similar", "lagged")
+
+
+def sim_step_options_row(sim_seconds: float) -> dict:
+    """Real-time factor of the sim_rtf grasp (no Meshcat) for each of Drake's discrete contact approximations
+    at each plant step of STEP_OPTIONS_S, with the cube's rise [m] and the lift verdict: the levers of the
+    plant's own cost, measured side by side in one run."""
+    from synteleop.tools.deterministic import run_trial
+
+    row = {}
+    for approximation in CONTACT_APPROXIMATIONS:
+        for step in STEP_OPTIONS_S:
+            config, trial = _grasp_scene(step, sim_seconds)
+            config.plant.discrete_contact_approximation = approximation
+            result = run_trial(config, trial)
+            row[f"{approximation}_{step * 1e3:g}ms"] = {"realtime_factor": result["realtime_factor"],
+                                                        "rise_m": result["lift_height_m"],
+                                                        "lifted": result["lifted"]}  # fmt: skip
+    return row
+
+
 def filter_lag_row() -> dict:
     """Added lag of the retargeting service's One Euro filter at 30 fps [frames]."""
     from synteleop.filters import OneEuroFilter
@@ -437,6 +461,7 @@ def run(args: argparse.Namespace) -> int:
         ("retarget_vs_dex", lambda: retarget_row(frames)),
         ("tracker_ms", lambda: tracker_row(150 if quick else 621)),
         ("sim_rtf", lambda: sim_row(6.0 if quick else 12.0)),
+        ("sim_step_options", lambda: sim_step_options_row(6.0 if quick else 12.0)),
         ("latency_ms", lambda: latency_row(10.0 if quick else 30.0)),
         ("filter_lag_frames", filter_lag_row),
         ("wrist_pose", lambda: wrist_pose_row(5 if quick else 20)),
