@@ -162,3 +162,23 @@ class BackgroundLcm:
     def close(self):
         self._stop.set()
         self._thread.join(timeout=2)
+
+
+def chromium_executable() -> str:
+    """Debian's chromium (or a chromium-browser on PATH); a skip, or under CI=true a failure, naming it."""
+    return shutil.which("chromium-browser") or require_program("chromium", "chromium")
+
+
+@pytest.fixture
+def browser(tmp_path):
+    """A headless Chromium's DevTools session (synteleop.tools.headless_chromium), closed after the test."""
+    from synteleop.tools.headless_chromium import Chromium
+
+    try:
+        chromium = Chromium(chromium_executable(), tmp_path)
+    except RuntimeError as exc:
+        pytest.fail(str(exc))
+    try:
+        yield chromium.devtools
+    finally:
+        chromium.close()

@@ -24,7 +24,6 @@ import base64
 import json
 import os
 import re
-import shutil
 import threading
 import time
 from urllib.parse import urlparse
@@ -34,32 +33,14 @@ import pytest
 
 from synteleop.channels import Channels
 from synteleop.processes.operator_panel import MODE_BUTTONS
-from synteleop.tools.headless_chromium import Chromium
 from synteleop.tools.page_shot import PANEL_LABELS_JS, Child, page_url, status_rows, synteleop
 
-from .conftest import BackgroundLcm, require_program, wait_until
+from .conftest import BackgroundLcm, wait_until
 
 SLIDERS = ("x", "y", "z", "roll", "pitch", "yaw")
 _C = Channels()
 LANDMARKS, SYNERGY, COMMAND = _C.hand_landmarks, _C.synergy_state, _C.allegro_command
 MODE, MODE_APPLIED = _C.teleop_mode, _C.teleop_mode_applied
-
-
-def chromium_executable() -> str:
-    return shutil.which("chromium-browser") or require_program("chromium", "chromium")
-
-
-@pytest.fixture
-def browser(tmp_path):
-    exe = chromium_executable()
-    try:
-        chromium = Chromium(exe, tmp_path)
-    except RuntimeError as exc:
-        pytest.fail(str(exc))
-    try:
-        yield chromium.devtools
-    finally:
-        chromium.close()
 
 
 def _arm_env(drake_models_dir) -> dict:

@@ -472,29 +472,38 @@ def test_headless_skips_and_sets_the_variable(tmp_path, make_sup):
 # ---------------------------------------------------------------- the command
 
 
-@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
-def test_signal_to_up_stops_all_children(tmp_path, sig):
-    """`synteleop up` as a subprocess: a signal stops every child and grandchild; none is left."""
+def polite_and_stubborn(tmp_path, stop_time_allowed: float):
+    """A procman config of two commands that each start a sleeping grandchild and write "PID CHILD_PID" to
+    `<name>.pids`: `polite` ends on SIGINT after writing `polite.pids.flushed`, `stubborn` ignores SIGINT
+    (so only SIGKILL, after stop_time_allowed [s], ends it)."""
     spawner = """
         import os, pathlib, signal, subprocess, sys, time
         if sys.argv[2] == "stubborn":
             signal.signal(signal.SIGINT, signal.SIG_IGN)
+        else:
+            signal.signal(signal.SIGINT, lambda *_: (pathlib.Path(sys.argv[1] + ".flushed").write_text("1"), sys.exit(0)))
         child = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
         pathlib.Path(sys.argv[1]).write_text(f"{os.getpid()} {child.pid}")
         time.sleep(60)
     """
     (tmp_path / "spawner.py").write_text(textwrap.dedent(spawner))
-    path = write(
+    return write(
         tmp_path,
-        """
+        f"""
         commands:
           - name: polite
-            exec: ["${PYTHON}", "spawner.py", "polite.pids", "polite"]
+            exec: ["${{PYTHON}}", "spawner.py", "polite.pids", "polite"]
           - name: stubborn
-            exec: ["${PYTHON}", "spawner.py", "stubborn.pids", "stubborn"]
-            stop_time_allowed: 0.5
+            exec: ["${{PYTHON}}", "spawner.py", "stubborn.pids", "stubborn"]
+            stop_time_allowed: {stop_time_allowed:g}
         """,
     )
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_signal_to_up_stops_all_children(tmp_path, sig):
+    """`synteleop up` as a subprocess: a signal stops every child and grandchild; none is left."""
+    path = polite_and_stubborn(tmp_path, stop_time_allowed=0.5)
     upper = subprocess.Popen(
         [PY, "-m", "synteleop.cli", "up", "--config", str(path)],
         stdout=subprocess.PIPE,
@@ -640,28 +649,7 @@ def test_sigkill_of_up_leaves_no_child_running(tmp_path):
     """`synteleop up` SIGKILLed mid-run: its watchdog stops every child and grandchild (the stubborn one,
     which ignores its stop signal, by SIGKILL after its stop_time_allowed); the logger-like child gets its
     stop signal first, so it can flush."""
-    spawner = """
-        import os, pathlib, signal, subprocess, sys, time
-        if sys.argv[2] == "stubborn":
-            signal.signal(signal.SIGINT, signal.SIG_IGN)
-        else:
-            signal.signal(signal.SIGINT, lambda *_: (pathlib.Path(sys.argv[1] + ".flushed").write_text("1"), sys.exit(0)))
-        child = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
-        pathlib.Path(sys.argv[1]).write_text(f"{os.getpid()} {child.pid}")
-        time.sleep(60)
-    """
-    (tmp_path / "spawner.py").write_text(textwrap.dedent(spawner))
-    path = write(
-        tmp_path,
-        """
-        commands:
-          - name: polite
-            exec: ["${PYTHON}", "spawner.py", "polite.pids", "polite"]
-          - name: stubborn
-            exec: ["${PYTHON}", "spawner.py", "stubborn.pids", "stubborn"]
-            stop_time_allowed: 1
-        """,
-    )
+    path = polite_and_stubborn(tmp_path, stop_time_allowed=1)
     upper = subprocess.Popen([PY, "-m", "synteleop.cli", "up", "--config", str(path)], cwd=tmp_path,
                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
     pids: list[int] = []

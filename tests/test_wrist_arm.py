@@ -318,6 +318,17 @@ def follower_for(config_text: str, q0):
 ENGAGED_HALF_SCALE = "wrist:\n  start_engaged: true\n  scale: 0.5\n"
 
 
+def start_wrist_arm(tmp_path, lcm_url: str, drake_models_dir, q0):
+    """`synteleop arm --source wrist --headless` (engaged, half scale) and an ArmBus feeding it q0: (Popen, bus)."""
+    config = tmp_path / "arm.yaml"
+    config.write_text(ENGAGED_HALF_SCALE)
+    env = dict(os.environ, SYNTELEOP_DRAKE_MODELS=str(drake_models_dir))
+    argv = [sys.executable, "-m", "synteleop.cli", "arm", "--source", "wrist", "--headless", "--lcm-url", lcm_url,
+            "--config", str(config), "--duration", "90", "--wait-timeout", "60"]  # fmt: skip
+    bus = ArmBus(lcm_url, q0)
+    return subprocess.Popen(argv, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True), bus
+
+
 def test_a_replay_gives_the_same_arm_commands(drake_models_dir):
     """The same HAND_POSE/HAND_LANDMARKS bytes through the process's handlers give bit-identical joint targets
     (message time drives everything); a changed message changes them."""
@@ -436,13 +447,7 @@ def test_the_arm_process_follows_a_wrist_path_over_lcm(tmp_path, lcm_url, drake_
     from synteleop.processes.arm import handle_hand_pose
     from synteleop.sim.arm_plan import DEFAULT_SEED
 
-    config = tmp_path / "arm.yaml"
-    config.write_text(ENGAGED_HALF_SCALE)
-    env = dict(os.environ, SYNTELEOP_DRAKE_MODELS=str(drake_models_dir))
-    argv = [sys.executable, "-m", "synteleop.cli", "arm", "--source", "wrist", "--headless", "--lcm-url", lcm_url,
-            "--config", str(config), "--duration", "90", "--wait-timeout", "60"]  # fmt: skip
-    bus = ArmBus(lcm_url, DEFAULT_SEED)
-    proc = subprocess.Popen(argv, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    proc, bus = start_wrist_arm(tmp_path, lcm_url, drake_models_dir, DEFAULT_SEED)
     path, sent = wrist_path(5 * 30), []
     try:
         assert wait_until(lambda: "wrist_ticks" in bus.counters, 60), bus.counters
@@ -555,13 +560,7 @@ def test_the_wrist_arm_survives_bad_messages_and_resynchronises(tmp_path, lcm_ur
     from synteleop.sim.arm_plan import DEFAULT_SEED
     from synteleop_lcm import hand_landmarks_t
 
-    config = tmp_path / "arm.yaml"
-    config.write_text(ENGAGED_HALF_SCALE)
-    env = dict(os.environ, SYNTELEOP_DRAKE_MODELS=str(drake_models_dir))
-    argv = [sys.executable, "-m", "synteleop.cli", "arm", "--source", "wrist", "--headless", "--lcm-url", lcm_url,
-            "--config", str(config), "--duration", "90", "--wait-timeout", "60"]  # fmt: skip
-    bus = ArmBus(lcm_url, DEFAULT_SEED)
-    proc = subprocess.Popen(argv, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    proc, bus = start_wrist_arm(tmp_path, lcm_url, drake_models_dir, DEFAULT_SEED)
     channels = bus.channels
     try:
         assert wait_until(lambda: "wrist_ticks" in bus.counters, 60), bus.counters
@@ -682,24 +681,7 @@ CLUTCH_RECT_JS = """(() => { const n = [...document.querySelectorAll('.property-
   const r = n.getBoundingClientRect(); return JSON.stringify({x: r.left + r.width / 2, y: r.top + r.height / 2}); })()"""
 
 
-@pytest.fixture
-def page_browser(tmp_path):
-    """Headless Chromium's DevTools (as tests/test_operator_page.py's `browser`)."""
-    from synteleop.tools.headless_chromium import Chromium
-
-    from .test_operator_page import chromium_executable
-
-    try:
-        chromium = Chromium(chromium_executable(), tmp_path)
-    except RuntimeError as exc:
-        pytest.fail(str(exc))
-    try:
-        yield chromium.devtools
-    finally:
-        chromium.close()
-
-
-def test_the_page_clutch_key_engages_the_wrist_arm(tmp_path, lcm_url, drake_models_dir, page_browser):
+def test_the_page_clutch_key_engages_the_wrist_arm(tmp_path, lcm_url, drake_models_dir, browser):
     """On the wrist arm's real page (headless Chromium), a mouse click on the Clutch button engages the clutch:
     the row says so and the heartbeat counts the toggle."""
     from synteleop.sim.arm_plan import DEFAULT_SEED
@@ -707,7 +689,6 @@ def test_the_page_clutch_key_engages_the_wrist_arm(tmp_path, lcm_url, drake_mode
 
     from .test_operator_page import _arm_env, _rows
 
-    browser = page_browser
     bus = ArmBus(lcm_url, DEFAULT_SEED)
     arm = Child("arm", synteleop("arm", "--source", "wrist", "--lcm-url", lcm_url, "--duration", "120"),
                 _arm_env(drake_models_dir))  # fmt: skip

@@ -164,7 +164,7 @@ def background_processes(names: list[str], lcm_url: str, duration_s: float, out_
             str(out_dir / "arm_summary.json"),
             *common,
         ],  # fmt: skip
-        "sim": [*base, "sim", "--meshcat", "off", "--summary", str(out_dir / "sim_summary.json"), *common],
+        "sim": [*base, "sim", "--meshcat", "off", "--summary", str(out_dir / SUMMARY_FILES["sim"]), *common],
     }
     procs = {}
     try:
@@ -383,30 +383,14 @@ def latency_row(seconds: float) -> dict:
     sim process, frame capture -> joint target applied in the plant (the Allegro receiver's output, the PD
     set-point), landmarks publish -> applied, and the paced simulation's real-time factor.
     """
-    import tempfile
 
-    row = {}
-    for label, tracker in (("synthetic", "tracker_synthetic"), ("camera", "tracker")):
-        if tracker == "tracker" and shared.real_video() is None:
-            row[label] = {"skipped": "real video not in the shared folder"}
-            continue
-        with tempfile.TemporaryDirectory() as tmp:
-            with background_processes(["sim", "retarget", tracker], _private_lcm_url(), seconds, Path(tmp)) as procs:
-                for proc in procs.values():
-                    proc.wait(timeout=seconds + 60.0)
-            summary_file = Path(tmp) / "sim_summary.json"
-            if not summary_file.exists():
-                row[label] = {"error": "no sim summary: " + (Path(tmp) / "sim.log").read_text()[-500:]}
-                continue
-            sim = json.loads(summary_file.read_text())
+    def figures(sim: dict) -> dict:
         applied = sim["applied_latency_ms"]
-        row[label] = {
-            "publish_to_receipt": sim["latency_ms"],
-            "capture_to_applied": applied["from_capture"],
-            "publish_to_applied": applied["from_publish"],
-            "sim_realtime_factor": sim["realtime_factor"],
-        }
-    return row
+        return {"publish_to_receipt": sim["latency_ms"], "capture_to_applied": applied["from_capture"],
+                "publish_to_applied": applied["from_publish"], "sim_realtime_factor": sim["realtime_factor"]}  # fmt: skip
+
+    trackers = {"synthetic": "tracker_synthetic", "camera": "tracker"}
+    return _pipeline_row(["sim", "retarget"], trackers, "sim", seconds, figures)
 
 
 def wrist_latency_row(seconds: float) -> dict:
@@ -414,26 +398,43 @@ def wrist_latency_row(seconds: float) -> dict:
     `seconds` of sim + tracker + `arm --source wrist`: `synthetic` (the synthetic operator's sweep path; capture =
     when a frame is rendered) and `camera` (MediaPipe on the real video played as a camera). Also HAND_POSE publish
     -> command publish, the arm's IK failures and how many poses it answered."""
+
+    def figures(arm: dict) -> dict:
+        latency, counters = arm["wrist_latency_ms"], arm["counters"]
+        return {"capture_to_command": latency["from_capture"], "pose_to_command": latency["from_pose"],
+                "ik_failures": counters.get("ik_failures", 0), "poses": counters.get("wrist_poses", 0)}  # fmt: skip
+
+    trackers = {"synthetic": "tracker_sweep", "camera": "tracker"}
+    files = {"arm_wrist.yaml": "wrist:\n  start_engaged: true\n"}
+    return _pipeline_row(["sim", "arm_wrist"], trackers, "arm_wrist", seconds, figures, files)
+
+
+SUMMARY_FILES = {"sim": "sim_summary.json", "arm_wrist": "arm_summary.json"}
+
+
+def _pipeline_row(names, trackers: dict, reporter: str, seconds: float, figures, files=None) -> dict:
+    """{label: figures(summary)} of a run of the processes `names` + trackers[label] for `seconds` each, the
+    summary being the JSON the `reporter` process writes at exit; `files` ({name: text}) are written into the
+    run's folder first. A label whose tracker needs the absent real video is skipped, a missing summary is an
+    error naming the reporter's log."""
     import tempfile
 
     row = {}
-    for label, tracker in (("synthetic", "tracker_sweep"), ("camera", "tracker")):
+    for label, tracker in trackers.items():
         if tracker == "tracker" and shared.real_video() is None:
             row[label] = {"skipped": "real video not in the shared folder"}
             continue
         with tempfile.TemporaryDirectory() as tmp:
-            (Path(tmp) / "arm_wrist.yaml").write_text("wrist:\n  start_engaged: true\n")
-            with background_processes(["sim", "arm_wrist", tracker], _private_lcm_url(), seconds, Path(tmp)) as procs:
+            for name, text in (files or {}).items():
+                (Path(tmp) / name).write_text(text)
+            with background_processes([*names, tracker], _private_lcm_url(), seconds, Path(tmp)) as procs:
                 for proc in procs.values():
                     proc.wait(timeout=seconds + 60.0)
-            summary_file = Path(tmp) / "arm_summary.json"
+            summary_file = Path(tmp) / SUMMARY_FILES[reporter]
             if not summary_file.exists():
-                row[label] = {"error": "no arm summary: " + (Path(tmp) / "arm_wrist.log").read_text()[-500:]}
+                row[label] = {"error": f"no {reporter} summary: " + (Path(tmp) / f"{reporter}.log").read_text()[-500:]}
                 continue
-            arm = json.loads(summary_file.read_text())
-        latency, counters = arm["wrist_latency_ms"], arm["counters"]
-        row[label] = {"capture_to_command": latency["from_capture"], "pose_to_command": latency["from_pose"],
-                      "ik_failures": counters.get("ik_failures", 0), "poses": counters.get("wrist_poses", 0)}  # fmt: skip
+            row[label] = figures(json.loads(summary_file.read_text()))
     return row
 
 
