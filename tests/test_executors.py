@@ -3,6 +3,7 @@
 import json
 import os
 import signal
+import socket
 import subprocess
 import sys
 from pathlib import Path
@@ -38,6 +39,16 @@ def test_executor_options_are_checked_before_any_trial(tmp_path, capsys):
     assert "--address is for --executor ray" in capsys.readouterr().err
     assert cli.main(["experiment", "--operator", "camera", "--executor", "ray", "--out", str(out)]) == 2
     assert "--executor local" in capsys.readouterr().err
+    _require_ray()  # the address is checked once Ray is known to be there
+    assert cli.main(["experiment", *SWEEP, "--executor", "ray", "--address", "nowhere", "--out", str(out)]) == 2
+    assert "expected HOST:PORT" in capsys.readouterr().err
+    with socket.socket() as closed:  # a local port that nothing listens on
+        closed.bind(("127.0.0.1", 0))
+        port = closed.getsockname()[1]
+    assert (
+        cli.main(["experiment", *SWEEP, "--executor", "ray", "--address", f"127.0.0.1:{port}", "--out", str(out)]) == 2
+    )
+    assert "no Ray cluster answers there" in capsys.readouterr().err
     assert not out.exists()
 
 

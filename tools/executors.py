@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import logging
 import os
+import socket
 import sys
 from collections.abc import Callable, Iterable, Iterator
 from typing import Any
@@ -50,6 +51,21 @@ def run_tasks(
             results.append(result)
             bar.update()
     return results
+
+
+def unreachable(address: str, timeout_s: float = 5.0) -> str:
+    """Why a Ray cluster at HOST:PORT cannot be reached ("" when its port answers, or for "auto"), so a
+    wrong --address is one line before any trial rather than Ray's retries for minutes."""
+    if address == "auto":
+        return ""
+    host, sep, port = address.rpartition(":")
+    if not sep or not host or not port.isdigit():
+        return f"--address {address!r}: expected HOST:PORT (the address `ray start --head` printed) or auto"
+    try:
+        with socket.create_connection((host, int(port)), timeout=timeout_s):
+            return ""
+    except OSError as exc:
+        return f"--address {address}: no Ray cluster answers there ({exc.strerror or exc}); start one with `ray start --head`"
 
 
 def quiet_worker() -> None:

@@ -66,7 +66,7 @@ import numpy as np
 
 from synteleop.object_spec import PRESETS, ObjectSpecError, parse_object_spec, ycb_names
 
-from .executors import EXECUTORS
+from .executors import EXECUTORS, unreachable
 
 # The published protocol's five objects: key -> (sim/objects.py object_preset, mu).
 OBJECTS = PRESETS
@@ -490,7 +490,7 @@ def check_executor(executor: str, address: str | None, operator: str) -> str:
         return "--address is for --executor ray"
     if executor == "ray" and importlib.util.find_spec("ray") is None:
         return "--executor ray needs Ray: pip install 'synergy-teleop[cluster]' (make install has it)"
-    return ""
+    return unreachable(address) if address else ""
 
 
 def check_synergy_space(space: str, basis: str | None, retargeter: str, conditions: list[str]) -> str:
