@@ -21,6 +21,9 @@ cwd: ${WORK_DIR}
 variables:
   LCM_URL: "udpm://239.255.76.67:7667?ttl=0"  # ttl=0: never leaves this machine
   CAMERA: 0  # OpenCV camera index or a video file
+  # The camera's intrinsics YAML (synteleop calibrate-camera) for the wrist pose on HAND_POSE; "" = a default
+  # from the image size (README, "Wrist pose from one camera").
+  CAMERA_INTRINSICS: ""
   SIM_CONFIG: ${CONFIG_DIR}/../sim/scene.yaml
   LOG_DIR: out/logs
   # lcm-logger -i writes LOG_FILE.00, .01, ...: one file per logger
@@ -75,7 +78,8 @@ groups:
     include: [logger, core]
     commands:
       - name: tracker
-        exec: ["${PYTHON}", "-m", "synteleop.cli", "tracker", "--lcm-url", "${LCM_URL}", "--camera", "${CAMERA}"]
+        exec: ["${PYTHON}", "-m", "synteleop.cli", "tracker", "--lcm-url", "${LCM_URL}", "--camera", "${CAMERA}",
+               "--intrinsics", "${CAMERA_INTRINSICS}"]
         env: *drake
         auto_respawn: true
         stop_time_allowed: 3
@@ -130,7 +134,8 @@ groups:
         auto_respawn: true
         stop_time_allowed: 3
       - name: trial-tracker
-        exec: ["${PYTHON}", "-m", "synteleop.cli", "tracker", "--lcm-url", "${LCM_URL}", "--camera", "${CAMERA}"]
+        exec: ["${PYTHON}", "-m", "synteleop.cli", "tracker", "--lcm-url", "${LCM_URL}", "--camera", "${CAMERA}",
+               "--intrinsics", "${CAMERA_INTRINSICS}"]
         env: *drake
         auto_respawn: true
         stop_time_allowed: 3

@@ -23,6 +23,7 @@ camera with --mirrored.
 import argparse
 import dataclasses
 import logging
+import sys
 import time
 
 import numpy as np
@@ -36,7 +37,7 @@ from synteleop.camera import (
     load_intrinsics,
 )
 from synteleop.channels import Channels, message_utime
-from synteleop.config import load_config
+from synteleop.config import ConfigError, load_config
 from synteleop.landmarks import NUM_LANDMARKS
 from synteleop.synthetic_operator import WRIST_PATH_NAMES
 from synteleop_lcm import hand_landmarks_t, hand_pose_t
@@ -176,7 +177,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--dropout", type=float, help="synthetic: probability of a lost frame (overrides config)")
     parser.add_argument("--max-frames", type=int, help="stop after this many frames")
     parser.add_argument(
-        "--intrinsics", help="camera intrinsics YAML (synteleop calibrate-camera) for the published wrist pose"
+        "--intrinsics",
+        help="camera intrinsics YAML (synteleop calibrate-camera) for the published wrist pose; '' or absent: "
+        "the synthetic operator's pinhole, or a default from the camera's image size",
     )
     parser.add_argument(
         "--wrist-path", default="still", choices=WRIST_PATH_NAMES, help="synthetic: the wrist's path in the camera"
@@ -209,7 +212,11 @@ def run(args: argparse.Namespace) -> int:
         config.noise_mm = args.noise_mm
     if args.dropout is not None:
         config.dropout = args.dropout
-    poses = PoseSource(config.wrist, _intrinsics(args)) if config.publish_pose else None
+    try:
+        poses = PoseSource(config.wrist, _intrinsics(args)) if config.publish_pose else None
+    except ConfigError as exc:
+        print(f"tracker: --intrinsics: {exc}", file=sys.stderr)
+        return 2
     rt = ProcessRuntime("tracker", args.lcm_url, channels=channels_of(args), duration=args.duration)
     rt.state = "running"
     try:

@@ -85,3 +85,10 @@ def test_the_tracker_publishes_the_synthetic_wrist_pose(lcm_url):
     travel = np.ptp([p.p_CH for p in poses], axis=0)
     assert travel[0] > 0.1, travel  # the sweep's 16 cm left-right travel is seen
     assert t0 > 0
+
+
+def test_a_missing_intrinsics_file_is_one_line_and_exit_2(capsys):
+    from synteleop import cli
+
+    assert cli.main(["tracker", "--synthetic", "open", "--intrinsics", "/no/such/cam.yaml", "--max-frames", "1"]) == 2
+    assert "tracker: --intrinsics: /no/such/cam.yaml: no such intrinsics file" in capsys.readouterr().err
