@@ -22,7 +22,7 @@ applied in the plant, and landmarks publish -> applied.
 Real time: after each paced chunk of CHUNK_S sim seconds the simulation's lag behind the wall clock
 (wall time since start x the real-time rate, minus sim time since start) is taken; its largest value is
 the heartbeat's `behind_max_ms` and the summary's `behind_max_s`, and `kept_realtime` is whether it
-stayed within KEPT_REALTIME_S.
+stayed within KEPT_REALTIME_S (None when unpaced, --realtime-rate 0).
 
     synteleop sim [--config sim/scene.yaml] [--meshcat on|off] [--duration S] [--summary out.json]
 """
@@ -256,7 +256,7 @@ def run(args: argparse.Namespace) -> int:
             "wall_time_s": wall,
             "realtime_factor": server.time / wall if wall > 0 else None,
             "behind_max_s": behind_max,
-            "kept_realtime": behind_max <= KEPT_REALTIME_S,
+            "kept_realtime": behind_max <= KEPT_REALTIME_S if args.realtime_rate > 0 else None,
             "objects": object_summary(server, initial_z),
             "latency_ms": latency.summary(),
             "applied_latency_ms": latency.applied_summary(),

@@ -101,3 +101,4 @@ def test_the_demo_says_whether_the_simulation_kept_real_time():
     assert "does not depend on it" in line
     assert "ran ahead of the simulation" in realtime_verdict(dict(late, clock="wall"))
     assert realtime_verdict({}) == "real time: not measured (no simulation summary)"
+    assert realtime_verdict(dict(kept, kept_realtime=None)).startswith("real time: not paced")

@@ -126,6 +126,8 @@ def realtime_verdict(result: dict) -> str:
     behind = result.get("behind_max_s")
     if behind is None:
         return "real time: not measured (no simulation summary)"
+    if result.get("kept_realtime") is None:
+        return "real time: not paced (the simulation ran as fast as it could)"
     if result.get("kept_realtime"):
         return f"kept real time: yes (never more than {behind:.3f} s behind the wall clock)"
     line = (f"kept real time: NO, the simulation fell up to {behind:.2f} s behind the wall clock"
