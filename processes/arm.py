@@ -61,7 +61,15 @@ from synteleop_lcm import hand_landmarks_t, hand_pose_t, object_state_t
 
 from .operator_panel import ModeButtons, StatusPanel, StatusSources, status_rows
 from .page_server import PageServer
-from .runtime import ProcessRuntime, add_common_arguments, channels_of, latency_stats, now_utime, setup_logging
+from .runtime import (
+    ProcessRuntime,
+    SimClock,
+    add_common_arguments,
+    channels_of,
+    latency_stats,
+    now_utime,
+    setup_logging,
+)
 
 log = logging.getLogger("synteleop.arm")
 SOURCES = ("sliders", "script", "wrist")
@@ -221,7 +229,6 @@ class LiveState:
         self.rt = rt
         self.iiwa_q = None
         self.hand_q = None
-        self.sim_t: float | None = None  # the simulation's time [s]: the utime of its last IIWA_STATUS
         self.objects: dict[str, tuple[np.ndarray, np.ndarray]] = {}
         rt.lcm.subscribe(rt.channels.iiwa_status, self._on_iiwa)
         rt.lcm.subscribe(rt.channels.allegro_status, self._on_allegro)
@@ -231,8 +238,6 @@ class LiveState:
         msg = self.rt.decode(lcmt_iiwa_status, data, channel)
         if msg is not None:
             self.iiwa_q = self._joints(channel, msg, 7, self.iiwa_q)
-            if msg.utime >= 0:
-                self.sim_t = msg.utime * 1e-6
 
     def _on_allegro(self, channel, data):
         msg = self.rt.decode(lcmt_allegro_status, data, channel)
@@ -340,7 +345,8 @@ def run(args: argparse.Namespace) -> int:
             print(f"arm: {args.prompt}", flush=True)
         panel = None if page is None else StatusSources(rt)
         try:
-            return _run_scripted(rt, trajectory, config, live, page, panel, sim_clock=args.clock == "sim")
+            clock = SimClock(rt, stall_s=args.wait_timeout) if args.clock == "sim" else None
+            return _run_scripted(rt, trajectory, config, live, page, panel, clock)
         finally:
             if page is not None:
                 page.close()
@@ -425,31 +431,24 @@ def _no_object(rt: ProcessRuntime, timeout_s: float) -> int:
     return 1
 
 
-def _wait_for_sim_time(rt: ProcessRuntime, live: LiveState, t: float | None) -> bool:
-    """Handle messages until the simulation's time reaches t [s] (any time when None); False if stopped first."""
-    while rt.running:
-        if live.sim_t is not None and (t is None or live.sim_t >= t):
-            return True
-        rt.drain(0.05)
-        rt.heartbeat()
-    return False
-
-
 def _run_scripted(
-    rt, trajectory: ScriptedTrajectory, config: ArmConfig, live: LiveState, page, panel=None, sim_clock=False
+    rt, trajectory: ScriptedTrajectory, config: ArmConfig, live: LiveState, page, panel=None, clock=None
 ) -> int:
-    """Publish the trajectory every config.period seconds of the wall clock, or of the simulation's clock."""
+    """Publish the trajectory every config.period seconds of the wall clock, or of the simulation's clock
+    (a SimClock); 1 if that clock failed (stood still, went back)."""
     rt.state = "scripted"
     start = time.monotonic()
-    sim_start = live.sim_t if sim_clock and _wait_for_sim_time(rt, live, None) else None
+    sim_start = clock.wait_for(None) if clock is not None else None
+    if clock is not None and sim_start is None:
+        return _clock_failed(clock)
     next_draw = 0.0
     step = 0
     while rt.running:
         t = step * config.period
         if t > trajectory.config.duration:
             break
-        if sim_clock and not _wait_for_sim_time(rt, live, sim_start + t):
-            break
+        if clock is not None and clock.wait_for(sim_start + t) is None:
+            return _clock_failed(clock)
         rt.lcm.publish(rt.channels.iiwa_command, iiwa_command(now_utime(), trajectory(t)).encode())
         rt.count("commands")
         rt.heartbeat()
@@ -457,12 +456,20 @@ def _run_scripted(
             _draw(rt, page, live, panel)
             next_draw = t + config.draw_period
         step += 1
-        if not sim_clock:
+        if clock is None:
             rt.spin_until(start + step * config.period)
     rt.state = "done"
     rt.heartbeat(force=True)
     log.info("arm: scripted trajectory done (%d commands)", rt.counters["commands"])
     return 0
+
+
+def _clock_failed(clock: SimClock) -> int:
+    """0 when the wait ended on a stop request, else 1 with the clock's failure logged."""
+    if not clock.failure:
+        return 0
+    log.error("arm: %s; stopping the scripted trajectory", clock.failure)
+    return 1
 
 
 def _run_sliders(rt, ik: ArmIK, q: np.ndarray, config: ArmConfig, live: LiveState, page: OperatorPage, panel) -> int:

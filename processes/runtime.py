@@ -23,7 +23,7 @@ from typing import Any
 import lcm
 import numpy as np
 
-from synteleop.channels import ENV_VAR, Channels, default_channels_file, load_channels
+from synteleop.channels import ENV_VAR, Channels, default_channels_file, load_channels, message_utime
 from synteleop_lcm import process_status_t
 
 DEFAULT_LCM_URL = "udpm://239.255.76.67:7667?ttl=0"
@@ -69,6 +69,49 @@ def latency_stats(samples) -> dict:
     a = np.asarray(samples, float)
     return {"median": float(np.median(a)), "p99": float(np.percentile(a, 99)), "max": float(a.max()),
             "count": int(a.size)}  # fmt: skip
+
+
+# How long a process waiting on the simulation's clock lets it stand still before giving up [s].
+SIM_CLOCK_STALL_S = 60.0
+
+
+class SimClock:
+    """The simulation's time [s], from the utime of its IIWA_STATUS messages (None before the first).
+
+    `wait_for(t)` handles the process's messages until that time is reached. It gives up and returns None
+    when the process is asked to stop, or, with `failure` saying why, when the clock has not moved for
+    `stall_s` of wall time since it last moved (or since the clock was made: the simulation died or never
+    started), or when it went back (the simulation restarted: what follows its old clock cannot go on)."""
+
+    def __init__(self, rt: ProcessRuntime, stall_s: float = SIM_CLOCK_STALL_S):
+        self.rt, self.stall_s = rt, stall_s
+        self.t: float | None = None
+        self.failure = ""
+        self._moved = time.monotonic()
+        rt.lcm.subscribe(rt.channels.iiwa_status, self._on_status)
+
+    def _on_status(self, _channel: str, data: bytes) -> None:
+        utime = message_utime(data)
+        if utime is None or utime < 0:
+            return
+        t = utime * 1e-6
+        if self.t is not None and t < self.t:
+            self.failure = f"the simulation's clock went back from {self.t:.3f} s to {t:.3f} s (a restart?)"
+        if t != self.t:
+            self._moved = time.monotonic()
+        self.t = t
+
+    def wait_for(self, t: float | None) -> float | None:
+        """The simulation's time once it reaches t [s] (any time when None); None if the wait gave up."""
+        while self.rt.running and not self.failure:
+            if self.t is not None and (t is None or self.t >= t):
+                return self.t
+            if time.monotonic() - self._moved > self.stall_s:
+                self.failure = f"the simulation's clock stood still for {self.stall_s:g} s"
+                break
+            self.rt.drain(0.05)
+            self.rt.heartbeat()
+        return None
 
 
 class ProcessRuntime:

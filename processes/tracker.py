@@ -36,13 +36,13 @@ from synteleop.camera import (
     default_intrinsics,
     load_intrinsics,
 )
-from synteleop.channels import Channels, message_utime
+from synteleop.channels import Channels
 from synteleop.config import ConfigError, load_config
 from synteleop.landmarks import NUM_LANDMARKS
 from synteleop.synthetic_operator import WRIST_PATH_NAMES
 from synteleop_lcm import hand_landmarks_t, hand_pose_t
 
-from .runtime import ProcessRuntime, add_common_arguments, channels_of, now_utime, setup_logging
+from .runtime import ProcessRuntime, SimClock, add_common_arguments, channels_of, now_utime, setup_logging
 
 log = logging.getLogger("synteleop.tracker")
 
@@ -267,26 +267,10 @@ class StartTrigger:
         return 0.0 if self.index is None else (index - self.index) * period
 
 
-class SimClock:
-    """The simulation's time [s], from the utime of its IIWA_STATUS messages; None before the first."""
-
-    def __init__(self) -> None:
-        self.t: float | None = None
-
-    def on_status(self, _channel: str, data: bytes) -> None:
-        utime = message_utime(data)
-        if utime is not None and utime >= 0:
-            self.t = utime * 1e-6
-
-    def wait_for(self, rt: ProcessRuntime, t: float | None) -> float | None:
-        """Handle messages until the simulation's time reaches t [s] (any time when t is None), or the
-        process stops; the time reached, None if stopped first."""
-        while rt.running:
-            if self.t is not None and (t is None or self.t >= t):
-                return self.t
-            rt.drain(0.05)
-            rt.heartbeat()
-        return None
+def _clock_failed(clock: SimClock) -> None:
+    if clock.failure:
+        log.error("tracker: %s; stopping", clock.failure)
+        raise SystemExit(1)
 
 
 def _synthetic_frames(args, config: TrackerConfig, rt: ProcessRuntime):
@@ -301,19 +285,19 @@ def _synthetic_frames(args, config: TrackerConfig, rt: ProcessRuntime):
     )
     period = 1.0 / config.fps
     trigger = StartTrigger(None if args.start_on else 0)
+    index = 0  # the frame a start message arrives during (read by the subscription below)
     if args.start_on:
         rt.lcm.subscribe(rt.channels.names()[args.start_on], lambda _c, _d: trigger.fire(index))
-    clock = SimClock() if args.clock == "sim" else None
-    if clock is not None:
-        rt.lcm.subscribe(rt.channels.iiwa_status, clock.on_status)
-    sim_start = clock.wait_for(rt, None) if clock is not None else None
+    clock = SimClock(rt) if args.clock == "sim" else None
+    sim_start = clock.wait_for(None) if clock is not None else None
     if clock is not None and sim_start is None:
+        _clock_failed(clock)
         return
     t0 = now_utime()
-    index = 0
     while True:
         if clock is not None:
-            if clock.wait_for(rt, sim_start + index * period) is None:
+            if clock.wait_for(sim_start + index * period) is None:
+                _clock_failed(clock)
                 return
         elif args.start_on:
             rt.drain(0.0)

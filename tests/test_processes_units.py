@@ -1,5 +1,7 @@
 """Process building blocks without LCM traffic: message builders, spurious-hand filter, operator, arm IK."""
 
+import time
+
 import numpy as np
 import pytest
 
@@ -102,3 +104,75 @@ def test_the_demo_says_whether_the_simulation_kept_real_time():
     assert "ran ahead of the simulation" in realtime_verdict(dict(late, clock="wall"))
     assert realtime_verdict({}) == "real time: not measured (no simulation summary)"
     assert realtime_verdict(dict(kept, kept_realtime=None)).startswith("real time: not paced")
+
+
+def _iiwa_status(utime: int) -> bytes:
+    from drake import lcmt_iiwa_status
+
+    msg = lcmt_iiwa_status()
+    msg.utime, msg.num_joints = utime, 7
+    zeros = [0.0] * 7
+    msg.joint_position_measured = msg.joint_position_commanded = msg.joint_position_ipo = zeros
+    msg.joint_velocity_estimated = msg.joint_torque_measured = zeros
+    msg.joint_torque_commanded = msg.joint_torque_external = zeros
+    return msg.encode()
+
+
+def test_the_sim_clock_follows_the_status_and_gives_up_when_it_stalls_or_goes_back(lcm_url):
+    """SimClock.wait_for: reached at the status utime; None with a reason when the clock stands still for
+    stall_s, or when it goes back (a restarted simulation)."""
+    import lcm
+
+    from synteleop.processes.runtime import ProcessRuntime, SimClock
+
+    rt = ProcessRuntime("clock-test", lcm_url)
+    out = lcm.LCM(lcm_url)
+    clock = SimClock(rt, stall_s=0.5)
+    for utime in (1_000_000, 1_005_000, 1_010_000):
+        out.publish(rt.channels.iiwa_status, _iiwa_status(utime))
+    assert clock.wait_for(1.01) == pytest.approx(1.01)
+    start = time.monotonic()
+    assert clock.wait_for(2.0) is None and "stood still for 0.5 s" in clock.failure
+    assert 0.4 < time.monotonic() - start < 3.0
+    back = SimClock(rt, stall_s=5.0)
+    out.publish(rt.channels.iiwa_status, _iiwa_status(3_000_000))
+    assert back.wait_for(None) == pytest.approx(3.0)
+    out.publish(rt.channels.iiwa_status, _iiwa_status(0))
+    assert back.wait_for(4.0) is None and "went back from 3.000 s to 0.000 s" in back.failure
+
+
+def test_the_synthetic_operator_on_the_sim_clock_starts_while_the_arm_already_commands(lcm_url):
+    """`tracker --synthetic --start-on iiwa_command --clock sim` started after the arm: the start message that
+    arrives during its first wait for the simulation's clock starts the script (no crash), and it plays."""
+    import subprocess
+    import sys
+    import threading
+
+    import lcm
+    from drake import lcmt_iiwa_command
+
+    from synteleop.channels import Channels
+
+    channels, out, stop = Channels(), lcm.LCM(lcm_url), threading.Event()
+    command = lcmt_iiwa_command()
+    command.num_joints, command.joint_position = 7, [0.0] * 7
+
+    def simulated_robot():
+        utime = 0
+        while not stop.is_set():
+            out.publish(channels.iiwa_command, command.encode())  # the arm commands before the status
+            out.publish(channels.iiwa_status, _iiwa_status(utime))
+            utime += 5_000
+            time.sleep(0.005)
+
+    thread = threading.Thread(target=simulated_robot, daemon=True)
+    thread.start()
+    try:
+        run = subprocess.run([sys.executable, "-m", "synteleop.cli", "tracker", "--synthetic", "top_grasp",
+                              "--start-on", "iiwa_command", "--clock", "sim", "--max-frames", "10",
+                              "--lcm-url", lcm_url], capture_output=True, text=True, timeout=120)  # fmt: skip
+    finally:
+        stop.set()
+        thread.join(timeout=5)
+    assert run.returncode == 0, run.stderr[-2000:]
+    assert "tracker: 10 frames published" in run.stderr
