@@ -33,6 +33,7 @@ from synteleop.camera import (
     PoseEstimate,
     WristPoseConfig,
     WristPoseEstimator,
+    check_image_size,
     default_intrinsics,
     load_intrinsics,
 )
@@ -133,8 +134,8 @@ def pose_message(estimate: PoseEstimate, msg: hand_landmarks_t) -> hand_pose_t:
 
 
 class PoseSource:
-    """Each frame's HAND_LANDMARKS -> its HAND_POSE, through one WristPoseEstimator (made at the first frame,
-    when the image size is known, unless the intrinsics are given)."""
+    """Each frame's HAND_LANDMARKS -> its HAND_POSE, through one WristPoseEstimator made at the first frame, when
+    the image size is known (a ConfigError there if given intrinsics are for another size)."""
 
     def __init__(self, config: WristPoseConfig, intrinsics: CameraIntrinsics | None):
         self.config, self.intrinsics, self.estimator = config, intrinsics, None
@@ -142,6 +143,7 @@ class PoseSource:
     def __call__(self, msg: hand_landmarks_t) -> hand_pose_t:
         if self.estimator is None:
             intrinsics = self.intrinsics or default_intrinsics(msg.image_width, msg.image_height)
+            check_image_size(intrinsics, msg.image_width, msg.image_height)
             self.estimator = WristPoseEstimator(intrinsics, self.config)
         tracking = msg.tracking_state == hand_landmarks_t.TRACKING
         world = np.asarray(msg.world_landmarks, dtype=float) if tracking else None
@@ -244,6 +246,9 @@ def run(args: argparse.Namespace) -> int:
                 delay = start + (frame_index + 1) * (frame_period or period) - time.monotonic()
                 if delay > 0:
                     time.sleep(delay)
+    except ConfigError as exc:  # intrinsics of another image size than the camera's
+        print(f"tracker: --intrinsics: {exc}", file=sys.stderr)
+        return 2
     finally:
         rt.state = "stopped"
         rt.heartbeat(force=True)

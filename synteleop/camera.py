@@ -77,6 +77,13 @@ def default_intrinsics(width: int, height: int, hfov_deg: float = DEFAULT_HFOV_D
     return CameraIntrinsics(width, height, f, f, width / 2.0, height / 2.0, [])
 
 
+def check_image_size(intrinsics: CameraIntrinsics, width: int, height: int) -> None:
+    """ConfigError unless the intrinsics were made for images of width x height [px]: the solve scales the
+    normalised image landmarks by the intrinsics' size, so a calibration of another size gives wrong poses."""
+    if (intrinsics.width, intrinsics.height) != (width, height):
+        raise ConfigError(f"intrinsics are for {intrinsics.width}x{intrinsics.height}, the input is {width}x{height}")
+
+
 class PoseSolveError(ValueError):
     """The perspective-n-point solve gave no pose."""
 

@@ -92,3 +92,16 @@ def test_a_missing_intrinsics_file_is_one_line_and_exit_2(capsys):
 
     assert cli.main(["tracker", "--synthetic", "open", "--intrinsics", "/no/such/cam.yaml", "--max-frames", "1"]) == 2
     assert "tracker: --intrinsics: /no/such/cam.yaml: no such intrinsics file" in capsys.readouterr().err
+
+
+def test_intrinsics_of_another_image_size_are_one_line_and_exit_2(tmp_path, capsys, lcm_url):
+    """The synthetic camera is 640x480: a 1280x720 calibration would scale every landmark wrongly."""
+    from synteleop import cli
+    from synteleop.camera import CameraIntrinsics, save_intrinsics
+
+    path = tmp_path / "hd.yaml"
+    save_intrinsics(CameraIntrinsics(1280, 720, 900.0, 900.0, 640.0, 360.0, []), path)
+    args = ["tracker", "--synthetic", "open", "--intrinsics", str(path), "--max-frames", "3", "--fast",
+            "--lcm-url", lcm_url]  # fmt: skip
+    assert cli.main(args) == 2
+    assert "tracker: --intrinsics: intrinsics are for 1280x720, the input is 640x480" in capsys.readouterr().err

@@ -18,7 +18,14 @@ from pathlib import Path
 
 import numpy as np
 
-from synteleop.camera import CameraIntrinsics, WristPoseConfig, WristPoseEstimator, default_intrinsics, load_intrinsics
+from synteleop.camera import (
+    CameraIntrinsics,
+    WristPoseConfig,
+    WristPoseEstimator,
+    check_image_size,
+    default_intrinsics,
+    load_intrinsics,
+)
 from synteleop.config import ConfigError, load_config
 from synteleop.hand_pose import REASONS, rotvec
 from synteleop.tracking import TrackResult
@@ -106,9 +113,10 @@ def run(args: argparse.Namespace) -> int:
     except (SourceError, ConfigError, ValueError) as exc:
         print(f"synteleop wrist: error: {exc}", file=sys.stderr)
         return 2
-    if (intr.width, intr.height) != (width, height):
-        print(f"synteleop wrist: error: intrinsics are for {intr.width}x{intr.height}, the input is {width}x{height}",
-              file=sys.stderr)  # fmt: skip
+    try:
+        check_image_size(intr, width, height)
+    except ConfigError as exc:
+        print(f"synteleop wrist: error: {exc}", file=sys.stderr)
         return 2
     if not args.json:
         from tqdm import tqdm
