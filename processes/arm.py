@@ -646,9 +646,9 @@ def _loop_wrist(rt, config: ArmConfig, follower, live: LiveState, page, panel) -
 
 
 def _poll_clutch(page: OperatorPage, follower, clicks: int) -> int:
-    """Toggle the clutch once per new click of the page's Clutch button; the click count."""
+    """Toggle the clutch once per click of the page's Clutch button since the last poll; the click count."""
     now = page.meshcat.GetButtonClicks(CLUTCH_BUTTON[0])
-    if now > clicks:
+    for _ in range(max(0, now - clicks)):
         follower.mapper.toggle()
     return now
 

@@ -79,8 +79,10 @@ def test_scripted_grasp_through_synteleop_up(tmp_path, lcm_url, drake_models_dir
     assert proc.returncode == 0, output[-3000:]
     result = json.loads(output.strip().splitlines()[-1])
     assert result["lifted"] is True, output[-3000:]
-    # Whether the simulation kept real time is said, and agrees with its largest lag (loaded cores: either way).
-    assert result["behind_max_s"] >= 0.0 and result["kept_realtime"] == (result["behind_max_s"] <= 0.1)
+    # The load was felt: the simulation fell behind the wall clock (0.25-11.8 s in 20 runs with two spinners on
+    # 2 cores), and still the cube was lifted. The summary says whether it kept real time.
+    assert result["behind_max_s"] > 0.05, f"the busy cores did not slow the simulation: {result['behind_max_s']}"
+    assert result["kept_realtime"] == (result["behind_max_s"] <= 0.1)
     assert "kept real time: " + ("yes" if result["kept_realtime"] else "NO") in output
     assert "killed" not in output.lower(), output[-3000:]
     assert "arm-scripted: exited 0" in output

@@ -681,13 +681,13 @@ CLUTCH_RECT_JS = """(() => { const n = [...document.querySelectorAll('.property-
   const r = n.getBoundingClientRect(); return JSON.stringify({x: r.left + r.width / 2, y: r.top + r.height / 2}); })()"""
 
 
-def test_the_page_clutch_key_engages_the_wrist_arm(tmp_path, lcm_url, drake_models_dir, browser):
-    """On the wrist arm's real page (headless Chromium), a mouse click on the Clutch button engages the clutch:
-    the row says so and the heartbeat counts the toggle."""
+def test_the_page_clutch_button_and_key_toggle_the_wrist_arm(tmp_path, lcm_url, drake_models_dir, browser):
+    """On the wrist arm's real page (headless Chromium), a mouse click on the Clutch button engages the clutch
+    and a press of its key K frees it: the row says so each time and the heartbeat counts both toggles."""
     from synteleop.sim.arm_plan import DEFAULT_SEED
     from synteleop.tools.page_shot import Child, page_url, synteleop
 
-    from .test_operator_page import _arm_env, _rows
+    from .test_operator_page import _arm_env, _press, _rows
 
     bus = ArmBus(lcm_url, DEFAULT_SEED)
     arm = Child("arm", synteleop("arm", "--source", "wrist", "--lcm-url", lcm_url, "--duration", "120"),
@@ -706,6 +706,9 @@ def test_the_page_clutch_key_engages_the_wrist_arm(tmp_path, lcm_url, drake_mode
             browser.call("Input.dispatchMouseEvent", type=kind, x=rect["x"], y=rect["y"], button="left", clickCount=1)
         assert wait_until(lambda: any(r.startswith("clutch: ENGAGED") for r in _rows(browser)), 30), _rows(browser)
         assert wait_until(lambda: bus.counters.get("clutch_toggles") == 1, 5), bus.counters
+        _press(browser, "KeyK", "k")  # the button's key frees it again
+        assert wait_until(lambda: any(r.startswith("clutch: free") for r in _rows(browser)), 30), _rows(browser)
+        assert wait_until(lambda: bus.counters.get("clutch_toggles") == 2, 5), bus.counters
         print("wrist page rows:", [r for r in _rows(browser) if r.startswith(("clutch", "wrist"))])
     finally:
         arm.stop()

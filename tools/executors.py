@@ -24,6 +24,7 @@ from typing import Any
 EXECUTORS = ("local", "ray")
 # Settings a worker needs to find what the driver finds (synteleop.drake_models, synteleop.shared, channels).
 FORWARDED_ENV_PREFIX = "SYNTELEOP_"
+WORKER_RETRIES = 2
 
 
 def run_tasks(
@@ -108,7 +109,9 @@ def _ray(fn, items: list, jobs: int, address: str | None) -> Iterator[Any]:
         runtime_env={"env_vars": forwarded_env()},
     )
     try:
-        task = ray.remote(num_cpus=1, max_retries=0)(_in_worker)
+        # A task whose worker dies (out of memory, a lost node) runs again, up to WORKER_RETRIES times: the
+        # tasks are deterministic. An exception the task raises is not retried; it reaches the driver.
+        task = ray.remote(num_cpus=1, max_retries=WORKER_RETRIES)(_in_worker)
         pending = [task.remote(fn, item) for item in items]
         while pending:
             done, pending = ray.wait(pending, num_returns=1)
