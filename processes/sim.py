@@ -239,6 +239,9 @@ def run(args: argparse.Namespace) -> int:
     )
     server.allegro_receiver.on_accept = latency.on_applied
     rt.state = "running"
+    # Drake paces from its statistics' start: restart them here, so the time spent starting up after the build
+    # is neither raced through at the start nor hides a later lag.
+    server.simulator.ResetStatistics()
     wall_start, sim_start, behind_max = time.perf_counter(), server.time, 0.0
     try:
         while rt.running:

@@ -479,7 +479,10 @@ def run(args: argparse.Namespace) -> int:
     for name, fn in rows:
         if only is None or name in only:
             t0 = time.perf_counter()
-            results[name] = fn()
+            try:
+                results[name] = fn()
+            except Exception as exc:  # noqa: BLE001 - one failing row is reported, the others still run
+                results[name] = {"error": f"{type(exc).__name__}: {exc}"}
             if not args.json:
                 print(f"{name}: done in {time.perf_counter() - t0:.1f} s", flush=True)
     results["ratios"] = ratios(results)

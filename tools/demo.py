@@ -130,8 +130,9 @@ def realtime_verdict(result: dict) -> str:
         return "real time: not paced (the simulation ran as fast as it could)"
     if result.get("kept_realtime"):
         return f"kept real time: yes (never more than {behind:.3f} s behind the wall clock)"
-    line = (f"kept real time: NO, the simulation fell up to {behind:.2f} s behind the wall clock"
-            f" (real-time factor {result['sim_realtime_factor']:.2f})")  # fmt: skip
+    line = f"kept real time: NO, the simulation fell up to {behind:.2f} s behind the wall clock"
+    if result.get("sim_realtime_factor") is not None:
+        line += f" (real-time factor {result['sim_realtime_factor']:.2f})"
     if result.get("clock") == "sim":
         return line + "; the arm and the operator follow the simulation's clock, so the result does not depend on it"
     return line + "; with --clock wall the arm and the operator ran ahead of the simulation"
