@@ -407,6 +407,7 @@ class ArmBus:
         self.channels = Channels()
         self.lc = lcm.LCM(lcm_url)
         self.commands: list[tuple[float, np.ndarray]] = []
+        self.poses: list[tuple[float, int]] = []  # (receive time, frame index) of every HAND_POSE on the bus
         self.counters: dict[str, int] = {}
         self.q0 = q0
         self._stop = threading.Event()
@@ -419,8 +420,14 @@ class ArmBus:
             if msg.process == "arm":
                 self.counters = dict(zip(msg.counter_names, msg.counter_values, strict=True))
 
+        def on_pose(_, data):
+            from synteleop_lcm import hand_pose_t
+
+            self.poses.append((time.monotonic(), hand_pose_t.decode(data).frame_index))
+
         self.lc.subscribe(self.channels.iiwa_command, on_command)
         self.lc.subscribe(self.channels.process_status, on_status)
+        self.lc.subscribe(self.channels.hand_pose, on_pose)
         self._thread = threading.Thread(target=self._loop, daemon=True)
         self._thread.start()
 
@@ -717,6 +724,11 @@ def test_the_page_clutch_button_and_key_toggle_the_wrist_arm(tmp_path, lcm_url, 
 
 def test_the_tracker_drives_the_arm_over_lcm(tmp_path, lcm_url, drake_models_dir):
     """`synteleop tracker --synthetic open --wrist-path sweep --noise-mm 2` (the synthetic hand rendered through the
+    pinhole with 2 mm of landmark noise, about 2 px in the image, its pose solved from the landmarks) drives
+    `synteleop arm --source wrist` over LCM. By forward kinematics of each command, the end effector is within
+    5 mm median and 1 cm at worst of the true wrist path at half scale, at the frame of the newest pose received
+    before the command (1.65 and 3.87 mm measured), and back to rest within 1 cm (3.5 mm), without IK failures;
+    every usable pose is answered by a command (the arm's summary)."""`synteleop tracker --synthetic open --wrist-path sweep --noise-mm 2` (the synthetic hand rendered through the
     pinhole with 2 mm of landmark noise, about 2 px in the image, its pose solved from the landmarks) drives `synteleop arm --source wrist` over LCM: by forward kinematics of
     the commanded joints, the end effector follows the true wrist path at half scale within 1 cm and comes back to
     rest within 1 cm (2.4 and 3.5 mm measured), without IK failures; every usable pose is answered by a command
@@ -747,20 +759,24 @@ def test_the_tracker_drives_the_arm_over_lcm(tmp_path, lcm_url, drake_models_dir
     result = json.loads(summary.read_text())
     counters, latency = result["counters"], result["wrist_latency_ms"]
     follower = follower_for(ENGAGED_HALF_SCALE, DEFAULT_SEED)
-    p_WE = np.array([follower.ik.pose_of(q)[1] for _, q in bus.commands])
     p_WE0 = follower.ik.pose_of(DEFAULT_SEED)[1]
     path = make_wrist_path("sweep")
-    truth = np.array([path(t)[1] for t in np.linspace(0.0, frames / 30, 2000)])
-    scaled = p_WE0 + 0.5 * (truth - truth[0]) @ R_WC.T
-    to_path = np.linalg.norm(p_WE[:, None, :] - scaled[None, :, :], axis=2).min(axis=1)
+    # Each command against the true wrist at the frame of the newest pose received before it (scaled, in W).
+    pose_times, pose_frames = np.array([t for t, _ in bus.poses]), np.array([k for _, k in bus.poses])
+    answered = [(np.searchsorted(pose_times, t) - 1, q) for t, q in bus.commands if t > pose_times[0]]
+    p_WE = np.array([follower.ik.pose_of(q)[1] for _, q in answered])
+    truth = np.array([path(pose_frames[i] / 30)[1] for i, _ in answered])
+    expected = p_WE0 + 0.5 * (truth - path(0.0)[1]) @ R_WC.T
+    error = np.linalg.norm(p_WE - expected, axis=1)
     travel = p_WE.max(axis=0) - p_WE.min(axis=0)
     final = np.linalg.norm(p_WE[-1] - p_WE0)
     print(
-        f"tracker -> arm: {len(p_WE)} commands; to the scaled true path: median {np.median(to_path) * 1e3:.2f} mm, "
-        f"max {to_path.max() * 1e3:.2f} mm; final {final * 1e3:.2f} mm; travel {np.round(travel, 4).tolist()} m; "
-        f"capture -> command {latency['from_capture']}; counters {counters}"
+        f"tracker -> arm: {len(p_WE)} commands after the first pose; to the scaled true wrist of the newest pose "
+        f"before each: median {np.median(error) * 1e3:.2f} mm, max {error.max() * 1e3:.2f} mm; final "
+        f"{final * 1e3:.2f} mm; travel {np.round(travel, 4).tolist()} m; capture -> command "
+        f"{latency['from_capture']}; counters {counters}"
     )
     assert counters["ik_failures"] == 0 and counters["wrist_invalid"] == 0
     assert latency["from_capture"]["count"] >= frames - counters["wrist_stale"] - 1
-    assert travel.max() > 0.07  # the 16 cm left-right sweep at half scale
-    assert to_path.max() < 0.01 and final < 0.01
+    assert len(bus.poses) == frames and travel.max() > 0.07  # the 16 cm left-right sweep at half scale
+    assert np.median(error) < 0.005 and error.max() < 0.01 and final < 0.01
