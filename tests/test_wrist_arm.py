@@ -728,11 +728,7 @@ def test_the_tracker_drives_the_arm_over_lcm(tmp_path, lcm_url, drake_models_dir
     `synteleop arm --source wrist` over LCM. By forward kinematics of each command, the end effector is within
     5 mm median and 1 cm at worst of the true wrist path at half scale, at the frame of the newest pose received
     before the command (1.65 and 3.87 mm measured), and back to rest within 1 cm (3.5 mm), without IK failures;
-    every usable pose is answered by a command (the arm's summary)."""`synteleop tracker --synthetic open --wrist-path sweep --noise-mm 2` (the synthetic hand rendered through the
-    pinhole with 2 mm of landmark noise, about 2 px in the image, its pose solved from the landmarks) drives `synteleop arm --source wrist` over LCM: by forward kinematics of
-    the commanded joints, the end effector follows the true wrist path at half scale within 1 cm and comes back to
-    rest within 1 cm (2.4 and 3.5 mm measured), without IK failures; every usable pose is answered by a command
-    (the arm's summary)."""
+    every usable pose is answered by a command (the arm's summary)."""
     from synteleop.sim.arm_plan import DEFAULT_SEED
     from synteleop.synthetic_operator import make_wrist_path
     from synteleop.tools.page_shot import Child, synteleop
