@@ -423,7 +423,10 @@ class ArmBus:
         def on_pose(_, data):
             from synteleop_lcm import hand_pose_t
 
-            self.poses.append((time.monotonic(), hand_pose_t.decode(data).frame_index))
+            try:
+                self.poses.append((time.monotonic(), hand_pose_t.decode(data).frame_index))
+            except ValueError:  # the bad bytes some tests send on purpose
+                pass
 
         self.lc.subscribe(self.channels.iiwa_command, on_command)
         self.lc.subscribe(self.channels.process_status, on_status)
