@@ -62,13 +62,16 @@ def _sweep(out: Path, *extra: str, sweep=SWEEP) -> tuple[list[dict], dict[str, b
     for row in rows:
         for key in TIMING_KEYS:
             row.pop(key)
+        assert Path(row["log"]).parent == out / "logs"  # written where the driver's --out says, on any executor
+        row["log"] = Path(row["log"]).name
     logs = {p.name: p.read_bytes() for p in sorted((out / "logs").glob("*.lcmlog"))}
     return rows, logs
 
 
-def _ray_processes() -> list[str]:
-    """Command lines of Ray's daemons still running on this machine."""
-    found = []
+def _ray_processes() -> set[str]:
+    """ "PID: command line" of Ray's daemons running on this machine (a test compares the set before and after, so
+    a Ray of somebody else's is left out of it)."""
+    found = set()
     for proc in Path("/proc").iterdir():
         if proc.name.isdigit():
             try:
@@ -76,7 +79,7 @@ def _ray_processes() -> list[str]:
             except OSError:
                 continue
             if "raylet" in cmdline or "gcs_server" in cmdline:
-                found.append(f"{proc.name}: {cmdline[:120]}")
+                found.add(f"{proc.name}: {cmdline[:120]}")
     return found
 
 
@@ -91,16 +94,14 @@ def test_ray_gives_the_local_rows_and_logs(tmp_path, drake_models_dir):
     """The same seeds on a Ray of 2 CPUs started for the sweep give bit-identical rows and logs (this host), the
     logs written to the driver's --out; the Ray is gone afterwards."""
     _require_ray()
-    assert _ray_processes() == []
+    before = _ray_processes()
     local_rows, local_logs = _sweep(tmp_path / "local", "--jobs", "2")
     ray_rows, ray_logs = _sweep(tmp_path / "ray", "--jobs", "2", "--executor", "ray")
     key = lambda r: (r["object"], r["condition"], r["trial"])  # noqa: E731
-    for row in ray_rows + local_rows:
-        row["log"] = Path(row["log"]).name
     assert sorted(ray_rows, key=key) == sorted(local_rows, key=key)
     assert len(local_logs) == 4 and ray_logs == local_logs
     assert {r["lifted"] for r in local_rows} == {True, False}  # all DOF lifts the cube, 2 synergies do not
-    assert wait_until(lambda: _ray_processes() == [], 20), _ray_processes()
+    assert wait_until(lambda: _ray_processes() <= before, 20), _ray_processes() - before
 
 
 @pytest.mark.slow
@@ -109,7 +110,7 @@ def test_ray_runs_on_an_existing_cluster(tmp_path, drake_models_dir):
     and log as the local executor for one trial; the cluster is stopped by its process group afterwards,
     leaving no Ray daemon behind."""
     _require_ray()
-    assert _ray_processes() == []
+    before = _ray_processes()
     ray = Path(sys.executable).with_name("ray")
     port = 20000 + os.getpid() % 20000
     head = subprocess.Popen([str(ray), "start", "--head", "--num-cpus", "2", "--port", str(port), "--block",
@@ -117,7 +118,7 @@ def test_ray_runs_on_an_existing_cluster(tmp_path, drake_models_dir):
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                             start_new_session=True)  # fmt: skip
     try:
-        assert wait_until(lambda: any("raylet" in p for p in _ray_processes()), 60), "no raylet started"
+        assert wait_until(lambda: any("raylet" in p for p in _ray_processes() - before), 60), "no raylet started"
         ray_rows, ray_logs = _sweep(tmp_path / "cluster", "--executor", "ray", "--address", f"127.0.0.1:{port}",
                                     sweep=ONE_TRIAL)  # fmt: skip
     finally:
@@ -128,8 +129,5 @@ def test_ray_runs_on_an_existing_cluster(tmp_path, drake_models_dir):
             os.killpg(head.pid, signal.SIGKILL)
             head.wait(timeout=10)
     local_rows, local_logs = _sweep(tmp_path / "local", "--jobs", "1", sweep=ONE_TRIAL)
-    key = lambda r: (r["object"], r["condition"], r["trial"])  # noqa: E731
-    for row in ray_rows + local_rows:
-        row["log"] = Path(row["log"]).name
-    assert sorted(ray_rows, key=key) == sorted(local_rows, key=key) and ray_logs == local_logs
-    assert wait_until(lambda: _ray_processes() == [], 20), _ray_processes()
+    assert ray_rows == local_rows and len(ray_logs) == 1 and ray_logs == local_logs
+    assert wait_until(lambda: _ray_processes() <= before, 20), _ray_processes() - before

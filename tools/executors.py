@@ -41,10 +41,9 @@ def run_tasks(
     from tqdm import tqdm
 
     items = list(items)
-    if executor not in EXECUTORS:
-        raise ValueError(f"unknown executor {executor!r}; use one of {list(EXECUTORS)}")
-    if address and executor != "ray":
-        raise ValueError("--address is for --executor ray")
+    problem = options_problem(executor, address, probe=False)
+    if problem:
+        raise ValueError(problem)
     run = _ray if executor == "ray" else _local
     results = []
     with tqdm(total=len(items), unit=unit, desc=desc, file=sys.stderr) as bar:
@@ -52,6 +51,22 @@ def run_tasks(
             results.append(result)
             bar.update()
     return results
+
+
+def options_problem(executor: str, address: str | None, *, probe: bool = True) -> str:
+    """Why these options cannot run ("" when they can): an unknown executor, an address without Ray; with
+    `probe`, also Ray not installed and an address where no cluster answers."""
+    import importlib.util
+
+    if executor not in EXECUTORS:
+        return f"unknown executor {executor!r}; use one of {list(EXECUTORS)}"
+    if address and executor != "ray":
+        return "--address is for --executor ray"
+    if not probe:
+        return ""
+    if executor == "ray" and importlib.util.find_spec("ray") is None:
+        return "--executor ray needs Ray: pip install 'synergy-teleop[cluster]' (make install has it)"
+    return unreachable(address) if address else ""
 
 
 def unreachable(address: str, timeout_s: float = 5.0) -> str:

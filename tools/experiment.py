@@ -66,7 +66,7 @@ import numpy as np
 
 from synteleop.object_spec import PRESETS, ObjectSpecError, parse_object_spec, ycb_names
 
-from .executors import EXECUTORS, unreachable
+from .executors import EXECUTORS, options_problem
 
 # The published protocol's five objects: key -> (sim/objects.py object_preset, mu).
 OBJECTS = PRESETS
@@ -482,15 +482,9 @@ def run(args: argparse.Namespace) -> int:
 
 def check_executor(executor: str, address: str | None, operator: str) -> str:
     """Why the executor options cannot run ("" when they can), before any trial."""
-    import importlib.util
-
     if operator == "camera" and executor != "local":
         return "camera trials run here, with the person at the camera (--executor local)"
-    if address and executor != "ray":
-        return "--address is for --executor ray"
-    if executor == "ray" and importlib.util.find_spec("ray") is None:
-        return "--executor ray needs Ray: pip install 'synergy-teleop[cluster]' (make install has it)"
-    return unreachable(address) if address else ""
+    return options_problem(executor, address)
 
 
 def check_synergy_space(space: str, basis: str | None, retargeter: str, conditions: list[str]) -> str:
