@@ -12,8 +12,6 @@ import pytest
 from synteleop.sim import measures
 from synteleop.sim.config import ObjectConfig, load_sim_config
 
-from . import test_operator_page
-
 INDEX_FLEXION = (0.9, 0.8, 0.6)  # joint_1..3 [rad]
 THUMB = (1.3, 0.3, 0.6, 0.6)  # joint_12..15 [rad]
 BALL = "ball"
@@ -155,9 +153,6 @@ def test_contact_display_only_with_meshcat(config):
     for path in (f"{STATUS_PATH}/index", f"{STATUS_PATH}/thumb", f"{STATUS_PATH}/total_force", "/drake/contact_forces"):
         assert meshcat.HasPath(path), path
 
-
-# The browser fixture of the operator-page test (headless Chromium over the DevTools protocol; skips without it).
-browser = test_operator_page.browser
 
 # The six markers once they are all in the page's scene tree (a JSON string), else null.
 STATUS_TREE = """(() => {
