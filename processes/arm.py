@@ -287,7 +287,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--wait-timeout",
         type=float,
         default=120.0,
-        help="scripted: wait this long for the object's state; wrist: for the arm's status [s]",
+        help="scripted: wait this long for the object's state (and, with --clock sim, for the simulation's clock to "
+        "move); wrist: for the arm's status [s]",
     )
     parser.add_argument("--prompt", help="a line of instructions for the operator, shown on the page and printed")
     parser.add_argument(
