@@ -26,18 +26,23 @@ ALLEGRO_JOINT_ROLES: dict[str, str] = {
 }  # fmt: skip
 
 DEFAULT_MAP_FILE = "allegro_map.yaml"
-# Named maps: `--map published` (the default) and `--map calibrated` (synteleop calibrate-map).
-NAMED_MAPS = {"published": DEFAULT_MAP_FILE, "calibrated": "allegro_map_calibrated.yaml"}
+# Named maps: `--map published` (the default), `--map calibrated` and `--map sequenced` (synteleop calibrate-map).
+NAMED_MAPS = {
+    "published": DEFAULT_MAP_FILE,
+    "calibrated": "allegro_map_calibrated.yaml",
+    "sequenced": "allegro_map_sequenced.yaml",
+}
 
 
 @dataclass
 class JointRule:
-    """value = max(gain * human[source] + offset, floor); source None means a constant."""
+    """value = min(max(gain * human[source] + offset, floor), ceiling); source None means a constant."""
 
     source: str | None = None
     gain: float = 1.0
     offset: float = 0.0
     floor: float = -math.inf
+    ceiling: float = math.inf
 
 
 @dataclass(frozen=True)
@@ -55,7 +60,7 @@ class AllegroLimits:
 
 
 class AllegroMap:
-    """Vectorised map: a gather, an affine step, a floor and a clamp to the limits."""
+    """Vectorised map: a gather, an affine step, a floor, a ceiling and a clamp to the limits."""
 
     def __init__(self, rules: dict[str, JointRule], limits: AllegroLimits):
         missing = set(ALLEGRO_JOINT_NAMES) - set(rules)
@@ -66,7 +71,7 @@ class AllegroMap:
             )
         self.rules = {name: rules[name] for name in ALLEGRO_JOINT_NAMES}
         self.limits = limits
-        src, gain, offset, floor = [], [], [], []
+        src, gain, offset, floor, ceiling = [], [], [], [], []
         for name, rule in self.rules.items():
             if rule.source is not None and rule.source not in JOINT_INDEX:
                 raise ValueError(f"{name}: unknown human joint {rule.source!r}; use one of {HUMAN_JOINT_NAMES}")
@@ -74,21 +79,23 @@ class AllegroMap:
             gain.append(rule.gain if rule.source is not None else 0.0)
             offset.append(rule.offset)
             floor.append(rule.floor)
+            ceiling.append(rule.ceiling)
         self._src = np.array(src)
         self._gain = np.array(gain, dtype=float)
         self._offset = np.array(offset, dtype=float)
         self._floor = np.array(floor, dtype=float)
-        # Lower bound of the final clamp: the floor (when above the limit) then the limit.
+        self._ceiling = np.array(ceiling, dtype=float)
+        # Bounds of the final clamp: the floor and ceiling where they are inside the limits, else the limits.
         self._lo = np.maximum(self._floor, limits.lower)
-        self._hi = limits.upper
+        self._hi = np.minimum(self._ceiling, limits.upper)
         if np.any(self._lo > self._hi):
             bad = [n for n, lo, hi in zip(ALLEGRO_JOINT_NAMES, self._lo, self._hi, strict=True) if lo > hi]
-            raise ValueError(f"floor above the upper limit for {bad}")
+            raise ValueError(f"floor above the ceiling or the upper limit for {bad}")
 
     def unclamped(self, human: np.ndarray) -> np.ndarray:
-        """The published formulas without the joint-limit clamp, (..., 16) [rad]."""
+        """The map's formulas (floor and ceiling included) without the joint-limit clamp, (..., 16) [rad]."""
         value = human[..., self._src] * self._gain + self._offset
-        return np.maximum(value, self._floor)
+        return np.minimum(np.maximum(value, self._floor), self._ceiling)
 
     def __call__(self, human: np.ndarray) -> np.ndarray:
         """Allegro targets (..., 16) [rad] for human angles (..., 20) [rad], within limits."""

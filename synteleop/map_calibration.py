@@ -20,6 +20,17 @@ the operator plays them); each grasp is the median final posture of the
 `nearest` recorded movements whose final posture is closest to that grasp's
 prototype (synthetic_hand postures), in joint angles scaled by their spread
 over all final postures.
+
+The sequenced map (`--map sequenced`) keeps the calibrated fingers and drives
+the Allegro thumb through two stages as one reliable human channel (the CMC
+abduction) closes from its open value to its median grasp value: over the
+first half the Allegro thumb tucks (flexes under the palm), over the second it
+turns into opposition; each joint holds its end value beyond its stage (a
+ceiling). The calibrated thumb moves all its joints at once, and in the trial
+traces its long, still extended thumb lands on the table beside the object
+and stays there (the table's friction holds its rotation), so it never meets
+the object's near face. The two stages are the scripted top grasp's (tuck,
+then turn in), which the table does not stop.
 """
 
 import dataclasses
@@ -95,6 +106,37 @@ def fit_map(
     return out
 
 
+THUMB_JOINTS = ALLEGRO_JOINT_NAMES[12:]
+
+
+def sequenced_thumb(
+    source: str, open_h: float, grasp_h: float, open_a: dict, tuck: dict, opposed: dict
+) -> dict[str, JointRule]:
+    """Rules for the Allegro thumb joints from one human channel [rad]: over its first half-way from open_h
+    to grasp_h each joint moves from open_a to tuck, over the second half from tuck to opposed. Each joint
+    moves in one of the two stages only; it is held at the stage's end values by a floor and a ceiling."""
+    mid = 0.5 * (open_h + grasp_h)
+    rules = {}
+    for name in THUMB_JOINTS:
+        a0, a1, a2 = open_a.get(name, 0.0), tuck.get(name, 0.0), opposed.get(name, 0.0)
+        if a1 != a0 and a2 != a1:
+            raise ValueError(f"{name}: a thumb joint moves in one stage only (open {a0}, tuck {a1}, opposed {a2})")
+        (x0, y0), (x1, y1) = ((open_h, a0), (mid, a1)) if a2 == a1 else ((mid, a1), (grasp_h, a2))
+        gain = (y1 - y0) / (x1 - x0)
+        rules[name] = JointRule(source, gain, y0 - gain * x0, floor=min(y0, y1), ceiling=max(y0, y1))
+    return rules
+
+
+@dataclasses.dataclass
+class SequencedThumb:
+    """The sequenced map's thumb: the human channel that drives it and the Allegro's tuck and opposed
+    postures [rad] (thumb joints; the open posture is the open grasp's)."""
+
+    source: str = "thumb_cmc_abduction"
+    tuck: dict[str, float] = dataclasses.field(default_factory=dict)
+    opposed: dict[str, float] = dataclasses.field(default_factory=dict)
+
+
 @dataclasses.dataclass
 class GraspPair:
     """One canonical grasp: the human prototype that finds it in the data, and the Allegro's posture [rad].
@@ -112,6 +154,7 @@ class CalibrationConfig:
     # A glove channel drives an Allegro joint only if it closes in at least this share of recorded movements.
     min_closing_share: float = 0.85
     grasps: dict[str, GraspPair] = dataclasses.field(default_factory=dict)
+    sequenced_thumb: SequencedThumb = dataclasses.field(default_factory=SequencedThumb)
 
     def validate(self) -> None:
         if sorted(self.grasps) != sorted(GRASPS):
@@ -124,6 +167,12 @@ class CalibrationConfig:
                 raise ValueError(f"grasp {name}: unknown joints {unknown}")
         if self.nearest < 1:
             raise ValueError(f"nearest must be >= 1, got {self.nearest}")
+        thumb = self.sequenced_thumb
+        if thumb.source not in HUMAN_JOINT_NAMES:
+            raise ValueError(f"sequenced_thumb.source: unknown human joint {thumb.source!r}")
+        unknown = sorted((set(thumb.tuck) | set(thumb.opposed)) - set(THUMB_JOINTS))
+        if unknown:
+            raise ValueError(f"sequenced_thumb: not thumb joints {unknown}; use {list(THUMB_JOINTS)}")
 
     def prototypes(self) -> dict[str, np.ndarray]:
         return {g: _vector(self.grasps[g].human_prototype, HUMAN_JOINT_NAMES) for g in GRASPS[1:]}

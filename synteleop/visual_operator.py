@@ -55,6 +55,8 @@ class VisualFeedbackConfig:
     # The arm phase the page must show before the hand starts closing: "approach" (the last 6 cm down) or "hold".
     start_phase: str = "hold"
     grasp_s: float = 1.0
+    # Playing the thumb's part [s] (0: grasp_s, like the fingers' part).
+    thumb_s: float = 0.0
     thumb_first: bool = True
     close_rate: float = 1.0
     max_amplitude: float = 3.0
@@ -73,7 +75,7 @@ class VisualFeedbackConfig:
             raise ValueError(f"delay_s must be at least a human visuomotor delay (0.2 s), got {self.delay_s}")
         if not self.max_amplitude >= 1.0:
             raise ValueError(f"max_amplitude must be >= 1, got {self.max_amplitude}")
-        for name in ("close_rate", "squeeze", "slip_m", "slip_squeeze"):
+        for name in ("close_rate", "squeeze", "slip_m", "slip_squeeze", "thumb_s"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
 
@@ -121,6 +123,7 @@ class VisualFeedbackOperator:
         self._closing = self.movement[-1] > self.movement[0]
         self._pending: list[Seen] = []
         self._seen: Seen | None = None
+        self._fingers_go = False
         self._t = None
         self._start_t = None
         self.thumb_phase = 0.0
@@ -165,9 +168,10 @@ class VisualFeedbackOperator:
                 return
             self._start_t = t
             self.events.append((t, "start closing"))
+        self._play(seen, dt)
         if not seen.grasp:
             self._slip_ref = None
-            self._close_what_does_not_touch(seen, dt)
+            self._close_further(seen, dt)
             return
         if self._slip_ref is None:
             self._slip_ref = np.asarray(seen.p_HO, dtype=float)
@@ -181,23 +185,26 @@ class VisualFeedbackOperator:
         self._squeeze_left -= step
         self._grow(step, step)
 
-    def _close_what_does_not_touch(self, seen: Seen, dt: float) -> None:
-        """Rules 2-3: play the movement (the thumb's part first if thumb_first), then close further each of
-        the thumb and the fingers that is not seen touching."""
-        c, step = self.config, dt / self.config.grasp_s
+    def _play(self, seen: Seen, dt: float) -> None:
+        """Rule 2: play each part of the movement to its end, whether or not a grasp is seen: the thumb's part
+        over thumb_s (or grasp_s), then, with thumb_first, the fingers' part over grasp_s from the moment the
+        thumb is seen touching or can close no further (once begun, the fingers' part plays on)."""
+        c = self.config
         if self.thumb_phase < 1.0:
-            self.thumb_phase = min(1.0, self.thumb_phase + step)
+            self.thumb_phase = min(1.0, self.thumb_phase + dt / (c.thumb_s or c.grasp_s))
             if c.thumb_first:
                 return
-        elif not seen.thumb:
-            self._grow(0.0, c.close_rate * dt)
-        thumb_ready = seen.thumb or self.thumb_amplitude >= c.max_amplitude or not c.thumb_first
-        if not thumb_ready:
-            return
-        if self.finger_phase < 1.0:
-            self.finger_phase = min(1.0, self.finger_phase + step)
-        elif not seen.finger:
-            self._grow(c.close_rate * dt, 0.0)
+        if not self._fingers_go:
+            self._fingers_go = not c.thumb_first or seen.thumb or self.thumb_amplitude >= c.max_amplitude
+        if self._fingers_go and self.finger_phase < 1.0:
+            self.finger_phase = min(1.0, self.finger_phase + dt / c.grasp_s)
+
+    def _close_further(self, seen: Seen, dt: float) -> None:
+        """Rule 3: once a part has played out, close further the thumb or the fingers while not seen touching."""
+        rate = self.config.close_rate * dt
+        thumb = rate if self.thumb_phase >= 1.0 and not seen.thumb else 0.0
+        fingers = rate if self.finger_phase >= 1.0 and not seen.finger else 0.0
+        self._grow(fingers, thumb)
 
     def _grow(self, fingers: float, thumb: float) -> None:
         self.amplitude = min(self.config.max_amplitude, self.amplitude + fingers)

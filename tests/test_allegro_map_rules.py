@@ -146,7 +146,7 @@ def test_a_floor_at_the_upper_limit_is_allowed_above_it_is_named():
             ),
             limits,
         )
-    assert str(exc.value) == "floor above the upper limit for ['joint_8', 'joint_13']"
+    assert str(exc.value) == "floor above the ceiling or the upper limit for ['joint_8', 'joint_13']"
 
 
 def test_batches_of_any_leading_shape():
@@ -257,3 +257,13 @@ def test_limits_from_an_explicit_models_dir_override_the_environment(drake_model
     np.testing.assert_array_equal(limits.upper, expected.upper)
     assert limits.lower[12] == pytest.approx(0.263)  # joint_12, the thumb rotation, by name
     assert np.all(limits.lower < limits.upper)
+
+
+def test_a_ceiling_caps_a_rule_below_its_limit_and_must_stay_above_its_floor():
+    limits = AllegroLimits(np.zeros(16), np.full(16, 1.0))
+    m = AllegroMap(constant_rules(joint_12=JointRule("thumb_cmc_abduction", 4.0, -1.0, ceiling=0.6)), limits)
+    assert m(human(thumb_cmc_abduction=0.3))[12] == pytest.approx(0.2)
+    assert m(human(thumb_cmc_abduction=0.9))[12] == pytest.approx(0.6)
+    assert m.unclamped(human(thumb_cmc_abduction=0.9))[12] == pytest.approx(0.6)
+    with pytest.raises(ValueError, match=r"floor above the ceiling or the upper limit for \['joint_12'\]"):
+        AllegroMap(constant_rules(joint_12=JointRule("thumb_cmc_abduction", 1.0, 0.0, floor=0.5, ceiling=0.4)), limits)

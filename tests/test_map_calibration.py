@@ -5,7 +5,7 @@ import pytest
 
 from synteleop.allegro_map import NAMED_MAPS, load_map_rules
 from synteleop.config import load_config, packaged
-from synteleop.joints import HUMAN_JOINT_NAMES
+from synteleop.joints import HUMAN_JOINT_NAMES, JOINT_INDEX
 from synteleop.map_calibration import GRASPS, CalibrationConfig, canonical_human, closing_share, fit_map, fit_rule
 
 
@@ -59,6 +59,39 @@ def test_closing_share_counts_movements_that_end_more_flexed():
 
 def test_the_shipped_calibrated_map_loads_by_name_and_differs_from_the_published():
     calibrated, published = load_map_rules("calibrated"), load_map_rules("published")
-    assert set(NAMED_MAPS) == {"published", "calibrated"}
+    assert set(NAMED_MAPS) == {"published", "calibrated", "sequenced"}
     assert calibrated.keys() == published.keys()
     assert any(calibrated[n].gain != published[n].gain for n in calibrated)
+
+
+def test_the_sequenced_thumb_tucks_in_the_first_half_and_turns_in_over_the_second():
+    from synteleop.allegro_map import AllegroLimits, AllegroMap, load_map_rules
+    from synteleop.map_calibration import THUMB_JOINTS, sequenced_thumb
+
+    tuck = {"joint_12": 0.263, "joint_13": 1.16, "joint_14": 0.96, "joint_15": 1.7}
+    opposed = {**tuck, "joint_12": 0.92}
+    rules = sequenced_thumb("thumb_cmc_abduction", 0.15, 0.39, {"joint_12": 0.263}, tuck, opposed)
+    limits = AllegroLimits(np.full(16, -2.0), np.full(16, 2.0))
+    m = AllegroMap({**load_map_rules("calibrated"), **rules}, limits)
+    abd = JOINT_INDEX["thumb_cmc_abduction"]
+
+    def thumb(a):
+        h = np.zeros(20)
+        h[abd] = a
+        return m(h)[12:]
+
+    np.testing.assert_allclose(thumb(0.15), [0.263, 0.0, 0.0, 0.0], atol=1e-12)
+    np.testing.assert_allclose(thumb(0.27), [0.263, 1.16, 0.96, 1.7], atol=1e-12)  # tucked, not yet turned
+    np.testing.assert_allclose(thumb(0.33), [0.5915, 1.16, 0.96, 1.7], atol=1e-12)  # half-way turned in
+    np.testing.assert_allclose(thumb(0.6), [0.92, 1.16, 0.96, 1.7], atol=1e-12)  # held beyond the grasp value
+    assert set(rules) == set(THUMB_JOINTS)
+    with pytest.raises(ValueError, match="joint_12: a thumb joint moves in one stage only"):
+        sequenced_thumb("thumb_cmc_abduction", 0.15, 0.39, {"joint_12": 0.263}, {**tuck, "joint_12": 0.3}, opposed)
+
+
+def test_the_shipped_sequenced_map_keeps_the_calibrated_fingers_and_loads_by_name():
+    from synteleop.allegro_map import load_map_rules
+
+    sequenced, calibrated = load_map_rules("sequenced"), load_map_rules("calibrated")
+    assert all(sequenced[f"joint_{j}"] == calibrated[f"joint_{j}"] for j in range(12))
+    assert all(sequenced[f"joint_{j}"].ceiling < 2.0 for j in range(12, 16))

@@ -97,3 +97,20 @@ def test_the_shipped_config_loads_and_a_delay_below_human_is_refused(tmp_path):
     bad.write_text("delay_s: 0.05\n")
     with pytest.raises(ConfigError, match="delay_s"):
         load_config(VisualFeedbackConfig, bad)
+
+
+def test_the_movement_plays_on_after_a_grasp_is_seen():
+    """A big object touched by the thumb and a finger's base at once is a grasp seen early; the fingers'
+    part still plays to its end (before, it stopped where it was and the squeeze scaled nothing)."""
+    op, q = run(lambda t: Seen(t, "hold", ("ring", "thumb") if t >= 0.3 else ()), until=3.0)
+    assert op.events[1] == (pytest.approx(0.5), "grasp seen: squeeze")
+    assert op.thumb_phase == op.finger_phase == 1.0
+    assert q[3.0][INDEX] == pytest.approx(1.3, abs=0.02)  # the recorded 1 rad, squeezed by 0.3
+    assert q[1.9][INDEX] < q[2.2][INDEX]  # the fingers began once the thumb's part had played (1.2 s)
+
+
+def test_the_thumb_part_can_play_slower_than_the_fingers():
+    config = VisualFeedbackConfig(grasp_s=1.0, thumb_s=2.0, close_rate=1.0)
+    _, q = run(lambda t: Seen(t, "hold", ("thumb",) if t >= 2.2 else ()), until=4.0, config=config)
+    assert q[1.2][THUMB_ROT] == pytest.approx(0.5, abs=0.02)  # half the thumb's part in half of thumb_s
+    assert q[2.19][INDEX] == 0.0 and q[3.0][INDEX] > 0.5

@@ -44,3 +44,13 @@ grasps:
     allegro: {joint_1: 1.4, joint_2: 1.5, joint_3: 1.1, joint_5: 1.4, joint_6: 1.5, joint_7: 1.1,
               joint_9: 1.4, joint_10: 1.5, joint_11: 1.1, joint_12: 0.4, joint_13: 0.3, joint_14: 0.7,
               joint_15: 0.5}
+# The sequenced map (`--map sequenced`, synteleop.map_calibration.sequenced_thumb): the calibrated
+# fingers, and a thumb that, as the human CMC abduction closes from its open value to its median
+# grasp value (both from the recorded movements), first tucks under the palm and then turns into
+# opposition. The two postures are the scripted top grasp's thumb_tuck and top_thumb through the
+# published map (synthetic_hand.POSTURES), except joint_12 in the tuck, held at its open value
+# (the published map gives it 0.30 there) so that each joint moves in one stage only.
+sequenced_thumb:
+  source: thumb_cmc_abduction
+  tuck: {joint_12: 0.263, joint_13: 1.16, joint_14: 0.96, joint_15: 1.7}
+  opposed: {joint_12: 0.92, joint_13: 1.16, joint_14: 0.96, joint_15: 1.7}
