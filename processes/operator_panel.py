@@ -45,6 +45,7 @@ MODE_BUTTONS: tuple[tuple[str, str, dict], ...] = (
     ("retargeter dexpilot [X]", "KeyX", {"retargeter": "dexpilot"}),
     ("map published [M]", "KeyM", {"map_variant": "published"}),
     ("map calibrated [N]", "KeyN", {"map_variant": "calibrated"}),
+    ("map sequenced [T]", "KeyT", {"map_variant": "sequenced"}),
     ("pause [Space]", "Space", {"pause": True}),
     ("resume [Enter]", "Enter", {"pause": False}),
 )

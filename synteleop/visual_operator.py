@@ -13,16 +13,18 @@ The rules (the README has them in words):
 1. Keep the hand open (the movement's first sample) until the page shows the
    arm holding at the grasp (or, with `start_phase: approach`, making its last
    approach to it).
-2. Play the recorded movement, each part over `grasp_s`: its shape (every joint's path,
-   hence its synergy content) is kept; only how far (`amplitude`, the scale of
-   the excursion from the first sample of every joint that closes during the
+2. Play the recorded movement: its shape (every joint's path, hence its
+   synergy content) is kept; only how far (`amplitude`, the scale of the
+   excursion from the first sample of every joint that closes during the
    movement: flexion, thumb opposition; a person closing harder does not
    extend the joints that extend) and how fast change. With `thumb_first`,
-   the thumb's part (its four joints) plays and closes first, and the
-   fingers' part follows once the thumb touches or can close no further: a
-   person grasping from above places the thumb on the near side before the
-   fingers hook over the far side, which keeps the fingers from pushing the
-   object out from under the palm.
+   the thumb's part (its four joints) plays first, over `thumb_s`, and the
+   fingers' part follows, over `grasp_s`, once the thumb touches or can close
+   no further: a person grasping from above places the thumb on the near side
+   before the fingers hook over the far side, which keeps the fingers from
+   pushing the object out from under the palm. Each part plays to its end
+   whether or not a grasp is seen (a big object touched at once by the thumb
+   and a finger's base is still wrapped by the fingers).
 3. While the page does not show a grasp (the thumb and a finger touching the
    object), keep closing what does not touch yet: after the movement has
    played out, the fingers' amplitude grows at `close_rate` per second until a

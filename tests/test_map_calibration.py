@@ -95,3 +95,27 @@ def test_the_shipped_sequenced_map_keeps_the_calibrated_fingers_and_loads_by_nam
     sequenced, calibrated = load_map_rules("sequenced"), load_map_rules("calibrated")
     assert all(sequenced[f"joint_{j}"] == calibrated[f"joint_{j}"] for j in range(12))
     assert all(sequenced[f"joint_{j}"].ceiling < 2.0 for j in range(12, 16))
+
+
+def test_calibrate_map_regenerates_both_shipped_maps(tmp_path, capsys):
+    """`synteleop calibrate-map` into copies of the shipped maps: the calibrated copy is kept (the refit
+    agrees within 1e-12 on any CPU) and the sequenced one it writes matches the shipped one."""
+    import argparse
+    import shutil
+
+    from synteleop.tools import calibrate_map
+
+    from .conftest import require_shared
+
+    require_shared("data/synergies/west_hogan_2024/X_R2G_bySubject.mat")
+    calibrated, sequenced = tmp_path / "cal.yaml", tmp_path / "seq.yaml"
+    shutil.copy(packaged("allegro_map_calibrated.yaml"), calibrated)
+    args = argparse.Namespace(pairs=None, out=str(calibrated), out_sequenced=str(sequenced), plot="")
+    assert calibrate_map.run(args) == 0
+    assert f"kept {calibrated}" in capsys.readouterr().out
+    assert calibrated.read_text() == packaged("allegro_map_calibrated.yaml").read_text()
+    new, shipped = load_map_rules(sequenced), load_map_rules("sequenced")
+    for name, rule in shipped.items():
+        assert new[name].source == rule.source
+        for field in ("gain", "offset", "floor", "ceiling"):
+            assert getattr(new[name], field) == pytest.approx(getattr(rule, field), rel=1e-9, abs=1e-12), name

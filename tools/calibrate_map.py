@@ -52,7 +52,8 @@ def run(args: argparse.Namespace) -> int:
     fitted = fit_map(human, allegro, published, share, config.min_closing_share)
     out = Path(args.out) if args.out else packaged(MAP_FILE)
     if _same_rules(out, fitted):
-        fitted = {name: (rule, rms) for (name, (_, rms)), rule in zip(fitted.items(), load_map_rules(out).values())}
+        kept = load_map_rules(out)
+        fitted = {name: (kept[name], rms) for name, (_, rms) in fitted.items()}
         print(f"kept {out}: the refit agrees with it within {SAME_RAD:g} (other CPUs differ in the last bits)")
     else:
         out.write_text(_yaml(fitted, human, allegro, config.nearest))
@@ -107,10 +108,16 @@ def _yaml(fitted: dict, human: dict, allegro: dict, nearest: int) -> str:
     for g in GRASPS:
         lines.append(f"#   {g}: " + " ".join(f"{v:.2f}" for v in allegro[g]))
     lines.append("joints:")
-    for name, (rule, rms) in fitted.items():
-        source = "null" if rule.source is None else rule.source
-        lines.append(f"  {name}: {{source: {source}, gain: {rule.gain!r}, offset: {rule.offset!r}}}  # rms {rms:.3f}")
+    lines += [_rule_line(name, rule, rms) for name, (rule, rms) in fitted.items()]
     return "\n".join(lines) + "\n"
+
+
+def _rule_line(name: str, rule, rms: float | None = None) -> str:
+    """One rule of a map YAML; floor and ceiling when set, the fit's RMS error [rad] as a comment."""
+    source = "null" if rule.source is None else rule.source
+    bounds = "".join(f", {k}: {getattr(rule, k)!r}" for k in ("floor", "ceiling") if np.isfinite(getattr(rule, k)))
+    comment = "" if rms is None else f"  # rms {rms:.3f}"
+    return f"  {name}: {{source: {source}, gain: {rule.gain!r}, offset: {rule.offset!r}{bounds}}}{comment}"
 
 
 def _sequenced_yaml(fitted: dict, config, moves: np.ndarray, allegro_open: np.ndarray) -> str:
@@ -136,15 +143,7 @@ def _sequenced_yaml(fitted: dict, config, moves: np.ndarray, allegro_open: np.nd
         "joints:",
     ]
     for name, (rule, rms) in fitted.items():
-        if name in rules:
-            r = rules[name]
-            lines.append(
-                f"  {name}: {{source: {r.source}, gain: {r.gain!r}, offset: {r.offset!r}, "
-                f"floor: {r.floor!r}, ceiling: {r.ceiling!r}}}"
-            )
-        else:
-            source = "null" if rule.source is None else rule.source
-            lines.append(f"  {name}: {{source: {source}, gain: {rule.gain!r}, offset: {rule.offset!r}}}  # rms {rms:.3f}")
+        lines.append(_rule_line(name, rules[name]) if name in rules else _rule_line(name, rule, rms))
     return "\n".join(lines) + "\n"
 
 

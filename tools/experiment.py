@@ -3,10 +3,10 @@
     synteleop experiment [--objects KEYS] [--object SPEC ...] [--conditions all,1,2,3,4] [--trials N]
                          [--seed S] [--jobs J] [--out DIR]
                          [--operator human|top_grasp|power_grasp|pinch_grasp] [--approach top|side|auto]
-                         [--feedback visual|none] [--map calibrated|published|FILE] [--control-row] [--json]
+                         [--feedback visual|none] [--map sequenced|calibrated|published|FILE] [--control-row] [--json]
 
 Defaults are the best combination of the ablation (README): the closed-loop
-operator (`--feedback visual`), the calibrated map, the top approach. The
+operator (`--feedback visual`), the sequenced map, the top approach. The
 published protocol is `--feedback none --map published --approach top`.
 
 Objects: sphere (r 0.04 m) and cube (0.055 m) with mu 0.2 and 0.8, the YCB
@@ -96,14 +96,15 @@ class TrialSpec:
     allegro_basis: str = ""
 
 
-# The direct map by operator: the calibrated map is fitted to the human glove postures the human operator
-# plays; the scripted grasps (top_grasp, ...) were designed as Allegro postures through the published map.
-CALIBRATED_MAP_OPERATORS = ("human",)
+# The direct map by operator: the human operator plays glove postures, for which the sequenced map (the
+# calibrated fingers, a two-stage thumb) lifts the most (README, the ablation); the scripted grasps
+# (top_grasp, ...) were designed as Allegro postures through the published map.
+SEQUENCED_MAP_OPERATORS = ("human",)
 
 
 def default_map(operator: str) -> str:
     """The --map an operator gets when none is given."""
-    return "calibrated" if operator in CALIBRATED_MAP_OPERATORS else "published"
+    return "sequenced" if operator in SEQUENCED_MAP_OPERATORS else "published"
 
 
 # Result rows keep every TRACE_STRIDE-th sample of a trial's height trace (10 Hz of the 100 Hz status).
@@ -391,10 +392,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--map", default=None,
-        help="direct retargeter: calibrated (config/allegro_map_calibrated.yaml, the default for the human "
-             "operator, whose glove postures it is fitted to), published (config/allegro_map.yaml, the "
-             "published protocol's, and the default for the scripted grasps, which were designed through it), "
-             "or a map YAML",
+        help="direct retargeter: sequenced (config/allegro_map_sequenced.yaml: the calibrated fingers and a "
+             "thumb that tucks, then turns in; the default for the human operator), calibrated "
+             "(config/allegro_map_calibrated.yaml, fitted to the glove postures), published "
+             "(config/allegro_map.yaml, the published protocol's, and the default for the scripted grasps, "
+             "which were designed through it), or a map YAML",
     )  # fmt: skip
     parser.add_argument(
         "--synergy-space", default="human", metavar="human|allegro",

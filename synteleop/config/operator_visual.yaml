@@ -2,7 +2,8 @@
 # the same for every object. Times in seconds, lengths in metres; the rules are
 # in the module's docstring and the README ("The closed-loop operator").
 delay_s: 0.2          # visuomotor delay (Keele & Posner 1968: 190-260 ms)
-grasp_s: 0.6          # playing each part (thumb, fingers) of the recorded movement
+grasp_s: 0.6          # playing the fingers' part of the recorded movement
+thumb_s: 1.2          # playing the thumb's part: the Allegro thumb needs it to tuck before it turns in
 close_rate: 2.0       # amplitude per second added while no grasp is seen
 max_amplitude: 3.0    # the most a person scales the recorded excursion (postures are clipped to human ranges anyway)
 squeeze: 0.3          # amplitude added once a grasp is seen
