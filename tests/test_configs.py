@@ -58,6 +58,9 @@ CHOICES = {
     ("WristConfig", "R_WC"): [0.0, -1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0],
     ("WristConfig", "orientation"): "follow",
     ("ArmConfig", "wrist_ik_rows"): "position",
+    ("SequencedThumb", "source"): "thumb_cmc_rotation",
+    ("SequencedThumb", "tuck"): {"joint_13": 1.0},
+    ("SequencedThumb", "opposed"): {"joint_12": 0.9},
     ("CalibrationConfig", "grasps"): {
         g: GraspPair(human_prototype={"index_mcp": 0.5}, allegro={"joint_1": 0.5}) for g in GRASPS
     },
