@@ -18,7 +18,8 @@ The rules (the README has them in words):
    excursion from the first sample of every joint that closes during the
    movement: flexion, thumb opposition; a person closing harder does not
    extend the joints that extend) and how fast change. With `thumb_first`,
-   the thumb's part (its four joints) plays first, over `thumb_s`, and the
+   the thumb's part (its four joints) plays first, over `thumb_s` (with
+   `thumb_pace: even` along its recorded path at an even speed), and the
    fingers' part follows, over `grasp_s`, once the thumb touches or can close
    no further: a person grasping from above places the thumb on the near side
    before the fingers hook over the far side, which keeps the fingers from
@@ -60,6 +61,9 @@ class VisualFeedbackConfig:
     # Playing the thumb's part [s] (0: grasp_s, like the fingers' part).
     thumb_s: float = 0.0
     thumb_first: bool = True
+    # How the thumb's part is timed: "recorded" (the movement's own timing) or "even" (along its recorded
+    # path at an even speed: the same path, every stretch of it given time in proportion to its length).
+    thumb_pace: str = "recorded"
     close_rate: float = 1.0
     max_amplitude: float = 3.0
     squeeze: float = 0.3
@@ -73,6 +77,8 @@ class VisualFeedbackConfig:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
         if self.start_phase not in ("approach", "hold"):
             raise ValueError(f"start_phase must be 'approach' or 'hold', got {self.start_phase!r}")
+        if self.thumb_pace not in ("recorded", "even"):
+            raise ValueError(f"thumb_pace must be 'recorded' or 'even', got {self.thumb_pace!r}")
         if self.delay_s < 0.2:
             raise ValueError(f"delay_s must be at least a human visuomotor delay (0.2 s), got {self.delay_s}")
         if not self.max_amplitude >= 1.0:
@@ -123,6 +129,7 @@ class VisualFeedbackOperator:
         self.lower, self.upper = np.asarray(lower, dtype=float), np.asarray(upper, dtype=float)
         self._phases = np.linspace(0.0, 1.0, self.movement.shape[0])
         self._closing = self.movement[-1] > self.movement[0]
+        self._thumb_phases = _even_phases(self.movement[:, THUMB]) if config.thumb_pace == "even" else self._phases
         self._pending: list[Seen] = []
         self._seen: Seen | None = None
         self._fingers_go = False
@@ -153,7 +160,8 @@ class VisualFeedbackOperator:
         sample by their amplitude; clipped to the human ranges."""
         first = self.movement[0]
         phase = np.where(THUMB, self.thumb_phase, self.finger_phase)
-        at = np.array([np.interp(phase[j], self._phases, self.movement[:, j]) for j in range(self.movement.shape[1])])
+        grid = [self._thumb_phases if THUMB[j] else self._phases for j in range(self.movement.shape[1])]
+        at = np.array([np.interp(phase[j], grid[j], self.movement[:, j]) for j in range(self.movement.shape[1])])
         gain = np.where(self._closing, np.where(THUMB, self.thumb_amplitude, self.amplitude), 1.0)
         return np.clip(first + gain * (at - first), self.lower, self.upper)
 
@@ -211,3 +219,12 @@ class VisualFeedbackOperator:
     def _grow(self, fingers: float, thumb: float) -> None:
         self.amplitude = min(self.config.max_amplitude, self.amplitude + fingers)
         self.thumb_amplitude = min(self.config.max_amplitude, self.thumb_amplitude + thumb)
+
+
+def _even_phases(path: np.ndarray) -> np.ndarray:
+    """Phase [0, 1] of each sample of an (n, k) path [rad] when it is played at an even speed: its share of
+    the path's length (all samples equally spaced if the path does not move)."""
+    steps = np.linalg.norm(np.diff(path, axis=0), axis=1)
+    if steps.sum() <= 0:
+        return np.linspace(0.0, 1.0, path.shape[0])
+    return np.concatenate([[0.0], np.cumsum(steps) / steps.sum()])

@@ -114,3 +114,23 @@ def test_the_thumb_part_can_play_slower_than_the_fingers():
     _, q = run(lambda t: Seen(t, "hold", ("thumb",) if t >= 2.2 else ()), until=4.0, config=config)
     assert q[1.2][THUMB_ROT] == pytest.approx(0.5, abs=0.02)  # half the thumb's part in half of thumb_s
     assert q[2.19][INDEX] == 0.0 and q[3.0][INDEX] > 0.5
+
+
+def test_an_even_pace_plays_the_same_path_at_an_even_speed():
+    """A thumb that closes 90 % of the way in the first tenth of its recorded samples: played "even", it is
+    half-way along its path at half its part's time, through the same postures."""
+    movement = np.zeros((11, 20))
+    movement[:, THUMB_ROT] = [0.0, 0.9, 0.91, 0.92, 0.93, 0.94, 0.95, 0.96, 0.97, 0.98, 1.0]
+    seen = Seen(0.0, "hold")
+    for pace, half in (("recorded", 0.94), ("even", 0.5)):
+        op = VisualFeedbackOperator(movement, VisualFeedbackConfig(grasp_s=1.0, thumb_pace=pace), LOWER, UPPER)
+        op.observe(seen)
+        q = {t: op(t)[THUMB_ROT] for t in (0.2, 0.7)}
+        assert q[0.2] == 0.0 and q[0.7] == pytest.approx(half, abs=0.011), pace
+
+
+def test_a_bad_thumb_pace_is_refused(tmp_path):
+    bad = tmp_path / "op.yaml"
+    bad.write_text("thumb_pace: fast\n")
+    with pytest.raises(ConfigError, match="thumb_pace"):
+        load_config(VisualFeedbackConfig, bad)
