@@ -37,7 +37,7 @@ import dataclasses
 
 import numpy as np
 
-from synteleop.robot import ALLEGRO_JOINT_NAMES
+from synteleop.robot import ALLEGRO_JOINT_NAMES, ALLEGRO_THUMB_JOINTS
 
 from .allegro_map import JointRule
 from .joints import HUMAN_JOINT_NAMES, JOINT_INDEX
@@ -106,9 +106,6 @@ def fit_map(
     return out
 
 
-THUMB_JOINTS = ALLEGRO_JOINT_NAMES[12:]
-
-
 def sequenced_thumb(
     source: str, open_h: float, grasp_h: float, open_a: dict, tuck: dict, opposed: dict
 ) -> dict[str, JointRule]:
@@ -117,7 +114,7 @@ def sequenced_thumb(
     moves in one of the two stages only; it is held at the stage's end values by a floor and a ceiling."""
     mid = 0.5 * (open_h + grasp_h)
     rules = {}
-    for name in THUMB_JOINTS:
+    for name in ALLEGRO_THUMB_JOINTS:
         a0, a1, a2 = open_a.get(name, 0.0), tuck.get(name, 0.0), opposed.get(name, 0.0)
         if a1 != a0 and a2 != a1:
             raise ValueError(f"{name}: a thumb joint moves in one stage only (open {a0}, tuck {a1}, opposed {a2})")
@@ -170,9 +167,9 @@ class CalibrationConfig:
         thumb = self.sequenced_thumb
         if thumb.source not in HUMAN_JOINT_NAMES:
             raise ValueError(f"sequenced_thumb.source: unknown human joint {thumb.source!r}")
-        unknown = sorted((set(thumb.tuck) | set(thumb.opposed)) - set(THUMB_JOINTS))
+        unknown = sorted((set(thumb.tuck) | set(thumb.opposed)) - set(ALLEGRO_THUMB_JOINTS))
         if unknown:
-            raise ValueError(f"sequenced_thumb: not thumb joints {unknown}; use {list(THUMB_JOINTS)}")
+            raise ValueError(f"sequenced_thumb: not thumb joints {unknown}; use {list(ALLEGRO_THUMB_JOINTS)}")
 
     def prototypes(self) -> dict[str, np.ndarray]:
         return {g: _vector(self.grasps[g].human_prototype, HUMAN_JOINT_NAMES) for g in GRASPS[1:]}

@@ -13,6 +13,8 @@ import numpy as np
 
 IIWA_JOINT_NAMES: tuple[str, ...] = tuple(f"iiwa_joint_{i}" for i in range(1, 8))
 ALLEGRO_JOINT_NAMES: tuple[str, ...] = tuple(f"joint_{i}" for i in range(16))
+# The thumb's joints (rotation into opposition, abduction, MCP, IP); 0..3 index, 4..7 middle, 8..11 ring.
+ALLEGRO_THUMB_JOINTS: tuple[str, ...] = ALLEGRO_JOINT_NAMES[12:]
 # The order of every 23-vector of the robot (state, commands of the whole robot).
 ROBOT_JOINT_NAMES: tuple[str, ...] = IIWA_JOINT_NAMES + ALLEGRO_JOINT_NAMES
 ARM_FLANGE_FRAME = "iiwa_link_7"

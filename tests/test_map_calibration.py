@@ -66,7 +66,8 @@ def test_the_shipped_calibrated_map_loads_by_name_and_differs_from_the_published
 
 def test_the_sequenced_thumb_tucks_in_the_first_half_and_turns_in_over_the_second():
     from synteleop.allegro_map import AllegroLimits, AllegroMap, load_map_rules
-    from synteleop.map_calibration import THUMB_JOINTS, sequenced_thumb
+    from synteleop.map_calibration import sequenced_thumb
+    from synteleop.robot import ALLEGRO_THUMB_JOINTS
 
     tuck = {"joint_12": 0.263, "joint_13": 1.16, "joint_14": 0.96, "joint_15": 1.7}
     opposed = {**tuck, "joint_12": 0.92}
@@ -84,7 +85,7 @@ def test_the_sequenced_thumb_tucks_in_the_first_half_and_turns_in_over_the_secon
     np.testing.assert_allclose(thumb(0.27), [0.263, 1.16, 0.96, 1.7], atol=1e-12)  # tucked, not yet turned
     np.testing.assert_allclose(thumb(0.33), [0.5915, 1.16, 0.96, 1.7], atol=1e-12)  # half-way turned in
     np.testing.assert_allclose(thumb(0.6), [0.92, 1.16, 0.96, 1.7], atol=1e-12)  # held beyond the grasp value
-    assert set(rules) == set(THUMB_JOINTS)
+    assert set(rules) == set(ALLEGRO_THUMB_JOINTS)
     with pytest.raises(ValueError, match="joint_12: a thumb joint moves in one stage only"):
         sequenced_thumb("thumb_cmc_abduction", 0.15, 0.39, {"joint_12": 0.263}, {**tuck, "joint_12": 0.3}, opposed)
 

@@ -51,8 +51,8 @@ def run(args: argparse.Namespace) -> int:
     share = closing_share(moves)
     fitted = fit_map(human, allegro, published, share, config.min_closing_share)
     out = Path(args.out) if args.out else packaged(MAP_FILE)
-    if _same_rules(out, fitted):
-        kept = load_map_rules(out)
+    kept = _kept_rules(out, fitted)
+    if kept is not None:
         fitted = {name: (kept[name], rms) for name, (_, rms) in fitted.items()}
         print(f"kept {out}: the refit agrees with it within {SAME_RAD:g} (other CPUs differ in the last bits)")
     else:
@@ -74,19 +74,21 @@ def run(args: argparse.Namespace) -> int:
 SAME_RAD = 1e-12
 
 
-def _same_rules(path: Path, fitted: dict) -> bool:
-    """Whether the map at path has the fitted rules' sources and, within SAME_RAD, their gains and offsets."""
+def _kept_rules(path: Path, fitted: dict) -> dict | None:
+    """The map at path, read once, if it has the fitted rules' sources and, within SAME_RAD, their gains and
+    offsets; else None (it is then rewritten)."""
     from synteleop.allegro_map import load_map_rules
 
     if not path.exists():
-        return False
+        return None
     old = load_map_rules(path)
-    return all(
+    same = all(
         old[name].source == rule.source
         and abs(old[name].gain - rule.gain) <= SAME_RAD
         and abs(old[name].offset - rule.offset) <= SAME_RAD
         for name, (rule, _) in fitted.items()
     )
+    return old if same else None
 
 
 def _yaml(fitted: dict, human: dict, allegro: dict, nearest: int) -> str:
@@ -123,8 +125,8 @@ def _rule_line(name: str, rule, rms: float | None = None) -> str:
 def _sequenced_yaml(fitted: dict, config, moves: np.ndarray, allegro_open: np.ndarray) -> str:
     """The sequenced map: the calibrated finger rules, the thumb of map_calibration.sequenced_thumb."""
     from synteleop.joints import JOINT_INDEX
-    from synteleop.map_calibration import THUMB_JOINTS, sequenced_thumb
-    from synteleop.robot import ALLEGRO_JOINT_NAMES
+    from synteleop.map_calibration import sequenced_thumb
+    from synteleop.robot import ALLEGRO_JOINT_NAMES, ALLEGRO_THUMB_JOINTS
 
     thumb = config.sequenced_thumb
     column = moves[:, :, JOINT_INDEX[thumb.source]]
@@ -138,8 +140,8 @@ def _sequenced_yaml(fitted: dict, config, moves: np.ndarray, allegro_open: np.nd
         f"# {thumb.source}: from its median first recorded value ({open_h:.3f} rad) half-way to its median final",
         f"# value ({grasp_h:.3f} rad) the Allegro thumb tucks, over the second half it turns into opposition;",
         "# each joint holds its stage's end value (floor, ceiling). Tuck and opposed postures [rad]:",
-        "#   tuck: " + " ".join(f"{n} {thumb.tuck.get(n, 0.0):.3f}" for n in THUMB_JOINTS),
-        "#   opposed: " + " ".join(f"{n} {thumb.opposed.get(n, 0.0):.3f}" for n in THUMB_JOINTS),
+        "#   tuck: " + " ".join(f"{n} {thumb.tuck.get(n, 0.0):.3f}" for n in ALLEGRO_THUMB_JOINTS),
+        "#   opposed: " + " ".join(f"{n} {thumb.opposed.get(n, 0.0):.3f}" for n in ALLEGRO_THUMB_JOINTS),
         "joints:",
     ]
     for name, (rule, rms) in fitted.items():
