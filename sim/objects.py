@@ -3,7 +3,8 @@
 The five presets are `object_preset`'s three shapes (the published protocol's objects, with where
 the hand grasps them and sim-check's finger and thumb targets). Every other object rests on the
 table in its model orientation (rpy 0; z_on_table), its bounding box centred at the presets'
-x, y (OBJECT_XY), and is grasped by the one rule of `grasp_center_in_hand`.
+x, y (OBJECT_XY), and is grasped by the rule of `grasp_center_in_hand` (a sphere's clearance is the
+sphere preset's, every other object's the cube preset's).
 """
 
 import dataclasses as dc
@@ -67,6 +68,13 @@ def object_preset(name: str, mu: float) -> GraspSpec:
 PALM_ABOVE_TOP = 0.0225
 # Where the bounding box's centre sits along the fingers (z_H) [m]: the cube's and mustard's value.
 ALONG_FINGERS = 0.082
+# A sphere (a body that narrows toward the table) is grasped as the sphere preset is: hand_root's
+# palm plane 12.5 mm above its collision top (the palm's front face 1 mm above its drawn top), its
+# centre 0.105 m out along the fingers, so that the fingertips and the thumb close below its
+# equator. With the cube's clearance a small sphere rolled out from under the closing hand (README,
+# "The thumb's path: the ablation continued", objects never tuned on).
+SPHERE_PALM_ABOVE_TOP = 0.0125
+SPHERE_ALONG_FINGERS = 0.105
 
 
 @dc.dataclass(frozen=True)
@@ -77,18 +85,20 @@ class ObjectGrasp:
     center_in_hand: tuple[float, float, float]
 
 
-def grasp_center_in_hand(lo: np.ndarray, hi: np.ndarray) -> tuple[float, float, float]:
+def grasp_center_in_hand(lo: np.ndarray, hi: np.ndarray, sphere: bool = False) -> tuple[float, float, float]:
     """Where the body origin sits in H at the grasp, from the resting bounding box [lo, hi] (W axes,
     relative to the origin) [m]. Palm down (x_H = -z_W, y_H = y_W, z_H = x_W): the palm plane
     PALM_ABOVE_TOP above the top face, the box centred across the hand (y_H) and ALONG_FINGERS
     out along them. Derived from the cube preset, which it reproduces exactly (0.05, 0, 0.082):
     the cube's clearance was set so the fingertips close without touching the table, which any
-    object needs. The sphere preset's (palm face 1 mm above, fingertips below the equator) suits
-    a body that narrows toward the table, not a flat-sided one. For the mustard preset the rule
-    gives x 0.068 (the preset: 0.059, placed lower by hand) and z 0.082 (the same)."""
+    flat-sided object needs. For the mustard preset the rule gives x 0.068 (the preset: 0.059,
+    placed lower by hand) and z 0.082 (the same). A `sphere` takes the sphere preset's clearance
+    and reach instead (SPHERE_PALM_ABOVE_TOP, SPHERE_ALONG_FINGERS), which it reproduces for the
+    preset's box."""
     centre = 0.5 * (np.asarray(lo, float) + np.asarray(hi, float))
     across = float(-centre[1]) + 0.0  # + 0.0: 0.0, not -0.0, for a centred box
-    return (float(hi[2] + PALM_ABOVE_TOP), across, float(ALONG_FINGERS - centre[0]))
+    above, along = (SPHERE_PALM_ABOVE_TOP, SPHERE_ALONG_FINGERS) if sphere else (PALM_ABOVE_TOP, ALONG_FINGERS)
+    return (float(hi[2] + above), across, float(along - centre[0]))
 
 
 def object_config(spec: ObjectSpec) -> ObjectConfig:
@@ -114,4 +124,4 @@ def object_grasp(spec: ObjectSpec, drake_models: str = ""):
     lo, hi = resting_box(obj, drake_models)
     centre = 0.5 * (lo + hi)
     obj = dc.replace(obj, xyz=[OBJECT_XY[0] - float(centre[0]), OBJECT_XY[1] - float(centre[1]), 0.0])
-    return ObjectGrasp(obj, grasp_center_in_hand(lo, hi))
+    return ObjectGrasp(obj, grasp_center_in_hand(lo, hi, sphere=spec.kind == "sphere"))

@@ -134,13 +134,30 @@ def test_the_five_keys_are_the_unchanged_presets():
 
 
 def test_grasp_rule_uses_only_the_resting_box(drake_models_dir):
-    from synteleop.sim.objects import ALONG_FINGERS, PALM_ABOVE_TOP, grasp_center_in_hand, object_grasp
+    from synteleop.sim.objects import (
+        ALONG_FINGERS,
+        PALM_ABOVE_TOP,
+        SPHERE_ALONG_FINGERS,
+        SPHERE_PALM_ABOVE_TOP,
+        grasp_center_in_hand,
+        object_grasp,
+    )
     from synteleop.sim.scene import resting_box
     from synteleop.tools.experiment import object_setup
 
     # The rule reproduces the cube preset from the cube's box.
     cube = object_setup("cube_mu0.8")
     assert grasp_center_in_hand(*resting_box(cube.object)) == pytest.approx(cube.center_in_hand, abs=1e-12)
+    # ... and, for a sphere, the sphere preset from its box; other spheres keep its clearance and reach.
+    preset = object_setup("sphere_mu0.2")
+    assert grasp_center_in_hand(*resting_box(preset.object), sphere=True) == pytest.approx(
+        preset.center_in_hand, abs=1e-12
+    )
+    small = object_grasp(parse_object_spec("sphere:r=0.035,mu=0.5,mass=0.08"))
+    top = resting_box(small.object)[1][2]
+    assert small.center_in_hand == pytest.approx((top + SPHERE_PALM_ABOVE_TOP, 0.0, SPHERE_ALONG_FINGERS))
+    assert small.center_in_hand[0] == pytest.approx(0.047)
+    assert SPHERE_PALM_ABOVE_TOP < PALM_ABOVE_TOP
     box = object_grasp(parse_object_spec("box:x=0.05,y=0.06,z=0.07,mu=0.8,mass=0.1"))
     assert box.center_in_hand == pytest.approx((0.035 + PALM_ABOVE_TOP, 0.0, ALONG_FINGERS))
     # An off-centre model (the mustard's collision box sits 15 mm along its y): the box, not the
