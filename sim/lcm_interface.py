@@ -272,8 +272,7 @@ def _status_sender(message_type, n, name, fields):
             msg.num_joints = n
             for port_name, field in fields.items():
                 port = self._inputs[port_name]
-                value = port.Eval(context) if port.HasValue(context) else np.zeros(n)
-                setattr(msg, field, [float(v) for v in value])
+                setattr(msg, field, port.Eval(context).tolist() if port.HasValue(context) else [0.0] * n)
             output.set_value(msg)
 
     system = StatusSender()
@@ -352,10 +351,10 @@ def ObjectStateSender(plant, bodies: dict):
             msg.utime = int(round(context.get_time() * 1e6))
             msg.num_objects = len(names)
             msg.name = list(names)
-            msg.position = [list(poses[i].translation()) for i in indices]
-            msg.quaternion = [list(poses[i].rotation().ToQuaternion().wxyz()) for i in indices]
-            msg.linear_velocity = [list(velocities[i].translational()) for i in indices]
-            msg.angular_velocity = [list(velocities[i].rotational()) for i in indices]
+            msg.position = [poses[i].translation().tolist() for i in indices]
+            msg.quaternion = [poses[i].rotation().ToQuaternion().wxyz().tolist() for i in indices]
+            msg.linear_velocity = [velocities[i].translational().tolist() for i in indices]
+            msg.angular_velocity = [velocities[i].rotational().tolist() for i in indices]
             output.set_value(msg)
 
     system = Sender()

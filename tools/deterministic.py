@@ -99,6 +99,7 @@ def run_trial(
     frames = _Frames(operator, 1.0 / trial.operator_fps, end)
     n_arm = int(np.floor(end / trial.arm_period_s)) + 1
     trace = _Trace(server, obj, p_obj0)
+    status = _status_outputs(server) if log_status else []
     next_frame, next_arm = 0, 0
     t_status = 0.0
     grasp_contacts = None
@@ -115,7 +116,7 @@ def run_trial(
         if frames.watcher is not None:
             frames.watcher(page_state(server, obj, X_WH, traj_cfg.phase(t_status), t_status))
         if writer and log_status:
-            _write_status(writer, server, t_status)
+            _write_status(writer, status, t_status)
         if on_sample is not None:
             on_sample(t_status, server)
         t_status = round(t_status + status_period_s, 9)
@@ -258,13 +259,19 @@ def _summary(obj, trace: _Trace, traj_cfg, grasp_contacts, core, operator, wall:
     }
 
 
-def _write_status(writer: LogWriter, server, t: float) -> None:
-    """The simulation's status messages at sim time t [s], stamped with t."""
+def _status_outputs(server) -> list[tuple]:
+    """(channel, its diagram output port, the server's context) of each status channel, looked up once."""
     from synteleop.sim.server import status_ports
 
+    return [(channel, server.diagram.GetOutputPort(port), server.context)
+            for channel, port in status_ports(server.config.lcm).items()]  # fmt: skip
+
+
+def _write_status(writer: LogWriter, status: list[tuple], t: float) -> None:
+    """The simulation's status messages (_status_outputs) at sim time t [s], stamped with t."""
     utime = int(round(t * 1e6))
-    for channel, port in status_ports(server.config.lcm).items():
-        writer.write(channel, server.diagram.GetOutputPort(port).Eval(server.context).encode(), utime)
+    for channel, port, context in status:
+        writer.write(channel, port.Eval(context).encode(), utime)
 
 
 def page_state(server, object_name: str, X_WH, arm_phase: str, t: float):
