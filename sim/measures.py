@@ -18,15 +18,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from synteleop.robot import HAND_FRAME, PALM_CENTER_H
+from synteleop.robot import ALLEGRO_DIGIT_JOINTS, HAND_FRAME, PALM_CENTER_H
 
 LIFT_MIN_RISE_M = 0.1
 HOLD_MAX_PALM_DISTANCE_M = 0.1
 MIN_GRASP_DIGITS = 2
 DIGIT_NAMES = ("index", "middle", "ring", "thumb", "palm")
-# Allegro links by digit: index link_0..3, middle 4..7, ring 8..11, thumb 12..15; the palm is hand_root.
+# Allegro links by digit (link_i is moved by joint_i: robot.ALLEGRO_DIGIT_JOINTS); the palm is hand_root.
 DIGIT_OF_LINK = {
-    **{f"link_{4 * d + i}": name for d, name in enumerate(DIGIT_NAMES[:4]) for i in range(4)},
+    **{f"link_{i}": name for name, joints in ALLEGRO_DIGIT_JOINTS.items() for i in joints},
     HAND_FRAME: "palm",
 }
 

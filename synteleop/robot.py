@@ -13,8 +13,12 @@ import numpy as np
 
 IIWA_JOINT_NAMES: tuple[str, ...] = tuple(f"iiwa_joint_{i}" for i in range(1, 8))
 ALLEGRO_JOINT_NAMES: tuple[str, ...] = tuple(f"joint_{i}" for i in range(16))
-# The thumb's joints (rotation into opposition, abduction, MCP, IP); 0..3 index, 4..7 middle, 8..11 ring.
-ALLEGRO_THUMB_JOINTS: tuple[str, ...] = ALLEGRO_JOINT_NAMES[12:]
+# Each digit's joints (and links: joint_i moves link_i), as indices into ALLEGRO_JOINT_NAMES.
+ALLEGRO_DIGIT_JOINTS: dict[str, range] = {
+    "index": range(0, 4), "middle": range(4, 8), "ring": range(8, 12), "thumb": range(12, 16)
+}  # fmt: skip
+# The thumb's joints (rotation into opposition, abduction, MCP, IP).
+ALLEGRO_THUMB_JOINTS: tuple[str, ...] = tuple(ALLEGRO_JOINT_NAMES[i] for i in ALLEGRO_DIGIT_JOINTS["thumb"])
 # The order of every 23-vector of the robot (state, commands of the whole robot).
 ROBOT_JOINT_NAMES: tuple[str, ...] = IIWA_JOINT_NAMES + ALLEGRO_JOINT_NAMES
 ARM_FLANGE_FRAME = "iiwa_link_7"

@@ -26,7 +26,7 @@ from synteleop.allegro_map import ALLEGRO_JOINT_ROLES, AllegroMap, allegro_limit
 from synteleop.hand_angles import landmarks_to_angles_batch
 from synteleop.joints import HUMAN_JOINT_NAMES
 from synteleop.landmarks import image_to_metric
-from synteleop.robot import ALLEGRO_JOINT_NAMES
+from synteleop.robot import ALLEGRO_DIGIT_JOINTS, ALLEGRO_JOINT_NAMES
 from synteleop.synergies import PROJECTION_MODES, SynergyBasis, default_basis, reconstruction_rmse
 from synteleop.tracking import TrackResult, track_video
 
@@ -202,7 +202,13 @@ def plot_summary(series: dict, summary: dict, path: str | Path) -> None:
     ax.set_ylabel("RMSE [deg]")
     ax.set_title(f"reconstruction error ({summary['projection']})")
     for ax, (title, cols) in zip(
-        axes.flat[6:], [("index + middle", range(0, 8)), ("ring", range(8, 12)), ("thumb", range(12, 16))], strict=True
+        axes.flat[6:],
+        [
+            ("index + middle", [*ALLEGRO_DIGIT_JOINTS["index"], *ALLEGRO_DIGIT_JOINTS["middle"]]),
+            ("ring", ALLEGRO_DIGIT_JOINTS["ring"]),
+            ("thumb", ALLEGRO_DIGIT_JOINTS["thumb"]),
+        ],
+        strict=True,
     ):
         for c in cols:
             (line,) = ax.plot(

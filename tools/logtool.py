@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from synteleop.channels import Channels
+from synteleop.robot import ALLEGRO_DIGIT_JOINTS
 
 from .logio import Decoder, read_log
 
@@ -32,7 +33,7 @@ from .logio import Decoder, read_log
 C = Channels()
 PLOT_CHANNELS = (C.allegro_command, C.allegro_status, C.iiwa_command, C.iiwa_status, C.synergy_state, C.hand_angles,
                  C.object_state, C.hand_pose)  # fmt: skip
-FINGERS = (("index", range(0, 4)), ("middle", range(4, 8)), ("ring", range(8, 12)), ("thumb", range(12, 16)))
+FINGERS = tuple(ALLEGRO_DIGIT_JOINTS.items())
 
 
 def log_info(path) -> dict:

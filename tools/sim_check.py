@@ -33,7 +33,7 @@ import time
 
 import numpy as np
 
-from synteleop.robot import ALLEGRO_JOINT_NAMES, IIWA_JOINT_NAMES, fingertip_spheres
+from synteleop.robot import ALLEGRO_DIGIT_JOINTS, ALLEGRO_JOINT_NAMES, IIWA_JOINT_NAMES, fingertip_spheres
 from synteleop.sim import measures
 from synteleop.sim.arm_plan import ArmIK, ScriptedTrajectory, protocol_trajectory
 from synteleop.sim.config import SimConfig, load_sim_config
@@ -100,10 +100,10 @@ def _smooth(s: float) -> float:
 
 
 def _hand_posture(fingers: tuple, thumb: tuple) -> np.ndarray:
-    q = np.zeros(16)
-    for base in (0, 4, 8):
-        q[base + 1 : base + 4] = fingers
-    q[12:16] = thumb
+    q = np.zeros(len(ALLEGRO_JOINT_NAMES))
+    for digit in ("index", "middle", "ring"):
+        q[list(ALLEGRO_DIGIT_JOINTS[digit][1:])] = fingers
+    q[list(ALLEGRO_DIGIT_JOINTS["thumb"])] = thumb
     return q
 
 
