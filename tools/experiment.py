@@ -18,7 +18,8 @@ units (`sphere:r=R,mu=M,mass=KG`, `box:x=X,y=Y,z=Z,mu=M,mass=KG`,
 `cylinder:r=R,h=H,mu=M,mass=KG`); a bad spec is a one-line error, exit 2,
 before any trial. Such an object rests in its model orientation with its
 bounding box centred where the presets stand and is grasped by one rule from
-that box (sim/objects.py grasp_center_in_hand); results are keyed by the spec
+that box, with the sphere preset's clearance for a sphere and the cube
+preset's for the rest (sim/objects.py grasp_center_in_hand); results are keyed by the spec
 as given. Conditions: all DOF, 1..4
 synergies (default basis, linear projection). Each trial is the whole
 pipeline in simulation time (synteleop.tools.deterministic.run_trial): the
