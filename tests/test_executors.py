@@ -16,7 +16,7 @@ from synteleop.tools.executors import run_tasks
 from .conftest import require, wait_until
 
 SWEEP = ["--operator", "top_grasp", "--objects", "cube_mu0.8", "--conditions", "all,2", "--trials", "2", "--seed", "3"]
-ONE_TRIAL = ["--operator", "top_grasp", "--objects", "cube_mu0.8", "--conditions", "2", "--trials", "1", "--seed", "3"]
+TWO_TRIALS = ["--operator", "top_grasp", "--objects", "cube_mu0.8", "--conditions", "2", "--trials", "2", "--seed", "3"]
 TIMING_KEYS = ("wall_time_s",)
 
 
@@ -104,30 +104,65 @@ def test_ray_gives_the_local_rows_and_logs(tmp_path, drake_models_dir):
     assert wait_until(lambda: _ray_processes() <= before, 20), _ray_processes() - before
 
 
-@pytest.mark.slow
-def test_ray_runs_on_an_existing_cluster(tmp_path, drake_models_dir):
-    """`ray start --head` as a user would (2 CPUs, a private port), then `--executor ray --address`: the same row
-    and log as the local executor for one trial; the cluster is stopped by its process group afterwards,
-    leaving no Ray daemon behind."""
-    _require_ray()
-    before = _ray_processes()
+def _ray_start(*args: str) -> subprocess.Popen:
+    """`ray start ... --block` of 1 CPU in a session of its own, as a user starts a node."""
     ray = Path(sys.executable).with_name("ray")
-    port = 20000 + os.getpid() % 20000
-    head = subprocess.Popen([str(ray), "start", "--head", "--num-cpus", "2", "--port", str(port), "--block",
-                             "--include-dashboard", "false", "--disable-usage-stats"],
+    return subprocess.Popen([str(ray), "start", "--num-cpus", "1", "--block", "--disable-usage-stats", *args],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                             start_new_session=True)  # fmt: skip
+
+
+def _ray_stop(node: subprocess.Popen) -> None:
+    os.killpg(node.pid, signal.SIGINT)  # `ray start --block` stops its daemons on SIGINT (SIGTERM: after 30 s)
     try:
-        assert wait_until(lambda: any("raylet" in p for p in _ray_processes() - before), 60), "no raylet started"
-        ray_rows, ray_logs = _sweep(tmp_path / "cluster", "--executor", "ray", "--address", f"127.0.0.1:{port}",
-                                    sweep=ONE_TRIAL)  # fmt: skip
+        node.wait(timeout=30)
+    except subprocess.TimeoutExpired:
+        os.killpg(node.pid, signal.SIGKILL)
+        node.wait(timeout=10)
+
+
+def _nodes_running(address: str, tasks: int) -> set[str]:
+    """The ids of the nodes that ran `tasks` tasks of 1 CPU, each held for 2 s so that none waits for another."""
+    import ray
+
+    ray.init(address=address, logging_level="ERROR")
+    try:
+
+        @ray.remote(num_cpus=1)
+        def node_id() -> str:
+            import time
+
+            time.sleep(2.0)
+            return ray.get_runtime_context().get_node_id()
+
+        return set(ray.get([node_id.remote() for _ in range(tasks)]))
     finally:
-        os.killpg(head.pid, signal.SIGINT)  # `ray start --block` stops its daemons on SIGINT (SIGTERM: after 30 s)
-        try:
-            head.wait(timeout=30)
-        except subprocess.TimeoutExpired:
-            os.killpg(head.pid, signal.SIGKILL)
-            head.wait(timeout=10)
-    local_rows, local_logs = _sweep(tmp_path / "local", "--jobs", "1", sweep=ONE_TRIAL)
-    assert ray_rows == local_rows and len(ray_logs) == 1 and ray_logs == local_logs
+        ray.shutdown()
+
+
+@pytest.mark.slow
+def test_ray_runs_on_an_existing_cluster_of_two_nodes(tmp_path, drake_models_dir):
+    """`ray start --head` and `ray start --address` as a user does on two machines, here two nodes of 1 CPU each
+    on this one (each its own raylet and object store), then `--executor ray --address`: the cluster runs tasks on
+    both nodes, and two trials give the local executor's rows and logs; the nodes are stopped by their process
+    groups afterwards, leaving no Ray daemon behind."""
+    _require_ray()
+    before = _ray_processes()
+    raylets = lambda: sum("raylet" in p for p in _ray_processes() - before)  # noqa: E731
+    port = 20000 + os.getpid() % 20000
+    address = f"127.0.0.1:{port}"
+    nodes = [_ray_start("--head", "--port", str(port), "--include-dashboard", "false")]
+    try:
+        assert wait_until(lambda: raylets() == 1, 60), "the head started no raylet"
+        nodes.append(_ray_start("--address", address))
+        assert wait_until(lambda: raylets() == 2, 60), "the second node started no raylet"
+        assert len(_nodes_running(address, 2)) == 2
+        ray_rows, ray_logs = _sweep(tmp_path / "cluster", "--executor", "ray", "--address", address, sweep=TWO_TRIALS)
+    finally:
+        for node in reversed(nodes):
+            _ray_stop(node)
+    local_rows, local_logs = _sweep(tmp_path / "local", "--jobs", "1", sweep=TWO_TRIALS)
+    key = lambda r: (r["object"], r["condition"], r["trial"])  # noqa: E731
+    assert sorted(ray_rows, key=key) == sorted(local_rows, key=key)
+    assert len(ray_logs) == 2 and ray_logs == local_logs
     assert wait_until(lambda: _ray_processes() <= before, 20), _ray_processes() - before
