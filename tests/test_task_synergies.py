@@ -172,11 +172,17 @@ def test_fit_logs_uses_the_lifted_trials_grasp_postures(tmp_path, capsys):
     assert _span_gap(basis.V[:, :2], directions) < 1e-6
     np.testing.assert_allclose(basis.mean, open_q)
     assert {e["log"] for e in basis.provenance["logs"]} == {p.split("/")[-1] for j, p in enumerate(logs) if j != 2}
-    assert basis.provenance["command"].startswith("synteleop synergies fit-logs ")
+    # Every log of the folder: recorded as the folder's glob; a subset: as the paths given.
+    assert basis.provenance["command"].startswith(f"synteleop synergies fit-logs {tmp_path / 'logs'}/*.lcmlog --")
 
     held = tmp_path / "held.json"
     assert cli.main(["synergies", "fit-logs", *logs, "--hold-out", "mustard", "--out", str(held)]) == 0
     assert {e["object"] for e in SynergyBasis.load(held).provenance["logs"]} == {"sphere_mu0.8"}
+    some = tmp_path / "some.json"
+    assert cli.main(["synergies", "fit-logs", *logs[:3], "--out", str(some)]) == 0
+    assert (
+        SynergyBasis.load(some).provenance["command"].startswith(f"synteleop synergies fit-logs {' '.join(logs[:3])} ")
+    )
     assert SynergyBasis.load(held).num_samples == 3
 
 

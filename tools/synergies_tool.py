@@ -328,8 +328,20 @@ def _origin(kind: str, open_commands: list[np.ndarray]) -> np.ndarray | None:
     return np.asarray(open_commands[0], dtype=float)
 
 
+def _logs_words(logs: list[str]) -> list[str]:
+    """The logs as given, or FOLDER/*.lcmlog when they are every log of one folder (what a shell's glob
+    expanded): a sweep's 250 paths need not be spelled out in the provenance, which lists the logs used."""
+    paths = [Path(p) for p in logs]
+    folders = {p.parent for p in paths}
+    if len(folders) == 1:
+        folder = folders.pop()
+        if sorted(p.name for p in paths) == sorted(q.name for q in folder.glob("*.lcmlog")):
+            return [str(folder / "*.lcmlog")]
+    return [str(p) for p in paths]
+
+
 def _fit_logs_words(args: argparse.Namespace) -> list[str]:
-    words = [str(p) for p in args.logs]
+    words = _logs_words(args.logs)
     for flag in ("results", "hold_out", "conditions", "origin", "name", "out"):
         value = getattr(args, flag)
         if value:
