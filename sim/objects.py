@@ -14,7 +14,7 @@ import numpy as np
 from synteleop.object_spec import PRESETS, ObjectSpec
 
 from .config import ObjectConfig
-from .scene import resting_box
+from .scene import resting_box, visible_box
 
 # The published protocol's objects stand here in W [m] (the experiment offsets them per trial).
 OBJECT_XY = (0.55, 0.0)
@@ -99,6 +99,12 @@ def grasp_center_in_hand(lo: np.ndarray, hi: np.ndarray, sphere: bool = False) -
     across = float(-centre[1]) + 0.0  # + 0.0: 0.0, not -0.0, for a centred box
     above, along = (SPHERE_PALM_ABOVE_TOP, SPHERE_ALONG_FINGERS) if sphere else (PALM_ABOVE_TOP, ALONG_FINGERS)
     return (float(hi[2] + above), across, float(along - centre[0]))
+
+
+def visible_width(obj: ObjectConfig, drake_models: str = "") -> float:
+    """The narrowest horizontal extent of the object's visible box [m]: how wide a hand must open to span it."""
+    lo, hi = visible_box(obj, drake_models)
+    return float(min(hi[0] - lo[0], hi[1] - lo[1]))
 
 
 def object_config(spec: ObjectSpec) -> ObjectConfig:

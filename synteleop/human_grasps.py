@@ -26,7 +26,8 @@ from importlib import resources
 import numpy as np
 
 from .joints import HUMAN_JOINT_NAMES, west_hogan_to_ours
-from .synthetic_hand import POSTURES
+from .landmarks import INDEX, THUMB
+from .synthetic_hand import POSTURES, forward_kinematics
 
 SAMPLES_PER_MOVEMENT = 200
 REZERO = np.array(["rotation" in n or "abduction" in n for n in HUMAN_JOINT_NAMES])
@@ -80,6 +81,15 @@ def human_ranges(movements: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     moves = np.asarray(movements, dtype=float).reshape(-1, SAMPLES_PER_MOVEMENT, movements.shape[-1])
     angles = np.concatenate([rezero(m) for m in moves])
     return angles.min(axis=0), angles.max(axis=0)
+
+
+def final_apertures(movements: np.ndarray) -> np.ndarray:
+    """(..., 200, 20) movements -> (...) grip apertures [m]: the thumb tip to index tip distance of the
+    synthetic hand (its default geometry) at each movement's last sample, re-zeroed as the operator plays it."""
+    moves = np.asarray(movements, dtype=float)
+    last = np.stack([rezero(m)[-1] for m in moves.reshape(-1, *moves.shape[-2:])])
+    tips = forward_kinematics(last)
+    return np.linalg.norm(tips[:, THUMB[-1]] - tips[:, INDEX[-1]], axis=-1).reshape(moves.shape[:-2])
 
 
 def fit_jitter(world: np.ndarray) -> np.ndarray:

@@ -37,6 +37,11 @@ The rules (the README has them in words):
    `slip_m` since the grasp was squeezed, squeeze again (`slip_squeeze`).
 6. Every posture is clipped to the human joint ranges given (the glove data's
    range over all subjects and samples; see human_grasps.human_ranges).
+7. With `choose_by_size`, the movement played is chosen by what the page shows
+   of the object, its size: one of the drawn subject's recorded movements whose
+   hand ends at least as open (human_grasps.final_apertures) as the object is
+   wide (sim.objects.visible_width), a grasp made on an object at least that
+   big; the trial loop chooses it (tools/experiment.py).
 """
 
 import dataclasses
@@ -61,6 +66,8 @@ class VisualFeedbackConfig:
     # Playing the thumb's part [s] (0: grasp_s, like the fingers' part).
     thumb_s: float = 0.0
     thumb_first: bool = True
+    # Rule 7: play one of the drawn subject's movements whose hand ends at least as open as the object is wide.
+    choose_by_size: bool = False
     # How the thumb's part is timed: "recorded" (the movement's own timing) or "even" (along its recorded
     # path at an even speed: the same path, every stretch of it given time in proportion to its length).
     thumb_pace: str = "recorded"

@@ -2,6 +2,7 @@
 
 import csv
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -90,3 +91,43 @@ def test_the_default_map_is_the_one_the_operator_was_made_for():
 
     assert default_map("human") == "sequenced"
     assert {default_map(o) for o in ("top_grasp", "power_grasp", "pinch_grasp")} == {"published"}
+
+
+def test_the_operator_chooses_a_movement_that_ends_open_enough_for_the_object(tmp_path, drake_models_dir):
+    """Rule 7: with choose_by_size the closed-loop operator plays one of the drawn subject's movements whose hand
+    ends at least as open as the object is wide; open loop (the published protocol) and without the rule, the
+    draw is the one it always was."""
+    import dataclasses
+
+    from synteleop import shared
+    from synteleop.sim.objects import visible_width
+    from synteleop.tools import experiment as E
+
+    require_shared("data/synergies/west_hogan_2024/X_R2G_bySubject.mat")
+    movements = E._movements(str(shared.west_hogan_file("X_R2G_bySubject.mat")))
+    apertures = E._apertures(movements)
+    cube = E.object_setup("cube_mu0.8").object
+    width = visible_width(cube, str(drake_models_dir))
+    assert width == pytest.approx(0.055)
+    for subject in range(movements.shape[0]):
+        chosen = E._sized_movements(movements, subject, cube)
+        assert chosen and all(apertures[subject, k] >= width for k in chosen)
+        assert len(chosen) < movements.shape[1] or apertures[subject].min() >= width
+    wide = dataclasses.replace(cube, shape="box", box_size=[0.5, 0.5, 0.05])  # wider than any recorded hand opens
+    assert E._sized_movements(movements, 0, wide) == list(range(movements.shape[1]))
+
+    def drawn(feedback, operator_config=""):
+        spec = TrialSpec("cube_mu0.8", "all", 0, 0, "human", "pd", 0.002, 0.01, "", False, map_file="sequenced",
+                         feedback=feedback, operator_config=operator_config)  # fmt: skip
+        rng = E.trial_rng(spec.seed, spec.object_key, spec.index)
+        return E._trial_operator(spec, rng, 4.2, 1, cube)[1]
+
+    from synteleop.config import packaged
+
+    without = tmp_path / "operator_without_rule_7.yaml"
+    text = Path(packaged(E.OPERATOR_CONFIG)).read_text().replace("choose_by_size: true", "choose_by_size: false")
+    without.write_text(text)
+    assert drawn("visual", str(without)) == drawn("none")
+    chosen = drawn("visual")
+    s, m = (int(v) for v in chosen[1:].split("m"))
+    assert m in E._sized_movements(movements, s, cube) and apertures[s, m] >= width

@@ -134,3 +134,21 @@ def test_a_bad_thumb_pace_is_refused(tmp_path):
     bad.write_text("thumb_pace: fast\n")
     with pytest.raises(ConfigError, match="thumb_pace"):
         load_config(VisualFeedbackConfig, bad)
+
+
+def test_final_apertures_measure_how_open_each_movement_ends():
+    """Thumb tip to index tip of the synthetic hand at the last sample: an open hand ends wider than a pinch, and
+    a movement is measured as the operator plays it (re-zeroed to our open hand)."""
+    from synteleop.human_grasps import final_apertures
+    from synteleop.landmarks import INDEX, THUMB
+    from synteleop.synthetic_hand import POSTURES, forward_kinematics
+
+    open_, pinch = POSTURES["open"], POSTURES["pinch"]
+    stay = np.repeat(open_[None], 200, axis=0)
+    close = np.linspace(open_, pinch, 200)
+    apertures = final_apertures(np.stack([[stay, close]]))
+    assert apertures.shape == (1, 2)
+    tips = forward_kinematics(np.stack([open_, pinch]))
+    expected = np.linalg.norm(tips[:, THUMB[-1]] - tips[:, INDEX[-1]], axis=-1)
+    np.testing.assert_allclose(apertures[0], expected, atol=1e-12)
+    assert apertures[0, 0] > apertures[0, 1] + 0.02

@@ -145,7 +145,7 @@ def run_one(spec: TrialSpec) -> dict:
     preset, offset, config, trajectory = _trial_scene(spec, rng)
     close_at = trajectory.wait_s + trajectory.descend_s + trajectory.approach_s + 0.2
     noise_seed = int(rng.integers(2**31))
-    operator, movement_id = _trial_operator(spec, rng, close_at, noise_seed)
+    operator, movement_id = _trial_operator(spec, rng, close_at, noise_seed, preset.object)
     trial = _trial_config(spec, trajectory, close_at, preset, noise_seed)
     log_path = (
         Path(spec.out_dir) / "logs" / f"{spec.object_key}_{spec.condition}_{spec.index:03d}.lcmlog"
@@ -181,8 +181,9 @@ def _trial_scene(spec: TrialSpec, rng: np.random.Generator):
     return preset, offset, config, _approach_trajectory(protocol_trajectory(), spec.approach, obj, config)
 
 
-def _trial_operator(spec: TrialSpec, rng: np.random.Generator, close_at: float, noise_seed: int):
-    """(SyntheticOperator, movement id or None); a human operator draws its subject and movement from rng."""
+def _trial_operator(spec: TrialSpec, rng: np.random.Generator, close_at: float, noise_seed: int, obj):
+    """(SyntheticOperator, movement id or None); a human operator draws its subject and movement from rng (the
+    closed-loop one, with choose_by_size, among the subject's movements that suit `obj`'s size)."""
     from synteleop import shared
     from synteleop.human_grasps import default_jitter, movement_script
     from synteleop.synthetic_operator import SyntheticOperator, make_script
@@ -194,10 +195,14 @@ def _trial_operator(spec: TrialSpec, rng: np.random.Generator, close_at: float, 
     if path is None:
         raise FileNotFoundError("the human operator needs X_R2G_bySubject.mat in the shared folder")
     movements = _movements(str(path))
-    subject, movement = int(rng.integers(movements.shape[0])), int(rng.integers(movements.shape[1]))
+    subject = int(rng.integers(movements.shape[0]))
     if spec.feedback == "visual":
-        script = _visual_operator(movements, movements[subject, movement], spec)
+        config = _operator_config(spec)
+        choices = _sized_movements(movements, subject, obj) if config.choose_by_size else range(movements.shape[1])
+        movement = int(choices[int(rng.integers(len(choices)))])
+        script = _visual_operator(movements, movements[subject, movement], config, spec)
     else:
+        movement = int(rng.integers(movements.shape[1]))
         script = movement_script(
             movements[subject, movement], close_at_s=close_at, grasp_s=2.0, amplitude=spec.amplitude
         )
@@ -272,14 +277,29 @@ def _approach_label(approach: str, trajectory) -> str:
     return f"auto:{chosen}" if approach == "auto" else chosen
 
 
-def _visual_operator(movements: np.ndarray, movement: np.ndarray, spec: TrialSpec):
+def _operator_config(spec: TrialSpec):
+    """The closed-loop operator's config: --operator-config, or the packaged one."""
+    from synteleop.config import load_config, packaged
+    from synteleop.visual_operator import VisualFeedbackConfig
+
+    return load_config(VisualFeedbackConfig, spec.operator_config or packaged(OPERATOR_CONFIG))
+
+
+def _sized_movements(movements: np.ndarray, subject: int, obj) -> list[int]:
+    """Rule 7: the subject's movements whose hand ends at least as open as `obj` is wide (all if none does)."""
+    from synteleop.sim.objects import visible_width
+
+    width = visible_width(obj, _base_sim_config().drake_models)
+    fitting = [int(k) for k in np.flatnonzero(_apertures(movements)[subject] >= width)]
+    return fitting or list(range(movements.shape[1]))
+
+
+def _visual_operator(movements: np.ndarray, movement: np.ndarray, config, spec: TrialSpec):
     """The closed-loop operator (synteleop.visual_operator) playing one recorded movement, within the
     glove data's joint ranges over all subjects."""
-    from synteleop.config import load_config, packaged
     from synteleop.human_grasps import rezero
-    from synteleop.visual_operator import VisualFeedbackConfig, VisualFeedbackOperator
+    from synteleop.visual_operator import VisualFeedbackOperator
 
-    config = load_config(VisualFeedbackConfig, spec.operator_config or packaged(OPERATOR_CONFIG))
     lower, upper = _ranges(movements)
     operator = VisualFeedbackOperator(rezero(movement), config, lower, upper)
     operator.amplitude = spec.amplitude
@@ -297,6 +317,19 @@ def _ranges(movements: np.ndarray):
     if key not in _RANGES:
         _RANGES[key] = human_ranges(movements)
     return _RANGES[key]
+
+
+_APERTURES: dict = {}
+
+
+def _apertures(movements: np.ndarray) -> np.ndarray:
+    """(subjects, movements) final grip apertures [m], computed once per worker."""
+    from synteleop.human_grasps import final_apertures
+
+    key = id(movements)
+    if key not in _APERTURES:
+        _APERTURES[key] = final_apertures(movements)
+    return _APERTURES[key]
 
 
 _SIMULATIONS: dict = {}

@@ -12,3 +12,4 @@ squeeze_s: 0.3        # ... over this long
 slip_m: 0.005         # object motion in the palm seen as slip during the rise
 slip_squeeze: 0.2     # amplitude added per slip seen
 thumb_first: true     # the thumb's part of the movement first, then the fingers'
+choose_by_size: true  # play a recorded movement whose hand ends at least as open as the object is wide
