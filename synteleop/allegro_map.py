@@ -32,6 +32,17 @@ NAMED_MAPS = {
     "calibrated": "allegro_map_calibrated.yaml",
     "sequenced": "allegro_map_sequenced.yaml",
 }
+# Named maps that `synteleop calibrate-map` also refits for k synergies of the packaged basis (linear
+# projection), k in SYNERGY_COUNTS: the same rules placed on the source channels as k synergies pass them
+# (per_synergy_file names the file).
+PER_SYNERGY_MAPS = ("sequenced",)
+SYNERGY_COUNTS = (1, 2, 3, 4)
+
+
+def per_synergy_file(path: str | Path, k: int) -> str:
+    """Map file `path` refitted for k synergies: allegro_map_sequenced.yaml -> allegro_map_sequenced_k2.yaml."""
+    p = Path(path)
+    return str(p.with_name(f"{p.stem}_k{int(k)}{p.suffix}"))
 
 
 @dataclass

@@ -32,11 +32,19 @@ import numpy as np
 
 from synteleop.robot import ALLEGRO_JOINT_NAMES
 
-from .allegro_map import AllegroLimits, AllegroMap, load_map_rules
+from .allegro_map import (
+    NAMED_MAPS,
+    PER_SYNERGY_MAPS,
+    SYNERGY_COUNTS,
+    AllegroLimits,
+    AllegroMap,
+    load_map_rules,
+    per_synergy_file,
+)
 from .filters import OneEuroFilter, rate_limit
 from .hand_angles import InvalidLandmarksError, landmarks_to_angles
 from .landmarks import image_to_metric
-from .synergies import PROJECTION_MODES, SynergyBasis, SynergyProjector
+from .synergies import PROJECTION_MODES, SynergyBasis, SynergyProjector, default_basis_id
 from .synthetic_hand import POSTURES
 
 log = logging.getLogger("synteleop.retarget")
@@ -121,9 +129,8 @@ class RetargetFiles:
     def preload(self) -> "RetargetFiles":
         """Read every file a mode change can ask for (named maps, the configured map, both vector configs,
         the chains), so that none is read later."""
-        from .allegro_map import NAMED_MAPS
-
-        for name in (None, *NAMED_MAPS, self.config.map_file or None):
+        per_synergy = [per_synergy_file(NAMED_MAPS[name], k) for name in PER_SYNERGY_MAPS for k in SYNERGY_COUNTS]
+        for name in (None, *NAMED_MAPS, *per_synergy, self.config.map_file or None):
             self.map_rules(name)
         for name in RETARGETERS[1:]:
             self.vector_config(name)
@@ -168,6 +175,7 @@ class RetargetCore:
             raise ValueError(f"open_posture must be one of {sorted(POSTURES)}")
         self.allegro_basis = load_allegro_space(config)
         self._vector = None
+        self.projector = SynergyProjector(self.basis, 0)
         self.set_map(config.map_file or None)
         self.set_projection(config.k, config.projection)
         self.set_retargeter(config.retargeter)
@@ -209,15 +217,35 @@ class RetargetCore:
             self.projector = SynergyProjector(self.allegro_basis, int(k), "centred")
         else:
             self.projector = SynergyProjector(self.basis, int(k), mode)
+        self._apply_map()
         if self._vector is not None:
             self._build_vector(self.config.retargeter)
 
     def set_map(self, map_file: str | None) -> None:
-        """Use the map `map_file` (a path or a NAMED_MAPS name; None = the published map)."""
-        self.allegro_map = AllegroMap(self.files.map_rules(map_file), self.limits)
-        self.open_command = self.allegro_map(POSTURES[self.config.open_posture])
-        # The map in use, as a request names it ("published", "calibrated" or a path).
+        """Use the map `map_file` (a path or a NAMED_MAPS name; None = the published map), in its version
+        refitted for the projection where there is one (`map_file_in_use`)."""
+        self._map_request = map_file
+        # The map in use, as a request names it ("published", "calibrated", "sequenced" or a path).
         self.map_variant = str(map_file) if map_file else "published"
+        self._apply_map()
+
+    @property
+    def map_file_in_use(self) -> str | None:
+        """The requested map, or its version refitted for k synergies (allegro_map.PER_SYNERGY_MAPS) when the
+        human angles are projected linearly onto k in SYNERGY_COUNTS synergies of the packaged basis."""
+        request, p = self._map_request, self.projector
+        refitted = (request in PER_SYNERGY_MAPS and p.k in SYNERGY_COUNTS and p.mode == "linear"
+                    and self.allegro_basis is None and self.basis.basis_id == default_basis_id())  # fmt: skip
+        return per_synergy_file(NAMED_MAPS[request], p.k) if refitted else request
+
+    def _apply_map(self) -> None:
+        """The map in use and the open hand's command. A map refitted for k synergies was fitted on the
+        projected angles, so the open hand goes through the projection first, as every sample does."""
+        in_use = self.map_file_in_use
+        self.allegro_map = AllegroMap(self.files.map_rules(in_use), self.limits)
+        open_hand = POSTURES[self.config.open_posture]
+        self.open_command = self.allegro_map(self.projector.reconstruct(open_hand) if in_use != self._map_request
+                                             else open_hand)  # fmt: skip
 
     def set_retargeter(self, name: str) -> None:
         if name not in RETARGETERS:

@@ -14,6 +14,7 @@ Both are precomputed into one affine map q_syn = P q + c (no SVD per call).
 
 from __future__ import annotations
 
+import functools
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -190,3 +191,9 @@ def default_basis() -> SynergyBasis:
     return SynergyBasis.from_dict(
         json.loads(resources.files("synteleop.data").joinpath(DEFAULT_BASIS_FILE).read_text())
     )
+
+
+@functools.cache
+def default_basis_id() -> str:
+    """basis_id of default_basis(), read once."""
+    return default_basis().basis_id

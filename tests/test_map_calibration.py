@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from synteleop.allegro_map import NAMED_MAPS, load_map_rules
+from synteleop.allegro_map import NAMED_MAPS, SYNERGY_COUNTS, load_map_rules, per_synergy_file
 from synteleop.config import load_config, packaged
 from synteleop.joints import HUMAN_JOINT_NAMES, JOINT_INDEX
 from synteleop.map_calibration import GRASPS, CalibrationConfig, canonical_human, closing_share, fit_map, fit_rule
@@ -115,8 +115,26 @@ def test_calibrate_map_regenerates_both_shipped_maps(tmp_path, capsys):
     assert calibrate_map.run(args) == 0
     assert f"kept {calibrated}" in capsys.readouterr().out
     assert calibrated.read_text() == packaged("allegro_map_calibrated.yaml").read_text()
-    new, shipped = load_map_rules(sequenced), load_map_rules("sequenced")
-    for name, rule in shipped.items():
-        assert new[name].source == rule.source
-        for field in ("gain", "offset", "floor", "ceiling"):
-            assert getattr(new[name], field) == pytest.approx(getattr(rule, field), rel=1e-9, abs=1e-12), name
+    pairs = [(sequenced, "sequenced")] + [(per_synergy_file(sequenced, k), per_synergy_file(NAMED_MAPS["sequenced"], k))
+                                          for k in SYNERGY_COUNTS]  # fmt: skip
+    for written, shipped_name in pairs:
+        new, shipped = load_map_rules(written), load_map_rules(shipped_name)
+        for name, rule in shipped.items():
+            assert new[name].source == rule.source
+            for field in ("gain", "offset", "floor", "ceiling"):
+                assert getattr(new[name], field) == pytest.approx(getattr(rule, field), rel=1e-9, abs=1e-12), name
+
+
+def test_the_per_synergy_sequenced_maps_move_only_the_thumb_and_earlier_for_fewer_synergies():
+    """The refits for k synergies keep the sequenced map's fingers; their thumb stages lie lower on the
+    thumb channel (it arrives compressed through k synergies) and end on the same opposed posture."""
+    sequenced = load_map_rules("sequenced")
+    for k in SYNERGY_COUNTS:
+        refit = load_map_rules(per_synergy_file(NAMED_MAPS["sequenced"], k))
+        assert all(refit[f"joint_{j}"] == sequenced[f"joint_{j}"] for j in range(12)), k
+        for j in range(12, 16):
+            full, ours = sequenced[f"joint_{j}"], refit[f"joint_{j}"]
+            assert (ours.floor, ours.ceiling, ours.source) == (full.floor, full.ceiling, full.source), (k, j)
+            if full.gain:
+                top = (full.ceiling - full.offset) / full.gain  # the channel value where the joint ends its stage
+                assert (ours.ceiling - ours.offset) / ours.gain < top, (k, j)

@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
-from synteleop.allegro_map import allegro_limits_from_model
+from synteleop.allegro_map import AllegroMap, allegro_limits_from_model, load_map_rules
 from synteleop.filters import OneEuroFilter, rate_limit
 from synteleop.retarget_core import LandmarksSample, RetargetConfig, RetargetCore
-from synteleop.synergies import default_basis
+from synteleop.synergies import SynergyBasis, default_basis
 from synteleop.synthetic_hand import POSTURES, forward_kinematics
 
 FPS = 30.0
@@ -120,6 +120,32 @@ def test_pause_holds_and_modes_change_projection(limits):
     assert out.coefficients.shape == (2,)
     with pytest.raises(ValueError):
         core.set_retargeter("telepathy")
+
+
+def test_the_sequenced_map_through_k_synergies_is_its_refit_for_them(limits):
+    """At k = 2 (packaged basis, linear projection) the sequenced map is the one refitted on 2-synergy angles:
+    a power grasp's thumb turns into opposition, where the all-DOF stages leave it tucked; the open hand's
+    command is the open posture through the projection and the refit. Other requests and projections keep
+    the map they name."""
+    core = RetargetCore(RetargetConfig(k=2, map_file="sequenced"), default_basis(), limits)
+    assert core.map_file_in_use == "allegro_map_sequenced_k2.yaml" and core.map_variant == "sequenced"
+    power = core.projector.reconstruct(POSTURES["power"])
+    all_dof = AllegroMap(load_map_rules("sequenced"), limits)
+    assert core.allegro_map(power)[13] > 1.0 > 0.1 > all_dof(power)[13]  # joint_13, the thumb's abduction
+    opened = core.allegro_map(core.projector.reconstruct(POSTURES["open"]))
+    np.testing.assert_array_equal(core.open_command, opened)
+    assert np.all(core.open_command[13:] == 0.0)
+    for k, mode, expected in ((0, "linear", "sequenced"), (4, "linear", "allegro_map_sequenced_k4.yaml"),
+                              (5, "linear", "sequenced"), (2, "centred", "sequenced")):  # fmt: skip
+        core.set_projection(k, mode)
+        assert core.map_file_in_use == expected, (k, mode)
+    core.set_projection(2, "linear")
+    core.set_map("calibrated")
+    assert core.map_file_in_use == "calibrated"
+    other = default_basis().to_dict()
+    other["V"] = (-np.asarray(other["V"])).tolist()
+    foreign = RetargetCore(RetargetConfig(k=2, map_file="sequenced"), SynergyBasis.from_dict(other), limits)
+    assert foreign.map_file_in_use == "sequenced"
 
 
 def test_same_inputs_give_bit_identical_outputs(limits):
