@@ -122,8 +122,9 @@ class RetargetProcess:
         try:
             apply_mode(self.core, msg)
             self.rt.count("mode_changes")
-            log.info("mode: k=%d %s, %s, map %s, paused=%s", self.core.projector.k, self.core.projector.mode,
-                     self.core.config.retargeter, self.core.map_variant, self.core.paused)  # fmt: skip
+            log.info("mode: k=%d %s, %s, map %s (%s), paused=%s", self.core.projector.k, self.core.projector.mode,
+                     self.core.config.retargeter, self.core.map_variant, self.core.map_file_in_use or "published",
+                     self.core.paused)  # fmt: skip
         except Exception as exc:  # noqa: BLE001 - a bad mode request never stops the service
             self.rt.count("mode_rejected", warn=f"{channel} rejected: {type(exc).__name__}: {exc}")
         self.announce(force=True)

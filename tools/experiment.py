@@ -6,8 +6,10 @@
                          [--feedback visual|none] [--map sequenced|calibrated|published|FILE] [--control-row] [--json]
 
 Defaults are the best combination of the ablation (README): the closed-loop
-operator (`--feedback visual`), the sequenced map, the top approach. The
-published protocol is `--feedback none --map published --approach top`.
+operator (`--feedback visual`), the sequenced map (at k = 1..4 synergies its
+refit for k synergies, synteleop.retarget_core.RetargetCore.map_file_in_use),
+the top approach. The published protocol is `--feedback none --map published
+--approach top`.
 
 Objects: sphere (r 0.04 m) and cube (0.055 m) with mu 0.2 and 0.8, the YCB
 mustard bottle (its model's friction), placed as in `sim-check` plus a seeded
@@ -428,7 +430,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--map", default=None,
         help="direct retargeter: sequenced (config/allegro_map_sequenced.yaml: the calibrated fingers and a "
-             "thumb that tucks, then turns in; the default for the human operator), calibrated "
+             "thumb that tucks, then turns in; with 1-4 synergies its refit for them, "
+             "allegro_map_sequenced_k<K>.yaml; the default for the human operator), calibrated "
              "(config/allegro_map_calibrated.yaml, fitted to the glove postures), published "
              "(config/allegro_map.yaml, the published protocol's, and the default for the scripted grasps, "
              "which were designed through it), or a map YAML",
