@@ -309,29 +309,29 @@ def _visual_operator(movements: np.ndarray, movement: np.ndarray, config, spec: 
 
 
 OPERATOR_CONFIG = "operator_visual.yaml"
-_RANGES: dict = {}
+_DERIVED: dict = {}
+
+
+def _derived(function, movements: np.ndarray):
+    """function(movements), computed once per worker (the movements are _movements' cached array)."""
+    key = (function.__name__, id(movements))
+    if key not in _DERIVED:
+        _DERIVED[key] = function(movements)
+    return _DERIVED[key]
 
 
 def _ranges(movements: np.ndarray):
+    """(lower, upper) human joint ranges [rad] over all movements (human_grasps.human_ranges)."""
     from synteleop.human_grasps import human_ranges
 
-    key = id(movements)
-    if key not in _RANGES:
-        _RANGES[key] = human_ranges(movements)
-    return _RANGES[key]
-
-
-_APERTURES: dict = {}
+    return _derived(human_ranges, movements)
 
 
 def _apertures(movements: np.ndarray) -> np.ndarray:
-    """(subjects, movements) final grip apertures [m], computed once per worker."""
+    """(subjects, movements) final grip apertures [m] (human_grasps.final_apertures)."""
     from synteleop.human_grasps import final_apertures
 
-    key = id(movements)
-    if key not in _APERTURES:
-        _APERTURES[key] = final_apertures(movements)
-    return _APERTURES[key]
+    return _derived(final_apertures, movements)
 
 
 _SIMULATIONS: dict = {}
