@@ -46,6 +46,7 @@ MODE_BUTTONS: tuple[tuple[str, str, dict], ...] = (
     ("map published [M]", "KeyM", {"map_variant": "published"}),
     ("map calibrated [N]", "KeyN", {"map_variant": "calibrated"}),
     ("map sequenced [T]", "KeyT", {"map_variant": "sequenced"}),
+    ("map coupled [Y]", "KeyY", {"map_variant": "coupled"}),
     ("pause [Space]", "Space", {"pause": True}),
     ("resume [Enter]", "Enter", {"pause": False}),
 )

@@ -26,16 +26,18 @@ ALLEGRO_JOINT_ROLES: dict[str, str] = {
 }  # fmt: skip
 
 DEFAULT_MAP_FILE = "allegro_map.yaml"
-# Named maps: `--map published` (the default), `--map calibrated` and `--map sequenced` (synteleop calibrate-map).
+# Named maps: `--map published` (the default), `--map calibrated`, `--map sequenced` and `--map coupled`
+# (synteleop calibrate-map).
 NAMED_MAPS = {
     "published": DEFAULT_MAP_FILE,
     "calibrated": "allegro_map_calibrated.yaml",
     "sequenced": "allegro_map_sequenced.yaml",
+    "coupled": "allegro_map_coupled.yaml",
 }
 # Named maps that `synteleop calibrate-map` also refits for k synergies of the packaged basis (linear
 # projection), k in SYNERGY_COUNTS: the same rules placed on the source channels as k synergies pass them
 # (per_synergy_file names the file).
-PER_SYNERGY_MAPS = ("sequenced",)
+PER_SYNERGY_MAPS = ("sequenced", "coupled")
 SYNERGY_COUNTS = (1, 2, 3, 4)
 
 
@@ -47,13 +49,18 @@ def per_synergy_file(path: str | Path, k: int) -> str:
 
 @dataclass
 class JointRule:
-    """value = min(max(gain * human[source] + offset, floor), ceiling); source None means a constant."""
+    """value = min(max(gain * x + offset, floor), ceiling), x = human[source]; source None means a constant.
+
+    With `weights` ({human joint: weight}), x = sum of weight * human[joint] instead: an estimate of `source`
+    from the other angles too (the sequenced map's coupled thumb reads its channel as 2 synergies rebuild it).
+    """
 
     source: str | None = None
     gain: float = 1.0
     offset: float = 0.0
     floor: float = -math.inf
     ceiling: float = math.inf
+    weights: dict[str, float] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -84,8 +91,11 @@ class AllegroMap:
         self.limits = limits
         src, gain, offset, floor, ceiling = [], [], [], [], []
         for name, rule in self.rules.items():
-            if rule.source is not None and rule.source not in JOINT_INDEX:
-                raise ValueError(f"{name}: unknown human joint {rule.source!r}; use one of {HUMAN_JOINT_NAMES}")
+            unknown = [j for j in (rule.source, *rule.weights) if j is not None and j not in JOINT_INDEX]
+            if unknown:
+                raise ValueError(f"{name}: unknown human joint {unknown[0]!r}; use one of {HUMAN_JOINT_NAMES}")
+            if rule.weights and rule.source is None:
+                raise ValueError(f"{name}: weights need the source they estimate")
             src.append(JOINT_INDEX[rule.source] if rule.source is not None else 0)
             gain.append(rule.gain if rule.source is not None else 0.0)
             offset.append(rule.offset)
@@ -96,6 +106,10 @@ class AllegroMap:
         self._offset = np.array(offset, dtype=float)
         self._floor = np.array(floor, dtype=float)
         self._ceiling = np.array(ceiling, dtype=float)
+        # Rules that read a weighted sum of the human angles: their indices and (20, n) weights.
+        self._weighted = np.array([i for i, r in enumerate(self.rules.values()) if r.weights], dtype=int)
+        self._weights = np.array([[r.weights.get(j, 0.0) for r in self.rules.values() if r.weights]
+                                  for j in HUMAN_JOINT_NAMES]).reshape(len(HUMAN_JOINT_NAMES), -1)  # fmt: skip
         # Bounds of the final clamp: the floor and ceiling where they are inside the limits, else the limits.
         self._lo = np.maximum(self._floor, limits.lower)
         self._hi = np.minimum(self._ceiling, limits.upper)
@@ -103,14 +117,20 @@ class AllegroMap:
             bad = [n for n, lo, hi in zip(ALLEGRO_JOINT_NAMES, self._lo, self._hi, strict=True) if lo > hi]
             raise ValueError(f"floor above the ceiling or the upper limit for {bad}")
 
+    def _affine(self, human: np.ndarray) -> np.ndarray:
+        value = human[..., self._src] * self._gain + self._offset
+        if self._weighted.size:
+            w = self._weighted
+            value[..., w] = (human @ self._weights) * self._gain[w] + self._offset[w]
+        return value
+
     def unclamped(self, human: np.ndarray) -> np.ndarray:
         """The map's formulas (floor and ceiling included) without the joint-limit clamp, (..., 16) [rad]."""
-        value = human[..., self._src] * self._gain + self._offset
-        return np.minimum(np.maximum(value, self._floor), self._ceiling)
+        return np.minimum(np.maximum(self._affine(human), self._floor), self._ceiling)
 
     def __call__(self, human: np.ndarray) -> np.ndarray:
         """Allegro targets (..., 16) [rad] for human angles (..., 20) [rad], within limits."""
-        return np.clip(human[..., self._src] * self._gain + self._offset, self._lo, self._hi)
+        return np.clip(self._affine(human), self._lo, self._hi)
 
     @classmethod
     def from_yaml(cls, path: str | Path | None, limits: AllegroLimits) -> "AllegroMap":

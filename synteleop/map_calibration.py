@@ -31,6 +31,11 @@ traces its long, still extended thumb lands on the table beside the object
 and stays there (the table's friction holds its rotation), so it never meets
 the object's near face. The two stages are the scripted top grasp's (tuck,
 then turn in), which the table does not stop.
+
+The coupled map (`--map coupled`) is the sequenced map with the thumb's channel
+read as `coupled_synergies` synergies of the packaged basis rebuild it from all
+20 angles (a weighted sum, JointRule.weights): the thumb then follows the
+whole hand's closing, not the glove's CMC abduction alone.
 """
 
 import dataclasses
@@ -107,11 +112,12 @@ def fit_map(
 
 
 def sequenced_thumb(
-    source: str, open_h: float, grasp_h: float, open_a: dict, tuck: dict, opposed: dict
+    source: str, open_h: float, grasp_h: float, open_a: dict, tuck: dict, opposed: dict, weights=None
 ) -> dict[str, JointRule]:
     """Rules for the Allegro thumb joints from one human channel [rad]: over its first half-way from open_h
     to grasp_h each joint moves from open_a to tuck, over the second half from tuck to opposed. Each joint
-    moves in one of the two stages only; it is held at the stage's end values by a floor and a ceiling."""
+    moves in one of the two stages only; it is held at the stage's end values by a floor and a ceiling.
+    `weights` ({human joint: weight}): the rules read that weighted sum of the angles as the channel."""
     mid = 0.5 * (open_h + grasp_h)
     rules = {}
     for name in ALLEGRO_THUMB_JOINTS:
@@ -120,7 +126,8 @@ def sequenced_thumb(
             raise ValueError(f"{name}: a thumb joint moves in one stage only (open {a0}, tuck {a1}, opposed {a2})")
         (x0, y0), (x1, y1) = ((open_h, a0), (mid, a1)) if a2 == a1 else ((mid, a1), (grasp_h, a2))
         gain = (y1 - y0) / (x1 - x0)
-        rules[name] = JointRule(source, gain, y0 - gain * x0, floor=min(y0, y1), ceiling=max(y0, y1))
+        rules[name] = JointRule(source, gain, y0 - gain * x0, floor=min(y0, y1), ceiling=max(y0, y1),
+                                weights=dict(weights or {}))  # fmt: skip
     return rules
 
 
@@ -152,6 +159,8 @@ class CalibrationConfig:
     min_closing_share: float = 0.85
     grasps: dict[str, GraspPair] = dataclasses.field(default_factory=dict)
     sequenced_thumb: SequencedThumb = dataclasses.field(default_factory=SequencedThumb)
+    # The coupled map's thumb reads its channel as this many synergies of the packaged basis rebuild it.
+    coupled_synergies: int = 2
 
     def validate(self) -> None:
         if sorted(self.grasps) != sorted(GRASPS):
@@ -162,6 +171,8 @@ class CalibrationConfig:
             )
             if unknown:
                 raise ValueError(f"grasp {name}: unknown joints {unknown}")
+        if not 1 <= self.coupled_synergies <= len(HUMAN_JOINT_NAMES):
+            raise ValueError(f"coupled_synergies must be in 1..{len(HUMAN_JOINT_NAMES)}, got {self.coupled_synergies}")
         if self.nearest < 1:
             raise ValueError(f"nearest must be >= 1, got {self.nearest}")
         thumb = self.sequenced_thumb

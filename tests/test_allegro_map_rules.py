@@ -95,6 +95,29 @@ def test_gain_and_offset_and_floor_arithmetic():
     np.testing.assert_array_equal(m.unclamped(q), out)
 
 
+def test_a_weighted_rule_reads_the_weighted_sum_of_the_angles_and_the_others_their_source():
+    weights = {"thumb_cmc_abduction": 0.5, "index_mcp": 0.25, "ring_pip": -1.0}
+    m = AllegroMap(
+        constant_rules(
+            joint_13=JointRule("thumb_cmc_abduction", 2.0, 0.1, floor=0.0, ceiling=1.0, weights=weights),
+            joint_1=JointRule("index_mcp", 1.5, 0.25),
+        ),
+        WIDE,
+    )
+    q = human(thumb_cmc_abduction=0.4, index_mcp=0.8, ring_pip=0.1)
+    out = m(q)
+    assert out[13] == pytest.approx(2.0 * (0.5 * 0.4 + 0.25 * 0.8 - 0.1) + 0.1, abs=1e-15)
+    assert out[1] == pytest.approx(1.5 * 0.8 + 0.25, abs=1e-15)
+    assert m(human(thumb_cmc_abduction=3.0))[13] == 1.0  # the ceiling
+    batch = np.stack([q, human(ring_pip=1.0)])
+    np.testing.assert_array_equal(m(batch)[0], out)
+    assert m(batch)[1, 13] == 0.0  # the floor
+    with pytest.raises(ValueError, match="'wrist'"):
+        AllegroMap(constant_rules(joint_13=JointRule("thumb_ip", 1.0, 0.0, weights={"wrist": 1.0})), WIDE)
+    with pytest.raises(ValueError, match="weights need the source"):
+        AllegroMap(constant_rules(joint_13=JointRule(None, 1.0, 0.0, weights={"thumb_ip": 1.0})), WIDE)
+
+
 def test_a_constant_rule_ignores_its_gain_and_every_human_angle():
     m = AllegroMap(constant_rules(joint_4=JointRule(None, 5.0, 0.2)), WIDE)
     for q in (np.zeros(20), np.full(20, 1.0), np.linspace(-2, 2, 20)):

@@ -59,7 +59,7 @@ def test_closing_share_counts_movements_that_end_more_flexed():
 
 def test_the_shipped_calibrated_map_loads_by_name_and_differs_from_the_published():
     calibrated, published = load_map_rules("calibrated"), load_map_rules("published")
-    assert set(NAMED_MAPS) == {"published", "calibrated", "sequenced"}
+    assert set(NAMED_MAPS) == {"published", "calibrated", "sequenced", "coupled"}
     assert calibrated.keys() == published.keys()
     assert any(calibrated[n].gain != published[n].gain for n in calibrated)
 
@@ -111,18 +111,43 @@ def test_calibrate_map_regenerates_both_shipped_maps(tmp_path, capsys):
     require_shared("data/synergies/west_hogan_2024/X_R2G_bySubject.mat")
     calibrated, sequenced = tmp_path / "cal.yaml", tmp_path / "seq.yaml"
     shutil.copy(packaged("allegro_map_calibrated.yaml"), calibrated)
-    args = argparse.Namespace(pairs=None, out=str(calibrated), out_sequenced=str(sequenced), plot="")
+    coupled = tmp_path / "coupled.yaml"
+    args = argparse.Namespace(pairs=None, out=str(calibrated), out_sequenced=str(sequenced), out_coupled=str(coupled),
+                              plot="")  # fmt: skip
     assert calibrate_map.run(args) == 0
     assert f"kept {calibrated}" in capsys.readouterr().out
     assert calibrated.read_text() == packaged("allegro_map_calibrated.yaml").read_text()
-    pairs = [(sequenced, "sequenced")] + [(per_synergy_file(sequenced, k), per_synergy_file(NAMED_MAPS["sequenced"], k))
-                                          for k in SYNERGY_COUNTS]  # fmt: skip
+    pairs = [(path, name) for path, name in ((sequenced, "sequenced"), (coupled, "coupled"))]
+    pairs += [(per_synergy_file(path, k), per_synergy_file(NAMED_MAPS[name], k)) for path, name in pairs
+              for k in SYNERGY_COUNTS]  # fmt: skip
     for written, shipped_name in pairs:
         new, shipped = load_map_rules(written), load_map_rules(shipped_name)
         for name, rule in shipped.items():
             assert new[name].source == rule.source
+            assert new[name].weights.keys() == rule.weights.keys()
             for field in ("gain", "offset", "floor", "ceiling"):
                 assert getattr(new[name], field) == pytest.approx(getattr(rule, field), rel=1e-9, abs=1e-12), name
+            for joint, weight in rule.weights.items():
+                assert new[name].weights[joint] == pytest.approx(weight, rel=1e-9, abs=1e-12), (name, joint)
+
+
+def test_the_coupled_thumb_is_the_2_synergy_refit_of_the_sequenced_thumb_on_the_unprojected_angles(drake_models_dir):
+    """The coupled map reads the thumb's channel as 2 synergies rebuild it, so on any posture its thumb is the
+    sequenced map's 2-synergy refit applied to the posture projected onto 2 synergies; its fingers are the
+    sequenced map's, on the posture itself."""
+    from synteleop.allegro_map import AllegroMap, allegro_limits_from_model
+    from synteleop.synergies import default_basis
+    from synteleop.synthetic_hand import POSTURES
+
+    limits = allegro_limits_from_model()
+    coupled = AllegroMap(load_map_rules("coupled"), limits)
+    refit = AllegroMap(load_map_rules(per_synergy_file(NAMED_MAPS["sequenced"], 2)), limits)
+    sequenced = AllegroMap(load_map_rules("sequenced"), limits)
+    project = default_basis().projector(2, "linear").reconstruct
+    q = np.stack([POSTURES[p] for p in ("open", "power", "pinch", "fist", "top_close")])
+    np.testing.assert_allclose(coupled(q)[:, 12:], refit(project(q))[:, 12:], atol=1e-9)
+    np.testing.assert_array_equal(coupled(q)[:, :12], sequenced(q)[:, :12])
+    assert coupled(q)[1, 13] > 1.0 > 0.1 > sequenced(project(q))[1, 13]  # a power grasp: opposed, tucked only
 
 
 def test_the_per_synergy_sequenced_maps_move_only_the_thumb_and_earlier_for_fewer_synergies():

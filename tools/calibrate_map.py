@@ -22,18 +22,21 @@ never turn the thumb in.
 import argparse
 import sys
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
 PAIRS_FILE = "map_calibration.yaml"
 MAP_FILE = "allegro_map_calibrated.yaml"
 SEQUENCED_FILE = "allegro_map_sequenced.yaml"
+COUPLED_FILE = "allegro_map_coupled.yaml"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--pairs", help=f"paired canonical postures (default: the packaged {PAIRS_FILE})")
     parser.add_argument("--out", help=f"map YAML to write (default: the packaged {MAP_FILE})")
     parser.add_argument("--out-sequenced", help=f"sequenced map YAML to write (default: the packaged {SEQUENCED_FILE})")
+    parser.add_argument("--out-coupled", help=f"coupled map YAML to write (default: the packaged {COUPLED_FILE})")
     parser.add_argument("--plot", default="docs/map_calibration.png", help="plot to write ('' for none)")
 
 
@@ -42,6 +45,7 @@ def run(args: argparse.Namespace) -> int:
     from synteleop.allegro_map import SYNERGY_COUNTS, load_map_rules, per_synergy_file
     from synteleop.config import load_config, packaged
     from synteleop.human_grasps import load_movements, rezero
+    from synteleop.joints import HUMAN_JOINT_NAMES, JOINT_INDEX
     from synteleop.map_calibration import CalibrationConfig, canonical_human, closing_share, fit_map
     from synteleop.synergies import default_basis
 
@@ -70,14 +74,20 @@ def run(args: argparse.Namespace) -> int:
             f"  {name:9s} <- {str(rule.source):20s} gain {rule.gain:7.3f} offset {rule.offset:7.3f} rms {rms:.3f} rad"
         )
     sequenced = Path(args.out_sequenced) if args.out_sequenced else packaged(MAP_FILE).with_name(SEQUENCED_FILE)
-    sequenced.write_text(_sequenced_yaml(fitted, config, moves, allegro["open"]))
-    print(f"wrote {sequenced}")
+    coupled = Path(args.out_coupled) if args.out_coupled else packaged(MAP_FILE).with_name(COUPLED_FILE)
     basis = default_basis()
-    for k in SYNERGY_COUNTS:
-        out_k = Path(per_synergy_file(sequenced, k))
-        projected = basis.projector(k, "linear").reconstruct(moves)
-        out_k.write_text(_sequenced_yaml(fitted, config, projected, allegro["open"], k, basis.basis_id))
-        print(f"wrote {out_k}")
+    V = basis.V[:, : config.coupled_synergies]
+    row = V[JOINT_INDEX[config.sequenced_thumb.source]] @ V.T  # the channel's row of V V^T
+    weights = dict(zip(HUMAN_JOINT_NAMES, row.tolist(), strict=True))
+    for path, family in (
+        (sequenced, _Family("sequenced", None, 0)),
+        (coupled, _Family("coupled", weights, config.coupled_synergies)),
+    ):
+        for k in (0, *SYNERGY_COUNTS):
+            out_k = Path(per_synergy_file(path, k)) if k else path
+            projected = basis.projector(k, "linear").reconstruct(moves) if k else moves
+            out_k.write_text(_sequenced_yaml(fitted, config, projected, allegro["open"], family, k, basis.basis_id))
+            print(f"wrote {out_k}")
     if args.plot:
         _plot(Path(args.plot), fitted, moves, human, allegro)
         print(f"wrote {args.plot}")
@@ -128,40 +138,65 @@ def _yaml(fitted: dict, human: dict, allegro: dict, nearest: int) -> str:
 
 
 def _rule_line(name: str, rule, rms: float | None = None) -> str:
-    """One rule of a map YAML; floor and ceiling when set, the fit's RMS error [rad] as a comment."""
+    """One rule of a map YAML; floor, ceiling and weights when set, the fit's RMS error [rad] as a comment."""
     source = "null" if rule.source is None else rule.source
     bounds = "".join(f", {k}: {getattr(rule, k)!r}" for k in ("floor", "ceiling") if np.isfinite(getattr(rule, k)))
+    weights = ", ".join(f"{j}: {w!r}" for j, w in rule.weights.items())
+    bounds += f", weights: {{{weights}}}" if rule.weights else ""
     comment = "" if rms is None else f"  # rms {rms:.3f}"
     return f"  {name}: {{source: {source}, gain: {rule.gain!r}, offset: {rule.offset!r}{bounds}}}{comment}"
 
 
-def _sequenced_yaml(fitted: dict, config, moves: np.ndarray, allegro_open: np.ndarray, k=0, basis_id="") -> str:
-    """The sequenced map: the calibrated finger rules, the thumb of map_calibration.sequenced_thumb between the
-    source channel's medians in `moves` (for k > 0: the recorded movements as k synergies of basis_id pass them)."""
+class _Family(NamedTuple):
+    """A sequenced map's name, the weights its thumb reads its channel with (None: the channel itself) and
+    how many synergies those weights rebuild it from (0: none)."""
+
+    name: str
+    weights: dict | None
+    synergies: int
+
+
+def _sequenced_yaml(fitted: dict, config, moves: np.ndarray, allegro_open: np.ndarray, family: _Family, k=0,
+                    basis_id="") -> str:  # fmt: skip
+    """A sequenced map: the calibrated finger rules, the thumb of map_calibration.sequenced_thumb between the
+    medians of the thumb's input (its channel, or the family's weighted sum) in `moves` (for k > 0: the
+    recorded movements as k synergies of basis_id pass them)."""
     from synteleop.joints import JOINT_INDEX
     from synteleop.map_calibration import sequenced_thumb
     from synteleop.robot import ALLEGRO_JOINT_NAMES, ALLEGRO_THUMB_JOINTS
 
     thumb = config.sequenced_thumb
-    column = moves[:, :, JOINT_INDEX[thumb.source]]
+    if family.weights:
+        column = moves @ np.array(list(family.weights.values()))
+    else:
+        column = moves[:, :, JOINT_INDEX[thumb.source]]
     open_h, grasp_h = float(np.median(column[:, 0])), float(np.median(column[:, -1]))
     open_a = dict(zip(ALLEGRO_JOINT_NAMES, allegro_open.tolist(), strict=True))
-    rules = sequenced_thumb(thumb.source, open_h, grasp_h, open_a, thumb.tuck, thumb.opposed)
+    rules = sequenced_thumb(thumb.source, open_h, grasp_h, open_a, thumb.tuck, thumb.opposed, family.weights)
     recorded = "recorded" if not k else f"{k}-synergy"
+    channel = thumb.source if not family.weights else f"{thumb.source} as {family.synergies} synergies rebuild it"
     lines = [
-        "# The sequenced human-to-Allegro map (`--map sequenced`). GENERATED by `synteleop calibrate-map` from",
+        f"# The {family.name} human-to-Allegro map (`--map {family.name}`). GENERATED by `synteleop calibrate-map` from",
         "# config/map_calibration.yaml and the West & Hogan reach-and-grasp data (DOI 10.5281/zenodo.14532969);",
         "# do not edit by hand. joint_0..11: the calibrated map's rules. The thumb (joint_12..15), from the human",
-        f"# {thumb.source}: from its median first {recorded} value ({open_h:.3f} rad) half-way to its median final",
+        f"# {channel}: from its median first {recorded} value ({open_h:.3f} rad) half-way to its median final",
         f"# value ({grasp_h:.3f} rad) the Allegro thumb tucks, over the second half it turns into opposition;",
         "# each joint holds its stage's end value (floor, ceiling). Tuck and opposed postures [rad]:",
         "#   tuck: " + " ".join(f"{n} {thumb.tuck.get(n, 0.0):.3f}" for n in ALLEGRO_THUMB_JOINTS),
         "#   opposed: " + " ".join(f"{n} {thumb.opposed.get(n, 0.0):.3f}" for n in ALLEGRO_THUMB_JOINTS),
         *(
             [
+                f"# The thumb's weights: the {thumb.source} row of V V^T, V the first {family.synergies} synergies of",
+                f"# the packaged basis {basis_id} (linear projection).",
+            ]
+            if family.weights
+            else []
+        ),
+        *(
+            [
                 f"# {k}-synergy values: the recorded movements projected onto {k} synergies of the packaged basis",
-                f"# {basis_id} (linear projection); the retargeting core uses this file in place of the sequenced map",
-                f"# at k = {k} with that basis and projection.",
+                f"# {basis_id} (linear projection); the retargeting core uses this file in place of the {family.name}",
+                f"# map at k = {k} with that basis and projection.",
             ]
             if k
             else []

@@ -7,8 +7,8 @@
 #   tuck: joint_12 0.263 joint_13 1.160 joint_14 0.960 joint_15 1.700
 #   opposed: joint_12 0.920 joint_13 1.160 joint_14 0.960 joint_15 1.700
 # 3-synergy values: the recorded movements projected onto 3 synergies of the packaged basis
-# west_hogan_r2g-6e68f9d6 (linear projection); the retargeting core uses this file in place of the sequenced map
-# at k = 3 with that basis and projection.
+# west_hogan_r2g-6e68f9d6 (linear projection); the retargeting core uses this file in place of the sequenced
+# map at k = 3 with that basis and projection.
 joints:
   joint_0: {source: null, gain: 0.0, offset: 0.3141592653589793}  # rms 0.000
   joint_1: {source: index_mcp, gain: 1.38241262183083, offset: -0.31161061845692195}  # rms 0.252
