@@ -62,7 +62,7 @@ def test_reduced_sweep_writes_consistent_results(tmp_path, capsys, drake_models_
         assert {"IIWA_STATUS", "ALLEGRO_STATUS", "OBJECT_STATE", "CONTACT_SUMMARY"} <= channels
     # The default operator closes the loop: it ends at or beyond the recorded amplitude.
     assert {r["feedback"] for r in rows} == {"visual"}
-    assert {r["map"] for r in rows} == {"sequenced"}  # the human operator's default map
+    assert {r["map"] for r in rows} == {"coupled"}  # the human operator's default map
     assert all(float(r["operator_amplitude"]) >= 1.0 for r in rows)
 
 
@@ -89,7 +89,7 @@ def test_the_default_map_is_the_one_the_operator_was_made_for():
     """Sequenced for the human glove movements, published for the scripted grasps designed through it."""
     from synteleop.tools.experiment import default_map
 
-    assert default_map("human") == "sequenced"
+    assert default_map("human") == "coupled"
     assert {default_map(o) for o in ("top_grasp", "power_grasp", "pinch_grasp")} == {"published"}
 
 

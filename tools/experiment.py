@@ -3,11 +3,12 @@
     synteleop experiment [--objects KEYS] [--object SPEC ...] [--conditions all,1,2,3,4] [--trials N]
                          [--seed S] [--jobs J] [--out DIR]
                          [--operator human|top_grasp|power_grasp|pinch_grasp] [--approach top|side|auto]
-                         [--feedback visual|none] [--map sequenced|calibrated|published|FILE] [--control-row] [--json]
+                         [--feedback visual|none] [--map coupled|sequenced|calibrated|published|FILE] [--control-row] [--json]
 
 Defaults are the best combination of the ablation (README): the closed-loop
-operator (`--feedback visual`), the sequenced map (at k = 1..4 synergies its
-refit for k synergies, synteleop.retarget_core.RetargetCore.map_file_in_use),
+operator (`--feedback visual`), the coupled map (the sequenced map with a
+thumb that reads its channel as 2 synergies rebuild it; at k = 1..4 synergies
+its refit for k synergies, synteleop.retarget_core.RetargetCore.map_file_in_use),
 the top approach. The published protocol is `--feedback none --map published
 --approach top`.
 
@@ -99,15 +100,15 @@ class TrialSpec:
     allegro_basis: str = ""
 
 
-# The direct map by operator: the human operator plays glove postures, for which the sequenced map (the
-# calibrated fingers, a two-stage thumb) lifts the most (README, the ablation); the scripted grasps
-# (top_grasp, ...) were designed as Allegro postures through the published map.
-SEQUENCED_MAP_OPERATORS = ("human",)
+# The direct map by operator: the human operator plays glove postures, for which the coupled map (the
+# calibrated fingers, a two-stage thumb that follows the whole hand's closing) lifts the most (README, the
+# ablation); the scripted grasps (top_grasp, ...) were designed as Allegro postures through the published map.
+COUPLED_MAP_OPERATORS = ("human",)
 
 
 def default_map(operator: str) -> str:
     """The --map an operator gets when none is given."""
-    return "sequenced" if operator in SEQUENCED_MAP_OPERATORS else "published"
+    return "coupled" if operator in COUPLED_MAP_OPERATORS else "published"
 
 
 # Result rows keep every TRACE_STRIDE-th sample of a trial's height trace (10 Hz of the 100 Hz status).
@@ -429,9 +430,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--map", default=None,
-        help="direct retargeter: sequenced (config/allegro_map_sequenced.yaml: the calibrated fingers and a "
-             "thumb that tucks, then turns in; with 1-4 synergies its refit for them, "
-             "allegro_map_sequenced_k<K>.yaml; the default for the human operator), calibrated "
+        help="direct retargeter: coupled (config/allegro_map_coupled.yaml: the calibrated fingers and a "
+             "thumb that tucks, then turns in, as the whole hand closes; the default for the human operator), "
+             "sequenced (the same thumb driven by the CMC abduction alone; for both, with 1-4 synergies, their "
+             "refit for them, allegro_map_<name>_k<K>.yaml), calibrated "
              "(config/allegro_map_calibrated.yaml, fitted to the glove postures), published "
              "(config/allegro_map.yaml, the published protocol's, and the default for the scripted grasps, "
              "which were designed through it), or a map YAML",
