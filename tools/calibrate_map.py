@@ -1,7 +1,8 @@
 """`synteleop calibrate-map`: fit the calibrated human-to-Allegro map and plot it.
 
     synteleop calibrate-map [--pairs config/map_calibration.yaml] [--out synteleop/config/allegro_map_calibrated.yaml]
-                            [--out-sequenced synteleop/config/allegro_map_sequenced.yaml] [--plot docs/map_calibration.png]
+                            [--out-sequenced synteleop/config/allegro_map_sequenced.yaml]
+                            [--out-coupled synteleop/config/allegro_map_coupled.yaml] [--plot docs/map_calibration.png]
 
 Reads the paired canonical postures (synteleop.map_calibration), finds the
 human side in the West & Hogan reach-and-grasp data (X_R2G_bySubject.mat in
@@ -16,7 +17,10 @@ where the thumb's stages lie between the same medians of the recorded movements
 projected onto k synergies of the packaged basis: through k synergies the thumb
 channel arrives compressed (at k = 2 its median final value is 0.157 rad, below
 the all-DOF map's tuck-to-opposition breakpoint), so the all-DOF stages would
-never turn the thumb in.
+never turn the thumb in. And the coupled map (`--map coupled`, with its refits
+allegro_map_coupled_k1.yaml ...): the sequenced map whose thumb reads its
+channel as `coupled_synergies` synergies of the packaged basis rebuild it from
+all 20 angles (JointRule.weights).
 """
 
 import argparse
