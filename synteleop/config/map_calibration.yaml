@@ -54,3 +54,6 @@ sequenced_thumb:
   source: thumb_cmc_abduction
   tuck: {joint_12: 0.263, joint_13: 1.16, joint_14: 0.96, joint_15: 1.7}
   opposed: {joint_12: 0.92, joint_13: 1.16, joint_14: 0.96, joint_15: 1.7}
+# The coupled map (`--map coupled`): the sequenced map whose thumb reads thumb_cmc_abduction as this many
+# synergies of the packaged basis rebuild it from all 20 angles (README, "The coupled map").
+coupled_synergies: 2
