@@ -165,13 +165,13 @@ def _sequenced_yaml(fitted: dict, config, moves: np.ndarray, allegro_open: np.nd
     """A sequenced map: the calibrated finger rules, the thumb of map_calibration.sequenced_thumb between the
     medians of the thumb's input (its channel, or the family's weighted sum) in `moves` (for k > 0: the
     recorded movements as k synergies of basis_id pass them)."""
-    from synteleop.joints import JOINT_INDEX
+    from synteleop.joints import HUMAN_JOINT_NAMES, JOINT_INDEX
     from synteleop.map_calibration import sequenced_thumb
     from synteleop.robot import ALLEGRO_JOINT_NAMES, ALLEGRO_THUMB_JOINTS
 
     thumb = config.sequenced_thumb
     if family.weights:
-        column = moves @ np.array(list(family.weights.values()))
+        column = moves @ np.array([family.weights.get(j, 0.0) for j in HUMAN_JOINT_NAMES])
     else:
         column = moves[:, :, JOINT_INDEX[thumb.source]]
     open_h, grasp_h = float(np.median(column[:, 0])), float(np.median(column[:, -1]))
