@@ -10,9 +10,12 @@ ongoing hand movement, 190-260 ms in Keele & Posner 1968, J. Exp. Psychol.
 states.
 
 The rules (the README has them in words):
-1. Keep the hand open (the movement's first sample) until the page shows the
-   arm holding at the grasp (or, with `start_phase: approach`, making its last
-   approach to it).
+1. Keep the hand open until the page shows the arm holding at the grasp (or,
+   with `start_phase: approach`, making its last approach to it): with
+   `hold_open`, our open hand (synthetic_hand.POSTURES["open"]), else the
+   movement's first sample (the glove's resting posture, whose flexion is
+   far from open for some subjects: subject 5's index MCP reads 0.86 rad).
+   Then play the movement from its first sample.
 2. Play the recorded movement: its shape (every joint's path, hence its
    synergy content) is kept; only how far (`amplitude`, the scale of the
    excursion from the first sample of every joint that closes during the
@@ -49,6 +52,7 @@ import dataclasses
 import numpy as np
 
 from .joints import HUMAN_JOINT_NAMES
+from .synthetic_hand import POSTURES
 
 ARM_PHASES = ("wait", "descend", "approach", "hold", "rise", "done")
 # The human joints of the thumb; the operator closes the thumb and the fingers each until they touch.
@@ -62,6 +66,8 @@ class VisualFeedbackConfig:
     delay_s: float = 0.2
     # The arm phase the page must show before the hand starts closing: "approach" (the last 6 cm down) or "hold".
     start_phase: str = "hold"
+    # Rule 1: until closing starts, hold our open hand (True) or the movement's first sample (False).
+    hold_open: bool = False
     grasp_s: float = 1.0
     # Playing the thumb's part [s] (0: grasp_s, like the fingers' part).
     thumb_s: float = 0.0
@@ -162,9 +168,12 @@ class VisualFeedbackOperator:
         return self.posture()
 
     def posture(self) -> np.ndarray:
-        """The current posture [rad]: the movement at its phases (the thumb's and the fingers'); the joints
-        that close during the movement (positive excursion: flexion, thumb opposition) scaled from the first
-        sample by their amplitude; clipped to the human ranges."""
+        """The current posture [rad]: before closing starts, with hold_open, the open hand; else the movement
+        at its phases (the thumb's and the fingers'), the joints that close during the movement (positive
+        excursion: flexion, thumb opposition) scaled from the first sample by their amplitude; clipped to the
+        human ranges."""
+        if self._start_t is None and self.config.hold_open:
+            return np.clip(POSTURES["open"], self.lower, self.upper)
         first = self.movement[0]
         phase = np.where(THUMB, self.thumb_phase, self.finger_phase)
         grid = [self._thumb_phases if THUMB[j] else self._phases for j in range(self.movement.shape[1])]

@@ -99,6 +99,27 @@ def test_the_shipped_config_loads_and_a_delay_below_human_is_refused(tmp_path):
         load_config(VisualFeedbackConfig, bad)
 
 
+def test_with_hold_open_the_hand_waits_as_our_open_hand_then_plays_the_movement_from_its_first_sample():
+    """A glove whose resting index MCP reads 0.4 rad: held open, the hand shows the open posture until the hold
+    is seen, then the recorded movement, unchanged from its first sample (flexed)."""
+    from synteleop.synthetic_hand import POSTURES
+
+    movement = MOVEMENT.copy()
+    movement[:, INDEX] = np.linspace(0.4, 1.0, 11)
+    seen_at = lambda t: Seen(t, "hold" if t >= 1.0 else "descend")  # noqa: E731
+    for hold_open in (True, False):
+        op = VisualFeedbackOperator(movement, VisualFeedbackConfig(grasp_s=1.0, hold_open=hold_open), LOWER, UPPER)
+        q = {}
+        for i in range(131):
+            t = round(i * 0.01, 2)
+            op.observe(seen_at(t))
+            q[t] = op(t)
+        waiting = np.clip(POSTURES["open"], LOWER, UPPER) if hold_open else movement[0]
+        np.testing.assert_array_equal(q[1.19], waiting)  # the hold is seen at 1.2 s
+        np.testing.assert_allclose(q[1.2], movement[0], atol=0.02)
+        assert q[1.3][THUMB_ROT] == pytest.approx(0.1, abs=0.02)
+
+
 def test_the_movement_plays_on_after_a_grasp_is_seen():
     """A big object touched by the thumb and a finger's base at once is a grasp seen early; the fingers'
     part still plays to its end (before, it stopped where it was and the squeeze scaled nothing)."""
