@@ -16,9 +16,9 @@ LOWER, UPPER = np.full(20, -1.0), np.full(20, 2.5)
 CONFIG = VisualFeedbackConfig(grasp_s=1.0, close_rate=1.0)
 
 
-def run(seen_at, until: float, config=CONFIG, dt: float = 0.01):
+def run(seen_at, until: float, config=CONFIG, dt: float = 0.01, movement=MOVEMENT):
     """Step the operator at dt, feeding seen_at(t) -> Seen every step; returns (operator, {t: posture})."""
-    op = VisualFeedbackOperator(MOVEMENT, config, LOWER, UPPER)
+    op = VisualFeedbackOperator(movement, config, LOWER, UPPER)
     out = {}
     for i in range(int(round(until / dt)) + 1):
         t = round(i * dt, 2)
@@ -106,14 +106,9 @@ def test_with_hold_open_the_hand_waits_as_our_open_hand_then_plays_the_movement_
 
     movement = MOVEMENT.copy()
     movement[:, INDEX] = np.linspace(0.4, 1.0, 11)
-    seen_at = lambda t: Seen(t, "hold" if t >= 1.0 else "descend")  # noqa: E731
     for hold_open in (True, False):
-        op = VisualFeedbackOperator(movement, VisualFeedbackConfig(grasp_s=1.0, hold_open=hold_open), LOWER, UPPER)
-        q = {}
-        for i in range(131):
-            t = round(i * 0.01, 2)
-            op.observe(seen_at(t))
-            q[t] = op(t)
+        config = VisualFeedbackConfig(grasp_s=1.0, hold_open=hold_open)
+        _, q = run(lambda t: Seen(t, "hold" if t >= 1.0 else "descend"), until=1.3, config=config, movement=movement)
         waiting = np.clip(POSTURES["open"], LOWER, UPPER) if hold_open else movement[0]
         np.testing.assert_array_equal(q[1.19], waiting)  # the hold is seen at 1.2 s
         np.testing.assert_allclose(q[1.2], movement[0], atol=0.02)
