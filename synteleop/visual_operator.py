@@ -18,8 +18,8 @@ The rules (the README has them in words):
    Then play the movement from its first sample.
 2. Play the recorded movement: its shape (every joint's path, hence its
    synergy content) is kept; only how far (`amplitude`, the scale of the
-   excursion from the first sample of every joint that closes during the
-   movement: flexion, thumb opposition; a person closing harder does not
+   excursion from the first sample, or with `amplitude_from: open` from our
+   open hand, of every joint that closes during the movement: flexion, thumb opposition; a person closing harder does not
    extend the joints that extend) and how fast change. With `thumb_first`,
    the thumb's part (its four joints) plays first, over `thumb_s` (with
    `thumb_pace: even` along its recorded path at an even speed), and the
@@ -68,6 +68,9 @@ class VisualFeedbackConfig:
     start_phase: str = "hold"
     # Rule 1: until closing starts, hold our open hand (True) or the movement's first sample (False).
     hold_open: bool = False
+    # Rules 2-5: amplitude scales each joint's excursion from the movement's first sample ("first") or from
+    # our open hand ("open", the posture a person holding the hand open closes from).
+    amplitude_from: str = "first"
     grasp_s: float = 1.0
     # Playing the thumb's part [s] (0: grasp_s, like the fingers' part).
     thumb_s: float = 0.0
@@ -90,6 +93,8 @@ class VisualFeedbackConfig:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
         if self.start_phase not in ("approach", "hold"):
             raise ValueError(f"start_phase must be 'approach' or 'hold', got {self.start_phase!r}")
+        if self.amplitude_from not in ("first", "open"):
+            raise ValueError(f"amplitude_from must be 'first' or 'open', got {self.amplitude_from!r}")
         if self.thumb_pace not in ("recorded", "even"):
             raise ValueError(f"thumb_pace must be 'recorded' or 'even', got {self.thumb_pace!r}")
         if self.delay_s < 0.2:
@@ -141,7 +146,8 @@ class VisualFeedbackOperator:
         self.config = config
         self.lower, self.upper = np.asarray(lower, dtype=float), np.asarray(upper, dtype=float)
         self._phases = np.linspace(0.0, 1.0, self.movement.shape[0])
-        self._closing = self.movement[-1] > self.movement[0]
+        self._reference = POSTURES["open"] if config.amplitude_from == "open" else self.movement[0]
+        self._closing = self.movement[-1] > self._reference
         self._thumb_phases = _even_phases(self.movement[:, THUMB]) if config.thumb_pace == "even" else self._phases
         self._pending: list[Seen] = []
         self._seen: Seen | None = None
@@ -170,16 +176,16 @@ class VisualFeedbackOperator:
     def posture(self) -> np.ndarray:
         """The current posture [rad]: before closing starts, with hold_open, the open hand; else the movement
         at its phases (the thumb's and the fingers'), the joints that close during the movement (positive
-        excursion: flexion, thumb opposition) scaled from the first sample by their amplitude; clipped to the
-        human ranges."""
+        excursion: flexion, thumb opposition) scaled by their amplitude from the reference (amplitude_from:
+        the first sample or the open hand); clipped to the human ranges."""
         if self._start_t is None and self.config.hold_open:
             return np.clip(POSTURES["open"], self.lower, self.upper)
-        first = self.movement[0]
+        reference = self._reference
         phase = np.where(THUMB, self.thumb_phase, self.finger_phase)
         grid = [self._thumb_phases if THUMB[j] else self._phases for j in range(self.movement.shape[1])]
         at = np.array([np.interp(phase[j], grid[j], self.movement[:, j]) for j in range(self.movement.shape[1])])
         gain = np.where(self._closing, np.where(THUMB, self.thumb_amplitude, self.amplitude), 1.0)
-        return np.clip(first + gain * (at - first), self.lower, self.upper)
+        return np.clip(reference + gain * (at - reference), self.lower, self.upper)
 
     def _perceive(self, t: float) -> None:
         while self._pending and self._pending[0].t <= t - self.config.delay_s + 1e-9:

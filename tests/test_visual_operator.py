@@ -115,6 +115,34 @@ def test_with_hold_open_the_hand_waits_as_our_open_hand_then_plays_the_movement_
         assert q[1.3][THUMB_ROT] == pytest.approx(0.1, abs=0.02)
 
 
+def test_amplitude_from_the_open_hand_scales_the_resting_flexion_too():
+    """An index MCP recorded 0.4 -> 1.0 rad, closed further to amplitude 2 (no contact): from the first sample it
+    reaches 0.4 + 2 * 0.6 = 1.6 rad, from our open hand (index MCP 0) 2 * 1.0 = 2.0; at amplitude 1 both play
+    the recording; a joint that does not close keeps its recorded path."""
+    from synteleop.synthetic_hand import POSTURES
+
+    movement = MOVEMENT.copy()
+    movement[:, INDEX] = np.linspace(0.4, 1.0, 11)
+    assert POSTURES["open"][INDEX] == 0.0
+    playing, ends = {}, {}
+    for reference in ("first", "open"):
+        config = VisualFeedbackConfig(grasp_s=1.0, close_rate=1.0, max_amplitude=2.0, amplitude_from=reference)
+        op, q = run(lambda t: Seen(t, "hold"), until=5.0, config=config, movement=movement)
+        assert op.amplitude == 2.0
+        np.testing.assert_allclose(q[5.0][THUMB_IP], -0.5)
+        playing[reference], ends[reference] = q[3.0][INDEX], q[5.0][INDEX]
+    # At 3.0 s the fingers' part (from 2.2 s) is playing at amplitude 1: the same posture from either reference.
+    assert playing["first"] == pytest.approx(playing["open"]) and playing["open"] > 0.8
+    assert ends == {"first": pytest.approx(1.6), "open": pytest.approx(2.0)}
+
+
+def test_a_bad_amplitude_reference_is_refused(tmp_path):
+    bad = tmp_path / "op.yaml"
+    bad.write_text("amplitude_from: middle\n")
+    with pytest.raises(ConfigError, match="amplitude_from"):
+        load_config(VisualFeedbackConfig, bad)
+
+
 def test_the_movement_plays_on_after_a_grasp_is_seen():
     """A big object touched by the thumb and a finger's base at once is a grasp seen early; the fingers'
     part still plays to its end (before, it stopped where it was and the squeeze scaled nothing)."""
