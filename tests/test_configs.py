@@ -56,6 +56,7 @@ CHOICES = {
     ("TrajectoryConfig", "object_size"): [0.06, 0.07, 0.2],
     ("VisualFeedbackConfig", "start_phase"): "approach",
     ("VisualFeedbackConfig", "thumb_pace"): "even",
+    ("VisualFeedbackConfig", "amplitude_from"): "open",
     ("WristConfig", "R_WC"): [0.0, -1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0],
     ("WristConfig", "orientation"): "follow",
     ("ArmConfig", "wrist_ik_rows"): "position",

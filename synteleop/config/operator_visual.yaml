@@ -2,6 +2,7 @@
 # the same for every object. Times in seconds, lengths in metres; the rules are
 # in the module's docstring and the README ("The closed-loop operator").
 hold_open: true       # our open hand until closing starts, not the glove's resting posture
+amplitude_from: open  # amplitude scales each closing joint's excursion from that open hand
 delay_s: 0.2          # visuomotor delay (Keele & Posner 1968: 190-260 ms)
 grasp_s: 0.6          # playing the fingers' part of the recorded movement
 thumb_s: 1.2          # playing the thumb's part: the Allegro thumb needs it to tuck before it turns in
