@@ -19,8 +19,9 @@ The rules (the README has them in words):
 2. Play the recorded movement: its shape (every joint's path, hence its
    synergy content) is kept; only how far (`amplitude`, the scale of the
    excursion from the first sample, or with `amplitude_from: open` from our
-   open hand, of every joint that closes during the movement: flexion, thumb opposition; a person closing harder does not
-   extend the joints that extend) and how fast change. With `thumb_first`,
+   open hand, of every joint that closes during the movement: flexion, thumb
+   opposition; a person closing harder does not extend the joints that
+   extend) and how fast change. With `thumb_first`,
    the thumb's part (its four joints) plays first, over `thumb_s` (with
    `thumb_pace: even` along its recorded path at an even speed), and the
    fingers' part follows, over `grasp_s`, once the thumb touches or can close
@@ -180,12 +181,11 @@ class VisualFeedbackOperator:
         the first sample or the open hand); clipped to the human ranges."""
         if self._start_t is None and self.config.hold_open:
             return np.clip(POSTURES["open"], self.lower, self.upper)
-        reference = self._reference
         phase = np.where(THUMB, self.thumb_phase, self.finger_phase)
         grid = [self._thumb_phases if THUMB[j] else self._phases for j in range(self.movement.shape[1])]
         at = np.array([np.interp(phase[j], grid[j], self.movement[:, j]) for j in range(self.movement.shape[1])])
         gain = np.where(self._closing, np.where(THUMB, self.thumb_amplitude, self.amplitude), 1.0)
-        return np.clip(reference + gain * (at - reference), self.lower, self.upper)
+        return np.clip(self._reference + gain * (at - self._reference), self.lower, self.upper)
 
     def _perceive(self, t: float) -> None:
         while self._pending and self._pending[0].t <= t - self.config.delay_s + 1e-9:
