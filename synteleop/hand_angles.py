@@ -33,8 +33,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from . import angles_kernel
 from .joints import NUM_HUMAN_JOINTS
-from .landmarks import BONES, FINGER_CHAINS, NUM_LANDMARKS, THUMB, WRIST, mirror_x
+from .landmarks import BONES, NUM_LANDMARKS, WRIST, mirror_x
 from .vec3 import cross as _cross
 from .vec3 import dot as _dot
 from .vec3 import norm as _norm
@@ -46,21 +47,12 @@ MIN_PALM_WIDTH_RATIO = 0.02
 # A bone shorter than this fraction of the wrist-middle MCP distance is degenerate.
 MIN_BONE_RATIO = 1e-3
 
-_MCP = np.array([c[0] for c in FINGER_CHAINS])
-_PIP = np.array([c[1] for c in FINGER_CHAINS])
-_DIP = np.array([c[2] for c in FINGER_CHAINS])
-_TIP = np.array([c[3] for c in FINGER_CHAINS])
 _PARENT = np.array([a for a, _ in BONES])
 _CHILD = np.array([b for _, b in BONES])
 
 
 class InvalidLandmarksError(ValueError):
     """The landmarks cannot give joint angles (shape, non-finite, degenerate palm)."""
-
-
-def _signed_angle(u: np.ndarray, v: np.ndarray, axis: np.ndarray) -> np.ndarray:
-    """Angle from u to v about `axis` (radians, right-hand rule), broadcasting over (..., 3)."""
-    return np.arctan2(_dot(_cross(u, v), axis), _dot(u, v))
 
 
 def hand_frame(points: np.ndarray) -> np.ndarray:
@@ -88,63 +80,16 @@ def check_landmarks(points: np.ndarray) -> np.ndarray:
 
 
 def _angles_in_hand_frame(ph: np.ndarray) -> np.ndarray:
-    """Angles (..., 20) from valid right-hand landmarks ph (..., 21, 3) expressed in H."""
-    z = np.zeros(ph.shape[:-2] + (3,))
-    z[..., 2] = 1.0
-    out = np.empty(ph.shape[:-2] + (NUM_HUMAN_JOINTS,))
-
-    # Fingers, all four at once: arrays (..., 4, 3).
-    wrist = ph[..., WRIST : WRIST + 1, :]
-    y_f = _unit(ph[..., _MCP, :] - wrist)
-    zf_base = np.broadcast_to(z[..., None, :], y_f.shape)
-    x_f = _unit(_cross(y_f, zf_base))
-    z_f = _cross(x_f, y_f)
-    p = ph[..., _PIP, :] - ph[..., _MCP, :]
-    q = ph[..., _DIP, :] - ph[..., _PIP, :]
-    r = ph[..., _TIP, :] - ph[..., _DIP, :]
-    # Flexion axis of the finger, fused from two estimates weighted by how well
-    # each is determined: the proximal phalanx projected on the palm (good while
-    # the MCP is extended, weight cos^2 MCP) and the hinge axis of the PIP and DIP
-    # (good once they bend: p x q + q x r has length ~ sin PIP + sin DIP).
-    px = _dot(p, x_f)
-    py = _dot(p, y_f)
-    in_plane = np.hypot(px, py)
-    p_len = _norm(p)
-    cos_mcp = in_plane / p_len
-    with np.errstate(invalid="ignore", divide="ignore"):
-        axis_proj = (py[..., None] * x_f - px[..., None] * y_f) / in_plane[..., None]
-    axis_proj = np.nan_to_num(axis_proj)
-    p_hat, q_hat, r_hat = _unit(p), _unit(q), _unit(r)
-    hinge = _cross(p_hat, q_hat) + _cross(q_hat, r_hat)
-    axis = (cos_mcp**2)[..., None] * axis_proj + _norm(hinge)[..., None] * hinge
-    axis = axis - _dot(axis, z_f)[..., None] * z_f
-    axis = _unit(axis)
-    abd = np.arctan2(-_dot(axis, y_f), _dot(axis, x_f))  # radial +
-    rest = np.cos(abd)[..., None] * y_f + np.sin(abd)[..., None] * x_f  # abducted, unflexed direction
-    mcp = _signed_angle(rest, p, axis)
-    pip = _signed_angle(p, q, axis)
-    dip = _signed_angle(q, r, axis)
-    fingers = np.stack([mcp, pip, dip, abd], axis=-1)  # (..., 4, 4)
-    out[..., 4:] = fingers.reshape(fingers.shape[:-2] + (16,))
-
-    # Thumb.
-    idx = ph[..., 5, :] - ph[..., WRIST, :]
-    idx[..., 2] = 0.0
-    y_t = _unit(idx)
-    x_t = _unit(_cross(y_t, z))
-    m = ph[..., THUMB[1], :] - ph[..., THUMB[0], :]
-    mx = _dot(m, x_t)
-    my = _dot(m, y_t)
-    mz = m[..., 2]
-    out[..., 0] = np.arctan2(-mx, my)  # CMC rotation (across the palm)
-    out[..., 1] = np.arctan2(mz, np.hypot(mx, my))  # CMC palmar abduction
-    m_hat = _unit(m)
-    z_t = _cross(_unit(_cross(m_hat, z)), m_hat)
-    prox = ph[..., THUMB[2], :] - ph[..., THUMB[1], :]
-    dist = ph[..., THUMB[3], :] - ph[..., THUMB[2], :]
-    out[..., 2] = _signed_angle(m, prox, z_t)
-    out[..., 3] = _signed_angle(prox, dist, z_t)
-    return out
+    """Angles (..., 20) from valid right-hand landmarks ph (..., 21, 3) expressed in H (angles_kernel)."""
+    ph = np.ascontiguousarray(ph, dtype=float)
+    if ph.ndim == 2:
+        out = np.empty(NUM_HUMAN_JOINTS)
+        angles_kernel.angles(ph, out)
+        return out
+    flat = ph.reshape(-1, ph.shape[-2], 3)
+    out = np.empty((flat.shape[0], NUM_HUMAN_JOINTS))
+    angles_kernel.angles_batch(flat, out)
+    return out.reshape(ph.shape[:-2] + (NUM_HUMAN_JOINTS,))
 
 
 def landmarks_to_angles_batch(landmarks: np.ndarray, handedness: str = "right") -> tuple[np.ndarray, np.ndarray]:

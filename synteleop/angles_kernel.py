@@ -1,0 +1,148 @@
+"""The compiled landmarks -> angles step of `hand_angles` (numba, float64 scalar loops).
+
+`angles(ph, out)` fills the 20 angles [rad, HUMAN_JOINT_NAMES order] of one
+frame of right-hand landmarks ph (21, 3) already expressed in the hand frame
+H (the method and frames: `hand_angles`' module docstring). `angles_batch`
+does the same for (n, 21, 3).
+
+Every value is computed with the operations, and in the order, of the numpy
+array code this replaces: products and differences per component, sums over
+x, y, z from left to right, then sqrt, atan2, hypot, sin and cos from the C
+library, with IEEE division (numba's numpy error model: x / 0 is inf or NaN, not an exception). Numba
+adds no fused multiply-adds (no fastmath), so on a host the
+results are bit-identical to that array code (tests/test_hand_angles.py
+keeps it as the reference). A call costs a few microseconds against ~0.8 ms
+for the array code, whose time went into numpy's per-call overhead on arrays
+of three numbers.
+"""
+
+import math
+
+import numpy as np
+from numba import njit
+
+from .landmarks import FINGER_CHAINS, THUMB, WRIST
+
+_CACHE = True
+_CHAINS = np.array(FINGER_CHAINS, dtype=np.int64)  # (4, 4): MCP, PIP, DIP, tip of index..little
+_THUMB = np.array(THUMB, dtype=np.int64)
+_Z = np.array([0.0, 0.0, 1.0])
+
+
+@njit(cache=_CACHE, error_model="numpy")
+def _sub(a, b):
+    return np.array([a[0] - b[0], a[1] - b[1], a[2] - b[2]])
+
+
+@njit(cache=_CACHE, error_model="numpy")
+def _dot(a, b):
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+@njit(cache=_CACHE, error_model="numpy")
+def _cross(a, b):
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+
+@njit(cache=_CACHE, error_model="numpy")
+def _norm(v):
+    return math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+
+
+@njit(cache=_CACHE, error_model="numpy")
+def _unit(v):
+    n = _norm(v)
+    return np.array([v[0] / n, v[1] / n, v[2] / n])
+
+
+@njit(cache=_CACHE, error_model="numpy")
+def _signed_angle(u, v, axis):
+    """Angle from u to v about `axis` [rad, right-hand rule]."""
+    return math.atan2(_dot(_cross(u, v), axis), _dot(u, v))
+
+
+@njit(cache=_CACHE, error_model="numpy")
+def _finite(x):
+    """numpy.nan_to_num of one float: NaN -> 0, +-inf -> the largest finite float of its sign."""
+    if math.isnan(x):
+        return 0.0
+    if math.isinf(x):
+        return 1.7976931348623157e308 if x > 0 else -1.7976931348623157e308
+    return x
+
+
+@njit(cache=_CACHE, error_model="numpy")
+def _finger(ph, chain, z):
+    """(MCP, PIP, DIP, abduction) [rad] of one finger (chain: landmark indices MCP, PIP, DIP, tip)."""
+    y_f = _unit(_sub(ph[chain[0]], ph[WRIST]))
+    x_f = _unit(_cross(y_f, z))
+    z_f = _cross(x_f, y_f)
+    p = _sub(ph[chain[1]], ph[chain[0]])
+    q = _sub(ph[chain[2]], ph[chain[1]])
+    r = _sub(ph[chain[3]], ph[chain[2]])
+    px, py = _dot(p, x_f), _dot(p, y_f)
+    in_plane = np.hypot(px, py)
+    cos_mcp = in_plane / _norm(p)
+    # The flexion axis, fused from the phalanx's projection on the palm and the PIP / DIP hinge axis.
+    axis_proj = np.empty(3)
+    for k in range(3):
+        axis_proj[k] = _finite((py * x_f[k] - px * y_f[k]) / in_plane)
+    p_hat, q_hat, r_hat = _unit(p), _unit(q), _unit(r)
+    c1, c2 = _cross(p_hat, q_hat), _cross(q_hat, r_hat)
+    hinge = np.array([c1[0] + c2[0], c1[1] + c2[1], c1[2] + c2[2]])
+    w_proj, w_hinge = cos_mcp * cos_mcp, _norm(hinge)
+    axis = np.empty(3)
+    for k in range(3):
+        axis[k] = w_proj * axis_proj[k] + w_hinge * hinge[k]
+    along = _dot(axis, z_f)
+    for k in range(3):
+        axis[k] = axis[k] - along * z_f[k]
+    axis = _unit(axis)
+    abd = math.atan2(-_dot(axis, y_f), _dot(axis, x_f))  # radial +
+    c, s = math.cos(abd), math.sin(abd)
+    rest = np.array([c * y_f[0] + s * x_f[0], c * y_f[1] + s * x_f[1], c * y_f[2] + s * x_f[2]])
+    return _signed_angle(rest, p, axis), _signed_angle(p, q, axis), _signed_angle(q, r, axis), abd
+
+
+@njit(cache=_CACHE, error_model="numpy")
+def angles(ph, out):
+    """out (20,) [rad] <- the angles of one frame ph (21, 3) of valid right-hand landmarks in H [m]."""
+    z = _Z
+    for f in range(4):
+        mcp, pip, dip, abd = _finger(ph, _CHAINS[f], z)
+        out[4 + 4 * f] = mcp
+        out[5 + 4 * f] = pip
+        out[6 + 4 * f] = dip
+        out[7 + 4 * f] = abd
+    idx = _sub(ph[5], ph[WRIST])
+    idx[2] = 0.0
+    y_t = _unit(idx)
+    x_t = _unit(_cross(y_t, z))
+    m = _sub(ph[_THUMB[1]], ph[_THUMB[0]])
+    mx, my, mz = _dot(m, x_t), _dot(m, y_t), m[2]
+    out[0] = math.atan2(-mx, my)  # CMC rotation (across the palm)
+    out[1] = math.atan2(mz, np.hypot(mx, my))  # CMC palmar abduction
+    m_hat = _unit(m)
+    z_t = _cross(_unit(_cross(m_hat, z)), m_hat)
+    prox = _sub(ph[_THUMB[2]], ph[_THUMB[1]])
+    dist = _sub(ph[_THUMB[3]], ph[_THUMB[2]])
+    out[2] = _signed_angle(m, prox, z_t)
+    out[3] = _signed_angle(prox, dist, z_t)
+
+
+@njit(cache=_CACHE, error_model="numpy")
+def angles_batch(ph, out):
+    """out (n, 20) [rad] <- `angles` of each frame of ph (n, 21, 3)."""
+    for i in range(ph.shape[0]):
+        angles(ph[i], out[i])
+
+
+def warm_up() -> None:
+    """Compile (or load from numba's on-disk cache) both entry points; `make install` runs this."""
+    ph = np.random.default_rng(0).normal(size=(2, 21, 3))
+    angles(np.ascontiguousarray(ph[0]), np.empty(20))
+    angles_batch(ph, np.empty((2, 20)))
+
+
+if __name__ == "__main__":
+    warm_up()

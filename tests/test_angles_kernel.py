@@ -1,0 +1,107 @@
+"""The compiled angles step (synteleop/angles_kernel.py) against the numpy array code it replaced, bit for bit.
+
+`_numpy_angles` is that array code as it was (git 8aab7f8, hand_angles._angles_in_hand_frame), kept here as
+the reference: the kernel claims the same operations in the same order, so on one host every angle must have
+the same bits, for single frames and batches alike.
+"""
+
+import numpy as np
+import pytest
+
+from synteleop import angles_kernel
+from synteleop.hand_angles import _angles_in_hand_frame, check_landmarks, hand_frame
+from synteleop.landmarks import FINGER_CHAINS, THUMB, WRIST
+from synteleop.synthetic_hand import forward_kinematics, random_rotations, sample_postures
+from synteleop.vec3 import cross, dot, norm, unit
+
+_MCP, _PIP, _DIP, _TIP = (np.array([c[k] for c in FINGER_CHAINS]) for k in range(4))
+
+
+def _signed(u, v, axis):
+    return np.arctan2(dot(cross(u, v), axis), dot(u, v))
+
+
+def _numpy_angles(ph):
+    z = np.zeros(ph.shape[:-2] + (3,))
+    z[..., 2] = 1.0
+    out = np.empty(ph.shape[:-2] + (20,))
+    wrist = ph[..., WRIST : WRIST + 1, :]
+    y_f = unit(ph[..., _MCP, :] - wrist)
+    x_f = unit(cross(y_f, np.broadcast_to(z[..., None, :], y_f.shape)))
+    z_f = cross(x_f, y_f)
+    p, q, r = (ph[..., b, :] - ph[..., a, :] for a, b in ((_MCP, _PIP), (_PIP, _DIP), (_DIP, _TIP)))
+    px, py = dot(p, x_f), dot(p, y_f)
+    in_plane = np.hypot(px, py)
+    cos_mcp = in_plane / norm(p)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        axis_proj = np.nan_to_num((py[..., None] * x_f - px[..., None] * y_f) / in_plane[..., None])
+    p_hat, q_hat, r_hat = unit(p), unit(q), unit(r)
+    hinge = cross(p_hat, q_hat) + cross(q_hat, r_hat)
+    axis = (cos_mcp**2)[..., None] * axis_proj + norm(hinge)[..., None] * hinge
+    axis = unit(axis - dot(axis, z_f)[..., None] * z_f)
+    abd = np.arctan2(-dot(axis, y_f), dot(axis, x_f))
+    rest = np.cos(abd)[..., None] * y_f + np.sin(abd)[..., None] * x_f
+    fingers = np.stack([_signed(rest, p, axis), _signed(p, q, axis), _signed(q, r, axis), abd], axis=-1)
+    out[..., 4:] = fingers.reshape(fingers.shape[:-2] + (16,))
+    idx = ph[..., 5, :] - ph[..., WRIST, :]
+    idx[..., 2] = 0.0
+    y_t = unit(idx)
+    x_t = unit(cross(y_t, z))
+    m = ph[..., THUMB[1], :] - ph[..., THUMB[0], :]
+    mx, my = dot(m, x_t), dot(m, y_t)
+    out[..., 0] = np.arctan2(-mx, my)
+    out[..., 1] = np.arctan2(m[..., 2], np.hypot(mx, my))
+    m_hat = unit(m)
+    z_t = cross(unit(cross(m_hat, z)), m_hat)
+    prox = ph[..., THUMB[2], :] - ph[..., THUMB[1], :]
+    dist = ph[..., THUMB[3], :] - ph[..., THUMB[2], :]
+    out[..., 2] = _signed(m, prox, z_t)
+    out[..., 3] = _signed(prox, dist, z_t)
+    return out
+
+
+def _landmarks(n: int, noise_m: float, seed: int) -> np.ndarray:
+    """Valid landmarks (m, 21, 3) in H: rendered postures (random rotations, noise), then their hand frame."""
+    rng = np.random.default_rng(seed)
+    points = forward_kinematics(sample_postures(rng, n), rotation=random_rotations(rng, n))
+    points = points + rng.normal(scale=noise_m, size=points.shape)
+    points = points[check_landmarks(points)]
+    return np.einsum("nki,nij->nkj", points - points[:, WRIST : WRIST + 1], hand_frame(points))
+
+
+def _same_bits(a: np.ndarray, b: np.ndarray) -> bool:
+    return a.shape == b.shape and np.array_equal(a.view(np.int64), b.view(np.int64))
+
+
+@pytest.mark.parametrize("noise_m", [0.0, 0.002, 0.02])
+def test_single_frames_have_the_array_codes_bits(noise_m):
+    ph = _landmarks(400, noise_m, seed=1)
+    assert len(ph) > 300
+    mismatched = [i for i, frame in enumerate(ph) if not _same_bits(_angles_in_hand_frame(frame), _numpy_angles(frame))]
+    assert mismatched == []
+
+
+def test_batches_have_the_array_codes_bits_and_keep_their_shape():
+    ph = _landmarks(300, 0.005, seed=2)
+    assert _same_bits(_angles_in_hand_frame(ph), _numpy_angles(ph))
+    grid = ph[:24].reshape(4, 6, 21, 3)
+    assert _same_bits(_angles_in_hand_frame(grid), _numpy_angles(grid))
+
+
+def test_a_straight_finger_over_its_mcp_takes_the_hinge_axis_like_the_array_code():
+    # p along the palm normal: no projection on the palm (0 / 0 -> 0 in both), the hinge alone gives the axis.
+    ph = _landmarks(20, 0.0, seed=3)
+    for index, chain in ((0, FINGER_CHAINS[0]), (1, FINGER_CHAINS[1])):
+        frame = ph[index].copy()
+        frame[chain[0], 2] = 0.0  # the MCP in the palm plane: y_f has no z, so p . y_f = p . x_f = 0 exactly
+        frame[chain[1]] = frame[chain[0]] + np.array([0.0, 0.0, 0.03])
+        got, want = _angles_in_hand_frame(frame), _numpy_angles(frame)
+        assert np.isfinite(got).all()
+        assert _same_bits(got, want)
+
+
+def test_division_by_zero_follows_ieee_not_python():
+    # Degenerate input never reaches the kernel (check_landmarks), but if it did it must not raise.
+    out = np.empty(20)
+    angles_kernel.angles(np.zeros((21, 3)), out)
+    assert np.isnan(out).all()
