@@ -36,7 +36,7 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install --quiet --no-deps $$($(PY) -c "import tomllib; print(' '.join(tomllib.load(open('pyproject.toml','rb'))['tool']['synteleop']['install-no-deps']))")
 	@echo "compiling the numba kernels once (retargeter, angles; cached in synteleop/__pycache__)"
 	$(PY) -m synteleop.vector_kernel
-	$(PY) -m synteleop.angles_kernel
+	$(PY) -m synteleop.hand_kernel
 	touch $(STAMP)
 
 install: $(STAMP)
@@ -61,7 +61,7 @@ $(BENCH_STAMP): pyproject.toml
 	$(BENCH_VENV)/bin/python -m pip install --quiet -e '.[bench]'
 	$(BENCH_VENV)/bin/python -m pip install --quiet --no-deps $$($(BENCH_VENV)/bin/python -c "import tomllib; t = tomllib.load(open('pyproject.toml','rb'))['tool']['synteleop']; print(' '.join(t['install-no-deps'] + t['bench-no-deps']))")
 	$(BENCH_VENV)/bin/python -m synteleop.vector_kernel
-	$(BENCH_VENV)/bin/python -m synteleop.angles_kernel
+	$(BENCH_VENV)/bin/python -m synteleop.hand_kernel
 	touch $(BENCH_STAMP)
 
 bench-venv: $(BENCH_STAMP)

@@ -33,7 +33,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import angles_kernel
+from . import hand_kernel
 from .joints import NUM_HUMAN_JOINTS
 from .landmarks import BONES, NUM_LANDMARKS, WRIST, mirror_x
 from .vec3 import cross as _cross
@@ -80,15 +80,15 @@ def check_landmarks(points: np.ndarray) -> np.ndarray:
 
 
 def _angles_in_hand_frame(ph: np.ndarray) -> np.ndarray:
-    """Angles (..., 20) from valid right-hand landmarks ph (..., 21, 3) expressed in H (angles_kernel)."""
+    """Angles (..., 20) from valid right-hand landmarks ph (..., 21, 3) expressed in H (hand_kernel)."""
     ph = np.ascontiguousarray(ph, dtype=float)
     if ph.ndim == 2:
         out = np.empty(NUM_HUMAN_JOINTS)
-        angles_kernel.angles(ph, out)
+        hand_kernel.angles(ph, out)
         return out
     flat = ph.reshape(-1, ph.shape[-2], 3)
     out = np.empty((flat.shape[0], NUM_HUMAN_JOINTS))
-    angles_kernel.angles_batch(flat, out)
+    hand_kernel.angles_batch(flat, out)
     return out.reshape(ph.shape[:-2] + (NUM_HUMAN_JOINTS,))
 
 

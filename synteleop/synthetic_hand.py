@@ -1,4 +1,4 @@
-"""Synthetic human hand: 20 joint angles (+ wrist pose) -> 21 landmarks, plain numpy.
+"""Synthetic human hand: 20 joint angles (+ wrist pose) -> 21 landmarks (the per-frame math: hand_kernel).
 
 The exact inverse of hand_angles.landmarks_to_angles (same frames, same
 decomposition), so it is the ground truth for tests and the body of the
@@ -23,9 +23,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import hand_kernel
 from .joints import JOINT_INDEX, NUM_HUMAN_JOINTS
-from .landmarks import FINGER_CHAINS, NUM_LANDMARKS, THUMB, WRIST, mirror_x
-from .vec3 import cross, unit
+from .landmarks import NUM_LANDMARKS, WRIST, mirror_x
 
 
 @dataclass(frozen=True)
@@ -74,11 +74,16 @@ class HandGeometry:
 DEFAULT_GEOMETRY = HandGeometry()
 
 
-def _rotate(u: np.ndarray, axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
-    """Rotate u (..., 3), perpendicular to the unit `axis`, by `angle` (...,) about it."""
-    c = np.cos(angle)[..., None]
-    s = np.sin(angle)[..., None]
-    return u * c + cross(axis, u) * s
+def _geometry_arrays(geometry: HandGeometry) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(palm_points (6, 3), finger bones (4, 3), thumb bones (3,)) [m] of a geometry, computed once each."""
+    arrays = _GEOMETRY_ARRAYS.get(geometry)
+    if arrays is None:
+        arrays = tuple(np.ascontiguousarray(a, dtype=float) for a in (geometry.palm_points(), *geometry.bone_lengths()))
+        _GEOMETRY_ARRAYS[geometry] = arrays  # private: only the kernel reads them
+    return arrays
+
+
+_GEOMETRY_ARRAYS: dict[HandGeometry, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
 
 
 def forward_kinematics(
@@ -99,45 +104,15 @@ def forward_kinematics(
     q = np.asarray(angles, dtype=float)
     if q.shape[-1] != NUM_HUMAN_JOINTS:
         raise ValueError(f"angles must have {NUM_HUMAN_JOINTS} entries, got shape {q.shape}")
-    batch = q.shape[:-1]
-    z = np.broadcast_to(np.array([0.0, 0.0, 1.0]), batch + (3,))
-    palm = geometry.palm_points()
-    finger_bones, thumb_bones = geometry.bone_lengths()
-    out = np.zeros(batch + (NUM_LANDMARKS, 3))
-    out[..., WRIST, :] = palm[0]
-    out[..., THUMB[0], :] = palm[1]
-
-    for f, chain in enumerate(FINGER_CHAINS):
-        base = 4 + 4 * f
-        mcp, pip, dip, abd = (q[..., base + k] for k in range(4))
-        mcp_point = palm[2 + f]
-        y_f = np.broadcast_to(unit(mcp_point - palm[0]), batch + (3,))
-        x_f = unit(cross(y_f, z))
-        z_f = cross(x_f, y_f)
-        ca, sa, cm, sm = np.cos(abd), np.sin(abd), np.cos(mcp), np.sin(mcp)
-        p = (sa * cm)[..., None] * x_f + (ca * cm)[..., None] * y_f + sm[..., None] * z_f
-        axis = ca[..., None] * x_f - sa[..., None] * y_f
-        qd = _rotate(p, axis, pip)
-        rd = _rotate(p, axis, pip + dip)
-        out[..., chain[0], :] = mcp_point
-        out[..., chain[1], :] = mcp_point + finger_bones[f, 0] * p
-        out[..., chain[2], :] = out[..., chain[1], :] + finger_bones[f, 1] * qd
-        out[..., chain[3], :] = out[..., chain[2], :] + finger_bones[f, 2] * rd
-
-    rot, abd = q[..., JOINT_INDEX["thumb_cmc_rotation"]], q[..., JOINT_INDEX["thumb_cmc_abduction"]]
-    t_mcp, t_ip = q[..., JOINT_INDEX["thumb_mcp"]], q[..., JOINT_INDEX["thumb_ip"]]
-    y_t = unit(palm[2] * np.array([1.0, 1.0, 0.0]) - palm[0])
-    y_t = np.broadcast_to(y_t, batch + (3,))
-    x_t = unit(cross(y_t, z))
-    m = (-np.sin(rot) * np.cos(abd))[..., None] * x_t + (np.cos(rot) * np.cos(abd))[..., None] * y_t
-    m = m + np.sin(abd)[..., None] * z
-    z_t = cross(unit(cross(m, z)), m)
-    prox = _rotate(m, z_t, t_mcp)
-    dist = _rotate(m, z_t, t_mcp + t_ip)
-    out[..., THUMB[1], :] = palm[1] + thumb_bones[0] * m
-    out[..., THUMB[2], :] = out[..., THUMB[1], :] + thumb_bones[1] * prox
-    out[..., THUMB[3], :] = out[..., THUMB[2], :] + thumb_bones[2] * dist
-
+    palm, finger_bones, thumb_bones = _geometry_arrays(geometry)
+    if q.ndim == 1:
+        out = np.empty((NUM_LANDMARKS, 3))
+        hand_kernel.landmarks(np.ascontiguousarray(q), palm, finger_bones, thumb_bones, out)
+    else:
+        flat = np.ascontiguousarray(q.reshape(-1, NUM_HUMAN_JOINTS))
+        out = np.empty((flat.shape[0], NUM_LANDMARKS, 3))
+        hand_kernel.landmarks_batch(flat, palm, finger_bones, thumb_bones, out)
+        out = out.reshape(q.shape[:-1] + (NUM_LANDMARKS, 3))
     if rotation is not None:
         out = np.einsum("...ij,...kj->...ki", np.asarray(rotation, dtype=float), out)
     if translation is not None:

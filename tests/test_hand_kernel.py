@@ -1,17 +1,25 @@
-"""The compiled angles step (synteleop/angles_kernel.py) against the numpy array code it replaced, bit for bit.
+"""The compiled hand math (synteleop/hand_kernel.py) against the numpy array code it replaced, bit for bit.
 
-`_numpy_angles` is that array code as it was (git 8aab7f8, hand_angles._angles_in_hand_frame), kept here as
-the reference: the kernel claims the same operations in the same order, so on one host every angle must have
+`_numpy_angles` and `_numpy_landmarks` are that array code as it was (git 8aab7f8:
+hand_angles._angles_in_hand_frame, the body of synthetic_hand.forward_kinematics), kept here as the
+reference: the kernel claims the same operations in the same order, so on one host every value must have
 the same bits, for single frames and batches alike.
 """
 
 import numpy as np
 import pytest
 
-from synteleop import angles_kernel
+from synteleop import hand_kernel
 from synteleop.hand_angles import _angles_in_hand_frame, check_landmarks, hand_frame
+from synteleop.joints import JOINT_INDEX
 from synteleop.landmarks import FINGER_CHAINS, THUMB, WRIST
-from synteleop.synthetic_hand import forward_kinematics, random_rotations, sample_postures
+from synteleop.synthetic_hand import (
+    DEFAULT_GEOMETRY,
+    HandGeometry,
+    forward_kinematics,
+    random_rotations,
+    sample_postures,
+)
 from synteleop.vec3 import cross, dot, norm, unit
 
 _MCP, _PIP, _DIP, _TIP = (np.array([c[k] for c in FINGER_CHAINS]) for k in range(4))
@@ -60,6 +68,44 @@ def _numpy_angles(ph):
     return out
 
 
+def _rotate(u, axis, angle):
+    return u * np.cos(angle)[..., None] + cross(axis, u) * np.sin(angle)[..., None]
+
+
+def _numpy_landmarks(q, geometry=DEFAULT_GEOMETRY):
+    batch = q.shape[:-1]
+    z = np.broadcast_to(np.array([0.0, 0.0, 1.0]), batch + (3,))
+    palm = geometry.palm_points()
+    finger_bones, thumb_bones = geometry.bone_lengths()
+    out = np.zeros(batch + (21, 3))
+    out[..., WRIST, :] = palm[0]
+    out[..., THUMB[0], :] = palm[1]
+    for f, chain in enumerate(FINGER_CHAINS):
+        mcp, pip, dip, abd = (q[..., 4 + 4 * f + k] for k in range(4))
+        mcp_point = palm[2 + f]
+        y_f = np.broadcast_to(unit(mcp_point - palm[0]), batch + (3,))
+        x_f = unit(cross(y_f, z))
+        z_f = cross(x_f, y_f)
+        ca, sa, cm, sm = np.cos(abd), np.sin(abd), np.cos(mcp), np.sin(mcp)
+        p = (sa * cm)[..., None] * x_f + (ca * cm)[..., None] * y_f + sm[..., None] * z_f
+        axis = ca[..., None] * x_f - sa[..., None] * y_f
+        out[..., chain[0], :] = mcp_point
+        out[..., chain[1], :] = mcp_point + finger_bones[f, 0] * p
+        out[..., chain[2], :] = out[..., chain[1], :] + finger_bones[f, 1] * _rotate(p, axis, pip)
+        out[..., chain[3], :] = out[..., chain[2], :] + finger_bones[f, 2] * _rotate(p, axis, pip + dip)
+    rot, abd = q[..., JOINT_INDEX["thumb_cmc_rotation"]], q[..., JOINT_INDEX["thumb_cmc_abduction"]]
+    t_mcp, t_ip = q[..., JOINT_INDEX["thumb_mcp"]], q[..., JOINT_INDEX["thumb_ip"]]
+    y_t = np.broadcast_to(unit(palm[2] * np.array([1.0, 1.0, 0.0]) - palm[0]), batch + (3,))
+    x_t = unit(cross(y_t, z))
+    m = (-np.sin(rot) * np.cos(abd))[..., None] * x_t + (np.cos(rot) * np.cos(abd))[..., None] * y_t
+    m = m + np.sin(abd)[..., None] * z
+    z_t = cross(unit(cross(m, z)), m)
+    out[..., THUMB[1], :] = palm[1] + thumb_bones[0] * m
+    out[..., THUMB[2], :] = out[..., THUMB[1], :] + thumb_bones[1] * _rotate(m, z_t, t_mcp)
+    out[..., THUMB[3], :] = out[..., THUMB[2], :] + thumb_bones[2] * _rotate(m, z_t, t_mcp + t_ip)
+    return out
+
+
 def _landmarks(n: int, noise_m: float, seed: int) -> np.ndarray:
     """Valid landmarks (m, 21, 3) in H: rendered postures (random rotations, noise), then their hand frame."""
     rng = np.random.default_rng(seed)
@@ -103,5 +149,22 @@ def test_a_straight_finger_over_its_mcp_takes_the_hinge_axis_like_the_array_code
 def test_division_by_zero_follows_ieee_not_python():
     # Degenerate input never reaches the kernel (check_landmarks), but if it did it must not raise.
     out = np.empty(20)
-    angles_kernel.angles(np.zeros((21, 3)), out)
+    hand_kernel.angles(np.zeros((21, 3)), out)
     assert np.isnan(out).all()
+
+
+@pytest.mark.parametrize(
+    "geometry", [DEFAULT_GEOMETRY, HandGeometry(hand_length=0.16, finger_fan=(0.2, 0.05, -0.1, -0.3))]
+)
+def test_forward_kinematics_has_the_array_codes_bits(geometry):
+    rng = np.random.default_rng(4)
+    q = np.concatenate([sample_postures(rng, 300), rng.normal(scale=2.0, size=(100, 20))])
+    singles = [
+        i
+        for i, row in enumerate(q)
+        if not _same_bits(forward_kinematics(row, geometry), _numpy_landmarks(row, geometry))
+    ]
+    assert singles == []
+    assert _same_bits(forward_kinematics(q, geometry), _numpy_landmarks(q, geometry))
+    grid = q[:24].reshape(3, 8, 20)
+    assert _same_bits(forward_kinematics(grid, geometry), _numpy_landmarks(grid, geometry))

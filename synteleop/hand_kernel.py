@@ -1,18 +1,21 @@
-"""The compiled landmarks -> angles step of `hand_angles` (numba, float64 scalar loops).
+"""The compiled per-frame hand math (numba, float64 scalar loops): landmarks -> angles and back.
 
 `angles(ph, out)` fills the 20 angles [rad, HUMAN_JOINT_NAMES order] of one
 frame of right-hand landmarks ph (21, 3) already expressed in the hand frame
 H (the method and frames: `hand_angles`' module docstring). `angles_batch`
-does the same for (n, 21, 3).
+does the same for (n, 21, 3). `landmarks(q, palm, finger_bones,
+thumb_bones, out)` is `synthetic_hand.forward_kinematics` in H: the 21
+landmarks [m] of the right hand with angles q (20,) [rad] and that
+geometry; `landmarks_batch` for (n, 20).
 
 Every value is computed with the operations, and in the order, of the numpy
-array code this replaces: products and differences per component, sums over
+array code these replace: products and differences per component, sums over
 x, y, z from left to right, then sqrt, atan2, hypot, sin and cos from the C
 library, with IEEE division (numba's numpy error model: x / 0 is inf or NaN, not an exception). Numba
 adds no fused multiply-adds (no fastmath), so on a host the
-results are bit-identical to that array code (tests/test_hand_angles.py
-keeps it as the reference). A call costs a few microseconds against ~0.8 ms
-for the array code, whose time went into numpy's per-call overhead on arrays
+results are bit-identical to that array code (tests/test_hand_kernel.py
+keeps that code as the reference). A call costs a few microseconds against ~0.6 ms
+(angles) and ~1 ms (landmarks) for the array code, whose time went into numpy's per-call overhead on arrays
 of three numbers.
 """
 
@@ -137,11 +140,73 @@ def angles_batch(ph, out):
         angles(ph[i], out[i])
 
 
+@njit(cache=_CACHE, error_model="numpy")
+def _rotate(u, axis, angle):
+    """u rotated by `angle` [rad] about the unit `axis` (u perpendicular to it)."""
+    c, s = math.cos(angle), math.sin(angle)
+    a = _cross(axis, u)
+    return np.array([u[0] * c + a[0] * s, u[1] * c + a[1] * s, u[2] * c + a[2] * s])
+
+
+@njit(cache=_CACHE, error_model="numpy")
+def _chain(out, start, steps, lengths, directions):
+    """out[chain] <- start, then each next point the previous one plus length x direction."""
+    for k in range(3):
+        out[steps[0], k] = start[k]
+    for b in range(3):
+        for k in range(3):
+            out[steps[b + 1], k] = out[steps[b], k] + lengths[b] * directions[b][k]
+
+
+@njit(cache=_CACHE, error_model="numpy")
+def landmarks(q, palm, finger_bones, thumb_bones, out):
+    """out (21, 3) [m, H] <- the right hand with angles q (20,) [rad]; palm (6, 3) [m]: wrist, thumb CMC,
+    the four MCPs; finger_bones (4, 3), thumb_bones (3,) [m] (synthetic_hand.HandGeometry)."""
+    z = _Z
+    out[:] = 0.0
+    for k in range(3):
+        out[WRIST, k] = palm[0, k]
+    for f in range(4):
+        mcp, pip, dip, abd = q[4 + 4 * f], q[5 + 4 * f], q[6 + 4 * f], q[7 + 4 * f]
+        mcp_point = palm[2 + f]
+        y_f = _unit(_sub(mcp_point, palm[0]))
+        x_f = _unit(_cross(y_f, z))
+        z_f = _cross(x_f, y_f)
+        ca, sa, cm, sm = math.cos(abd), math.sin(abd), math.cos(mcp), math.sin(mcp)
+        p, axis = np.empty(3), np.empty(3)
+        for k in range(3):
+            p[k] = (sa * cm) * x_f[k] + (ca * cm) * y_f[k] + sm * z_f[k]
+            axis[k] = ca * x_f[k] - sa * y_f[k]
+        directions = (p, _rotate(p, axis, pip), _rotate(p, axis, pip + dip))
+        _chain(out, mcp_point, _CHAINS[f], finger_bones[f], directions)
+    rot, abd, t_mcp, t_ip = q[0], q[1], q[2], q[3]
+    y_t = _unit(np.array([palm[2, 0] * 1.0 - palm[0, 0], palm[2, 1] * 1.0 - palm[0, 1], palm[2, 2] * 0.0 - palm[0, 2]]))
+    x_t = _unit(_cross(y_t, z))
+    a, b, c = -math.sin(rot) * math.cos(abd), math.cos(rot) * math.cos(abd), math.sin(abd)
+    m = np.empty(3)
+    for k in range(3):
+        m[k] = (a * x_t[k] + b * y_t[k]) + c * z[k]
+    z_t = _cross(_unit(_cross(m, z)), m)
+    directions = (m, _rotate(m, z_t, t_mcp), _rotate(m, z_t, t_mcp + t_ip))
+    _chain(out, palm[1], _THUMB, thumb_bones, directions)
+
+
+@njit(cache=_CACHE, error_model="numpy")
+def landmarks_batch(q, palm, finger_bones, thumb_bones, out):
+    """out (n, 21, 3) <- `landmarks` of each row of q (n, 20)."""
+    for i in range(q.shape[0]):
+        landmarks(q[i], palm, finger_bones, thumb_bones, out[i])
+
+
 def warm_up() -> None:
-    """Compile (or load from numba's on-disk cache) both entry points; `make install` runs this."""
-    ph = np.random.default_rng(0).normal(size=(2, 21, 3))
+    """Compile (or load from numba's on-disk cache) every entry point; `make install` runs this."""
+    rng = np.random.default_rng(0)
+    ph, q = rng.normal(size=(2, 21, 3)), rng.normal(size=(2, 20))
     angles(np.ascontiguousarray(ph[0]), np.empty(20))
     angles_batch(ph, np.empty((2, 20)))
+    palm, fingers, thumb = rng.normal(size=(6, 3)), rng.random((4, 3)), rng.random(3)
+    landmarks(np.ascontiguousarray(q[0]), palm, fingers, thumb, np.empty((21, 3)))
+    landmarks_batch(q, palm, fingers, thumb, np.empty((2, 21, 3)))
 
 
 if __name__ == "__main__":
