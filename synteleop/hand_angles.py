@@ -35,20 +35,13 @@ import numpy as np
 
 from . import hand_kernel
 from .joints import NUM_HUMAN_JOINTS
-from .landmarks import BONES, NUM_LANDMARKS, WRIST, mirror_x
-from .vec3 import cross as _cross
-from .vec3 import dot as _dot
-from .vec3 import norm as _norm
-from .vec3 import unit as _unit
+from .landmarks import NUM_LANDMARKS, WRIST, mirror_x
 
 # A palm whose index MCP lies within this fraction of the wrist-middle MCP
 # distance from that line is treated as collinear (no hand frame).
 MIN_PALM_WIDTH_RATIO = 0.02
 # A bone shorter than this fraction of the wrist-middle MCP distance is degenerate.
 MIN_BONE_RATIO = 1e-3
-
-_PARENT = np.array([a for a, _ in BONES])
-_CHILD = np.array([b for _, b in BONES])
 
 
 class InvalidLandmarksError(ValueError):
@@ -57,26 +50,26 @@ class InvalidLandmarksError(ValueError):
 
 def hand_frame(points: np.ndarray) -> np.ndarray:
     """Rotation R_CH (..., 3, 3) whose columns are the hand frame's x, y, z in the input frame."""
-    y = _unit(points[..., 9, :] - points[..., WRIST, :])
-    x = points[..., 5, :] - points[..., 9, :]
-    x = _unit(x - _dot(x, y)[..., None] * y)
-    z = _cross(x, y)
-    return np.stack([x, y, z], axis=-1)
+    points = np.ascontiguousarray(points, dtype=float)
+    if points.ndim == 2:
+        R = np.empty((3, 3))
+        hand_kernel.hand_frame(points, R)
+        return R
+    flat = points.reshape(-1, NUM_LANDMARKS, 3)
+    R = np.empty((flat.shape[0], 3, 3))
+    hand_kernel.hand_frame_batch(flat, R)
+    return R.reshape(points.shape[:-2] + (3, 3))
 
 
 def check_landmarks(points: np.ndarray) -> np.ndarray:
     """Per-frame validity (...,) of landmark arrays (..., 21, 3): finite, non-degenerate palm and bones."""
-    finite = np.isfinite(points).all(axis=(-1, -2))
-    safe = np.where(finite[..., None, None], points, 0.0)
-    y = safe[..., 9, :] - safe[..., WRIST, :]
-    length = _norm(y)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        y_hat = y / length[..., None]
-        x = safe[..., 5, :] - safe[..., 9, :]
-        width = _norm(x - _dot(x, y_hat)[..., None] * y_hat)
-        bones = _norm(safe[..., _CHILD, :] - safe[..., _PARENT, :]).min(axis=-1)
-        ok = (length > 0) & (width > MIN_PALM_WIDTH_RATIO * length) & (bones > MIN_BONE_RATIO * length)
-    return finite & ok
+    points = np.ascontiguousarray(points, dtype=float)
+    if points.ndim == 2:
+        return np.bool_(hand_kernel.valid(points, MIN_PALM_WIDTH_RATIO, MIN_BONE_RATIO))
+    flat = points.reshape(-1, NUM_LANDMARKS, 3)
+    ok = np.empty(flat.shape[0], dtype=bool)
+    hand_kernel.valid_batch(flat, MIN_PALM_WIDTH_RATIO, MIN_BONE_RATIO, ok)
+    return ok.reshape(points.shape[:-2])
 
 
 def _angles_in_hand_frame(ph: np.ndarray) -> np.ndarray:

@@ -6,7 +6,9 @@ H (the method and frames: `hand_angles`' module docstring). `angles_batch`
 does the same for (n, 21, 3). `landmarks(q, palm, finger_bones,
 thumb_bones, out)` is `synthetic_hand.forward_kinematics` in H: the 21
 landmarks [m] of the right hand with angles q (20,) [rad] and that
-geometry; `landmarks_batch` for (n, 20).
+geometry; `landmarks_batch` for (n, 20). `hand_frame` and `valid` are
+`hand_angles.hand_frame` and `check_landmarks` for one frame (21, 3), with
+their `_batch` forms.
 
 Every value is computed with the operations, and in the order, of the numpy
 array code these replace: products and differences per component, sums over
@@ -24,12 +26,13 @@ import math
 import numpy as np
 from numba import njit
 
-from .landmarks import FINGER_CHAINS, THUMB, WRIST
+from .landmarks import BONES, FINGER_CHAINS, THUMB, WRIST
 
 _CACHE = True
 _CHAINS = np.array(FINGER_CHAINS, dtype=np.int64)  # (4, 4): MCP, PIP, DIP, tip of index..little
 _THUMB = np.array(THUMB, dtype=np.int64)
 _Z = np.array([0.0, 0.0, 1.0])
+_BONES = np.array(BONES, dtype=np.int64)  # (20, 2): parent, child landmark
 
 
 @njit(cache=_CACHE, error_model="numpy")
@@ -72,6 +75,52 @@ def _finite(x):
     if math.isinf(x):
         return 1.7976931348623157e308 if x > 0 else -1.7976931348623157e308
     return x
+
+
+@njit(cache=_CACHE, error_model="numpy")
+def hand_frame(points, R):
+    """R (3, 3) <- the hand frame H in the landmarks' frame (columns x, y, z) of one frame points (21, 3)."""
+    y = _unit(_sub(points[9], points[WRIST]))
+    x = _sub(points[5], points[9])
+    along = _dot(x, y)
+    x = _unit(np.array([x[0] - along * y[0], x[1] - along * y[1], x[2] - along * y[2]]))
+    z = _cross(x, y)
+    for k in range(3):
+        R[k, 0], R[k, 1], R[k, 2] = x[k], y[k], z[k]
+
+
+@njit(cache=_CACHE, error_model="numpy")
+def hand_frame_batch(points, R):
+    """R (n, 3, 3) <- `hand_frame` of each frame of points (n, 21, 3)."""
+    for i in range(points.shape[0]):
+        hand_frame(points[i], R[i])
+
+
+@njit(cache=_CACHE, error_model="numpy")
+def valid(points, min_width_ratio, min_bone_ratio):
+    """Whether one frame points (21, 3) gives angles: finite; the index MCP off the wrist-middle MCP line by
+    more than min_width_ratio, and every bone longer than min_bone_ratio, of the wrist-middle MCP length."""
+    for i in range(points.shape[0]):
+        for k in range(3):
+            if not math.isfinite(points[i, k]):
+                return False
+    y = _sub(points[9], points[WRIST])
+    length = _norm(y)
+    y_hat = np.array([y[0] / length, y[1] / length, y[2] / length])
+    x = _sub(points[5], points[9])
+    along = _dot(x, y_hat)
+    width = _norm(np.array([x[0] - along * y_hat[0], x[1] - along * y_hat[1], x[2] - along * y_hat[2]]))
+    bones = math.inf
+    for b in range(_BONES.shape[0]):
+        bones = min(bones, _norm(_sub(points[_BONES[b, 1]], points[_BONES[b, 0]])))
+    return length > 0 and width > min_width_ratio * length and bones > min_bone_ratio * length
+
+
+@njit(cache=_CACHE, error_model="numpy")
+def valid_batch(points, min_width_ratio, min_bone_ratio, out):
+    """out (n,) <- `valid` of each frame of points (n, 21, 3)."""
+    for i in range(points.shape[0]):
+        out[i] = valid(points[i], min_width_ratio, min_bone_ratio)
 
 
 @njit(cache=_CACHE, error_model="numpy")
@@ -207,6 +256,10 @@ def warm_up() -> None:
     palm, fingers, thumb = rng.normal(size=(6, 3)), rng.random((4, 3)), rng.random(3)
     landmarks(np.ascontiguousarray(q[0]), palm, fingers, thumb, np.empty((21, 3)))
     landmarks_batch(q, palm, fingers, thumb, np.empty((2, 21, 3)))
+    hand_frame(np.ascontiguousarray(ph[0]), np.empty((3, 3)))
+    hand_frame_batch(ph, np.empty((2, 3, 3)))
+    valid(np.ascontiguousarray(ph[0]), 0.02, 1e-3)
+    valid_batch(ph, 0.02, 1e-3, np.empty(2, dtype=np.bool_))
 
 
 if __name__ == "__main__":

@@ -1,7 +1,8 @@
 """The compiled hand math (synteleop/hand_kernel.py) against the numpy array code it replaced, bit for bit.
 
-`_numpy_angles` and `_numpy_landmarks` are that array code as it was (git 8aab7f8:
-hand_angles._angles_in_hand_frame, the body of synthetic_hand.forward_kinematics), kept here as the
+`_numpy_angles`, `_numpy_landmarks`, `_numpy_frame` and `_numpy_valid` are that array code as it was (git
+8aab7f8: hand_angles._angles_in_hand_frame, the body of synthetic_hand.forward_kinematics,
+hand_angles.hand_frame and check_landmarks), kept here as the
 reference: the kernel claims the same operations in the same order, so on one host every value must have
 the same bits, for single frames and batches alike.
 """
@@ -10,9 +11,15 @@ import numpy as np
 import pytest
 
 from synteleop import hand_kernel
-from synteleop.hand_angles import _angles_in_hand_frame, check_landmarks, hand_frame
+from synteleop.hand_angles import (
+    MIN_BONE_RATIO,
+    MIN_PALM_WIDTH_RATIO,
+    _angles_in_hand_frame,
+    check_landmarks,
+    hand_frame,
+)
 from synteleop.joints import JOINT_INDEX
-from synteleop.landmarks import FINGER_CHAINS, THUMB, WRIST
+from synteleop.landmarks import BONES, FINGER_CHAINS, THUMB, WRIST
 from synteleop.synthetic_hand import (
     DEFAULT_GEOMETRY,
     HandGeometry,
@@ -106,6 +113,28 @@ def _numpy_landmarks(q, geometry=DEFAULT_GEOMETRY):
     return out
 
 
+def _numpy_frame(points):
+    y = unit(points[..., 9, :] - points[..., WRIST, :])
+    x = points[..., 5, :] - points[..., 9, :]
+    x = unit(x - dot(x, y)[..., None] * y)
+    return np.stack([x, y, cross(x, y)], axis=-1)
+
+
+def _numpy_valid(points):
+    parent, child = np.array([a for a, _ in BONES]), np.array([b for _, b in BONES])
+    finite = np.isfinite(points).all(axis=(-1, -2))
+    safe = np.where(finite[..., None, None], points, 0.0)
+    y = safe[..., 9, :] - safe[..., WRIST, :]
+    length = norm(y)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        y_hat = y / length[..., None]
+        x = safe[..., 5, :] - safe[..., 9, :]
+        width = norm(x - dot(x, y_hat)[..., None] * y_hat)
+        bones = norm(safe[..., child, :] - safe[..., parent, :]).min(axis=-1)
+        ok = (length > 0) & (width > MIN_PALM_WIDTH_RATIO * length) & (bones > MIN_BONE_RATIO * length)
+    return finite & ok
+
+
 def _landmarks(n: int, noise_m: float, seed: int) -> np.ndarray:
     """Valid landmarks (m, 21, 3) in H: rendered postures (random rotations, noise), then their hand frame."""
     rng = np.random.default_rng(seed)
@@ -168,3 +197,38 @@ def test_forward_kinematics_has_the_array_codes_bits(geometry):
     assert _same_bits(forward_kinematics(q, geometry), _numpy_landmarks(q, geometry))
     grid = q[:24].reshape(3, 8, 20)
     assert _same_bits(forward_kinematics(grid, geometry), _numpy_landmarks(grid, geometry))
+
+
+def _frames_and_edge_cases(seed: int) -> np.ndarray:
+    """Rendered frames (rotated, noisy) plus the degenerate ones check_landmarks must reject: NaN, inf, a
+    collinear palm, a zero-length bone, all at the same point; and frames right at the palm-width threshold."""
+    rng = np.random.default_rng(seed)
+    points = forward_kinematics(sample_postures(rng, 200), rotation=random_rotations(rng, 200))
+    points = points + rng.normal(scale=0.003, size=points.shape)
+    bad = points[:6].copy()
+    bad[0, 3, 1] = np.nan
+    bad[1, 7, 2] = np.inf
+    bad[2, 5] = 0.5 * (bad[2, WRIST] + bad[2, 9])  # index MCP on the wrist-middle MCP line
+    bad[3, 8] = bad[3, 7]  # a zero-length bone
+    bad[4] = 0.0
+    edge = points[6:40].copy()
+    line = edge[:, 9] - edge[:, WRIST]
+    side = np.cross(line, rng.normal(size=line.shape))
+    side /= np.linalg.norm(side, axis=-1, keepdims=True)
+    ratio = MIN_PALM_WIDTH_RATIO * (1.0 + rng.normal(scale=1e-3, size=(len(edge), 1)))
+    edge[:, 5] = edge[:, 9] - 0.3 * line + ratio * np.linalg.norm(line, axis=-1, keepdims=True) * side
+    return np.concatenate([points, bad, edge])
+
+
+def test_check_landmarks_and_hand_frame_have_the_array_codes_results():
+    points = _frames_and_edge_cases(5)
+    want = _numpy_valid(points)
+    assert not want[200:205].any() and want[:200].all() and 0 < want[206:].sum() < len(want) - 206
+    assert np.array_equal(check_landmarks(points), want)
+    assert [bool(check_landmarks(p)) for p in points] == list(want)
+    good = points[want]
+    assert _same_bits(hand_frame(good), _numpy_frame(good))
+    assert all(_same_bits(hand_frame(p), _numpy_frame(p)) for p in good)
+    grid = good[:12].reshape(3, 4, 21, 3)
+    assert _same_bits(hand_frame(grid), _numpy_frame(grid))
+    assert np.array_equal(check_landmarks(points[:12].reshape(3, 4, 21, 3)), want[:12].reshape(3, 4))
