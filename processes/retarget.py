@@ -23,6 +23,7 @@ import time
 import numpy as np
 from drake import lcmt_allegro_command
 
+from synteleop import hand_kernel
 from synteleop.allegro_map import NUM_ALLEGRO_JOINTS, allegro_limits_from_model
 from synteleop.config import load_config
 from synteleop.joints import HUMAN_JOINT_NAMES, NUM_HUMAN_JOINTS
@@ -194,7 +195,9 @@ def apply_mode(core: RetargetCore, msg: teleop_mode_t) -> None:
 def build_core(config: RetargetConfig) -> RetargetCore:
     basis = SynergyBasis.load(config.basis_file) if config.basis_file else default_basis()
     limits = allegro_limits_from_model(config.drake_models or None)
-    # Every file a mode change can ask for is read now, so a TELEOP_MODE reads none (retarget_core.RetargetFiles).
+    # Every file a mode change can ask for is read now, so a TELEOP_MODE reads none (retarget_core.RetargetFiles),
+    # and the compiled hand math is loaded now (~0.5 s), not when the first landmarks arrive.
+    hand_kernel.warm_up()
     return RetargetCore(config, basis, limits, RetargetFiles(config).preload())
 
 

@@ -28,6 +28,7 @@ import time
 
 import numpy as np
 
+from synteleop import hand_kernel
 from synteleop.camera import (
     CameraIntrinsics,
     PoseEstimate,
@@ -219,6 +220,7 @@ def run(args: argparse.Namespace) -> int:
     except ConfigError as exc:
         print(f"tracker: --intrinsics: {exc}", file=sys.stderr)
         return 2
+    hand_kernel.warm_up()  # the compiled hand math (synthetic hand, hand frame) loads now, not on the first frame
     rt = ProcessRuntime("tracker", args.lcm_url, channels=channels_of(args), duration=args.duration)
     rt.state = "running"
     try:
