@@ -260,6 +260,7 @@ def _status_sender(message_type, n, name, fields):
         def __init__(self):
             super().__init__()
             self._inputs = {}
+            self._connected = None
             for port_name in fields:
                 self._inputs[port_name] = self.DeclareVectorInputPort(port_name, BasicVector(n))
             self.DeclareAbstractOutputPort(
@@ -270,9 +271,10 @@ def _status_sender(message_type, n, name, fields):
             msg = message_type()
             msg.utime = int(round(context.get_time() * 1e6))
             msg.num_joints = n
-            for port_name, field in fields.items():
-                port = self._inputs[port_name]
-                setattr(msg, field, port.Eval(context).tolist() if port.HasValue(context) else [0.0] * n)
+            if self._connected is None:  # which inputs are connected is the diagram's, fixed once it is built
+                self._connected = tuple(self._inputs[name].HasValue(context) for name in fields)
+            for (port_name, field), connected in zip(fields.items(), self._connected, strict=True):
+                setattr(msg, field, self._inputs[port_name].Eval(context).tolist() if connected else [0.0] * n)
             output.set_value(msg)
 
     system = StatusSender()

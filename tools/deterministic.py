@@ -275,15 +275,19 @@ def _write_status(writer: LogWriter, status: list[tuple], t: float) -> None:
 
 
 def page_state(server, object_name: str, X_WH, arm_phase: str, t: float):
-    """What the operator page shows now (visual_operator.Seen): arm phase, digits touching, their drawn
-    normal force [N], the object's position in the hand frame [m]."""
+    """What the operator page shows now (visual_operator.Seen): arm phase, digits touching and their drawn
+    normal force [N] (the simulation's CONTACT_SUMMARY message now), the object's position in the hand
+    frame [m]. The message is the diagram's cached output, so logging it after this costs nothing more."""
     from synteleop.sim.measures import object_in_hand
+    from synteleop.sim.server import status_ports
     from synteleop.visual_operator import Seen
 
-    contacts = object_contacts(server, object_name)
+    lc = server.config.lcm
+    summary = server.diagram.GetOutputPort(status_ports(lc)[lc.channels.contact_summary]).Eval(server.context)
+    i = list(summary.object).index(object_name)
     p_HO = object_in_hand(X_WH, server.object_pose(object_name).translation())
-    return Seen(t=t, arm_phase=arm_phase, digits=contacts.digits, force_n=contacts.total_normal_force,
-                p_HO=tuple(float(v) for v in p_HO))  # fmt: skip
+    return Seen(t=t, arm_phase=arm_phase, digits=tuple(summary.digits[i].split()),
+                force_n=summary.total_normal_force[i], p_HO=tuple(float(v) for v in p_HO))  # fmt: skip
 
 
 def object_contacts(server, object_name: str):
