@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 from drake import lcmt_allegro_command
 
-from synteleop.retarget_core import RetargetConfig, RetargetCore
+from synteleop.retarget_core import RetargetConfig, RetargetCore, RetargetFiles
 from synteleop.sim.arm_plan import ArmIK, ScriptedTrajectory, TrajectoryConfig
 from synteleop.synergies import default_basis
 from synteleop_lcm import hand_landmarks_t
@@ -125,6 +125,18 @@ def run_trial(
     return _summary(obj, trace, traj_cfg, grasp_contacts, core, operator, time.perf_counter() - wall0)
 
 
+# This process's RetargetFiles by the config fields they read from: each map and config file is parsed once
+# per worker, not once per trial (~45 ms for the coupled map).
+_RETARGET_FILES: dict = {}
+
+
+def _retarget_files(config):
+    key = (config.vector_config_file, config.drake_models)
+    if key not in _RETARGET_FILES:
+        _RETARGET_FILES[key] = RetargetFiles(config)
+    return _RETARGET_FILES[key]
+
+
 def _start(server, trial: TrialConfig, traj_cfg: TrajectoryConfig):
     """The arm trajectory and the retargeting core of the trial; the robot put where both start (nothing
     jumps at t = 0) and the simulator initialized."""
@@ -135,7 +147,7 @@ def _start(server, trial: TrialConfig, traj_cfg: TrajectoryConfig):
     plant = server.plant
     trajectory = ScriptedTrajectory(ArmIK(server.control_plant, trial.p_HG), traj_cfg)
     lower, upper = joint_limits(plant, ALLEGRO_JOINT_NAMES)
-    core = RetargetCore(trial.retarget, default_basis(), AllegroLimits(lower, upper))
+    core = RetargetCore(trial.retarget, default_basis(), AllegroLimits(lower, upper), _retarget_files(trial.retarget))
     ctx = server.plant_context
     for names, values in ((IIWA_JOINT_NAMES, trajectory(0.0)), (ALLEGRO_JOINT_NAMES, core.open_command)):
         for name, q in zip(names, values, strict=True):
