@@ -1,4 +1,4 @@
-"""21 hand landmarks -> 20 human joint angles (radians), plain numpy.
+"""21 hand landmarks -> 20 human joint angles (radians); the per-frame math is compiled in hand_kernel.
 
 Hand frame H (the published method): origin at the wrist landmark, +y from the
 wrist to the middle MCP, +x from the middle MCP towards the index MCP

@@ -135,7 +135,9 @@ def _finger(ph, chain, z):
     px, py = _dot(p, x_f), _dot(p, y_f)
     in_plane = np.hypot(px, py)
     cos_mcp = in_plane / _norm(p)
-    # The flexion axis, fused from the phalanx's projection on the palm and the PIP / DIP hinge axis.
+    # The flexion axis, fused from two estimates weighted by how well each is determined: the proximal
+    # phalanx projected on the palm (good while the MCP is extended, weight cos^2 MCP) and the hinge axis of
+    # the PIP and DIP (good once they bend: p x q + q x r has length ~ sin PIP + sin DIP).
     axis_proj = np.empty(3)
     for k in range(3):
         axis_proj[k] = _finite((py * x_f[k] - px * y_f[k]) / in_plane)
