@@ -3,9 +3,14 @@
 `_numpy_angles`, `_numpy_landmarks`, `_numpy_frame` and `_numpy_valid` are that array code as it was (git
 8aab7f8: hand_angles._angles_in_hand_frame, the body of synthetic_hand.forward_kinematics,
 hand_angles.hand_frame and check_landmarks), kept here as the
-reference: the kernel claims the same operations in the same order, so on one host every value must have
-the same bits, for single frames and batches alike.
+reference: the kernel claims the same operations in the same order, so every value must have the same bits,
+for single frames and batches alike, on a host where numpy's sin, cos and atan2 are the C library's (as on
+the AMD hosts the README's tables come from). Where numpy uses its own SIMD versions (AVX-512 builds), the
+two can differ in the last bits: there each comparison runs to 1e-12 (rad or m) and its bits variant is
+reported as skipped with that reason.
 """
+
+import math
 
 import numpy as np
 import pytest
@@ -148,22 +153,50 @@ def _same_bits(a: np.ndarray, b: np.ndarray) -> bool:
     return a.shape == b.shape and np.array_equal(a.view(np.int64), b.view(np.int64))
 
 
+def _numpy_is_the_c_library() -> bool:
+    """Whether this host's numpy sin, cos and atan2 give the C library's (Python math's) bits, at the array
+    lengths the reference uses and beyond."""
+    rng = np.random.default_rng(7)
+    x, y = rng.normal(scale=3.0, size=1000), rng.normal(size=1000)
+    for n in (1, 3, 4, 5, 8, 16, 1000):
+        a, b = x[:n], y[:n]
+        for got, want in ((np.sin(a), map(math.sin, a)), (np.cos(a), map(math.cos, a)),
+                          (np.arctan2(a, b), map(math.atan2, a, b))):  # fmt: skip
+            if not np.array_equal(got, np.fromiter(want, float, n)):
+                return False
+    return True
+
+
+NUMPY_IS_LIBM = _numpy_is_the_c_library()
+CLOSE = 1e-12  # rad or m, where the bits may differ
+
+
+@pytest.fixture(params=["bits", "close"])
+def agree(request):
+    """agree(got, want): the same bits ("bits"; skipped where numpy is not the C library) or within CLOSE."""
+    if request.param == "bits":
+        if not NUMPY_IS_LIBM:
+            pytest.skip("this host's numpy sin/cos/atan2 are not the C library's: bits compared only to 1e-12")
+        return _same_bits
+    return lambda got, want: got.shape == want.shape and np.allclose(got, want, rtol=0.0, atol=CLOSE)
+
+
 @pytest.mark.parametrize("noise_m", [0.0, 0.002, 0.02])
-def test_single_frames_have_the_array_codes_bits(noise_m):
+def test_single_frames_agree_with_the_array_code(noise_m, agree):
     ph = _landmarks(400, noise_m, seed=1)
     assert len(ph) > 300
-    mismatched = [i for i, frame in enumerate(ph) if not _same_bits(_angles_in_hand_frame(frame), _numpy_angles(frame))]
+    mismatched = [i for i, frame in enumerate(ph) if not agree(_angles_in_hand_frame(frame), _numpy_angles(frame))]
     assert mismatched == []
 
 
-def test_batches_have_the_array_codes_bits_and_keep_their_shape():
+def test_batches_agree_with_the_array_code_and_keep_their_shape(agree):
     ph = _landmarks(300, 0.005, seed=2)
-    assert _same_bits(_angles_in_hand_frame(ph), _numpy_angles(ph))
+    assert agree(_angles_in_hand_frame(ph), _numpy_angles(ph))
     grid = ph[:24].reshape(4, 6, 21, 3)
-    assert _same_bits(_angles_in_hand_frame(grid), _numpy_angles(grid))
+    assert agree(_angles_in_hand_frame(grid), _numpy_angles(grid))
 
 
-def test_a_straight_finger_over_its_mcp_takes_the_hinge_axis_like_the_array_code():
+def test_a_straight_finger_over_its_mcp_takes_the_hinge_axis_like_the_array_code(agree):
     # p along the palm normal: no projection on the palm (0 / 0 -> 0 in both), the hinge alone gives the axis.
     ph = _landmarks(20, 0.0, seed=3)
     for index, chain in ((0, FINGER_CHAINS[0]), (1, FINGER_CHAINS[1])):
@@ -172,7 +205,7 @@ def test_a_straight_finger_over_its_mcp_takes_the_hinge_axis_like_the_array_code
         frame[chain[1]] = frame[chain[0]] + np.array([0.0, 0.0, 0.03])
         got, want = _angles_in_hand_frame(frame), _numpy_angles(frame)
         assert np.isfinite(got).all()
-        assert _same_bits(got, want)
+        assert agree(got, want)
 
 
 def test_division_by_zero_follows_ieee_not_python():
@@ -185,18 +218,16 @@ def test_division_by_zero_follows_ieee_not_python():
 @pytest.mark.parametrize(
     "geometry", [DEFAULT_GEOMETRY, HandGeometry(hand_length=0.16, finger_fan=(0.2, 0.05, -0.1, -0.3))]
 )
-def test_forward_kinematics_has_the_array_codes_bits(geometry):
+def test_forward_kinematics_agrees_with_the_array_code(geometry, agree):
     rng = np.random.default_rng(4)
     q = np.concatenate([sample_postures(rng, 300), rng.normal(scale=2.0, size=(100, 20))])
     singles = [
-        i
-        for i, row in enumerate(q)
-        if not _same_bits(forward_kinematics(row, geometry), _numpy_landmarks(row, geometry))
+        i for i, row in enumerate(q) if not agree(forward_kinematics(row, geometry), _numpy_landmarks(row, geometry))
     ]
     assert singles == []
-    assert _same_bits(forward_kinematics(q, geometry), _numpy_landmarks(q, geometry))
+    assert agree(forward_kinematics(q, geometry), _numpy_landmarks(q, geometry))
     grid = q[:24].reshape(3, 8, 20)
-    assert _same_bits(forward_kinematics(grid, geometry), _numpy_landmarks(grid, geometry))
+    assert agree(forward_kinematics(grid, geometry), _numpy_landmarks(grid, geometry))
 
 
 def _frames_and_edge_cases(seed: int) -> np.ndarray:
@@ -221,6 +252,7 @@ def _frames_and_edge_cases(seed: int) -> np.ndarray:
 
 
 def test_check_landmarks_and_hand_frame_have_the_array_codes_results():
+    # Only products, sums, quotients and square roots (correctly rounded everywhere): the same bits on any host.
     points = _frames_and_edge_cases(5)
     want = _numpy_valid(points)
     assert not want[200:205].any() and want[:200].all() and 0 < want[206:].sum() < len(want) - 206
