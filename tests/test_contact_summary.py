@@ -154,7 +154,9 @@ def test_contact_display_only_with_meshcat(config):
         assert meshcat.HasPath(path), path
 
 
-# The six markers once they are all in the page's scene tree (a JSON string), else null.
+# The six markers once they are all in the page's scene tree and the force bar's length has been applied (a
+# JSON string), else null. The bar's transform can reach the page after the objects (once in a fresh-clone CI
+# run under load the tree was read in between, with the bar still at its unit length).
 STATUS_TREE = """(() => {
   if (typeof viewer === 'undefined') return null;
   const node = viewer.scene_tree.find(['contact_status']);
@@ -164,7 +166,7 @@ STATUS_TREE = """(() => {
     child.object.traverse(o => { if (o.material && rgb === null) rgb = [o.material.color.r, o.material.color.g, o.material.color.b]; });
     out[name] = {visible: child.object.visible, rgb, scale_z: child.object.matrix.elements[10]};
   }
-  return Object.keys(out).length === 6 ? JSON.stringify(out) : null;
+  return Object.keys(out).length === 6 && out.total_force.scale_z !== 1 ? JSON.stringify(out) : null;
 })()"""
 
 
