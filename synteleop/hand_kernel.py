@@ -13,12 +13,15 @@ their `_batch` forms.
 Every value is computed with the operations, and in the order, of the numpy
 array code these replace: products and differences per component, sums over
 x, y, z from left to right, then sqrt, atan2, hypot, sin and cos from the C
-library, with IEEE division (numba's numpy error model: x / 0 is inf or NaN, not an exception). Numba
-adds no fused multiply-adds (no fastmath), so on a host the
-results are bit-identical to that array code (tests/test_hand_kernel.py
-keeps that code as the reference). A call costs a few microseconds against ~0.6 ms
-(angles) and ~1 ms (landmarks) for the array code, whose time went into numpy's per-call overhead on arrays
-of three numbers.
+library, with IEEE division (numba's numpy error model: x / 0 is inf or NaN,
+not an exception) and no fused multiply-adds (no fastmath). Where numpy's
+sin, cos and atan2 are also the C library's (this project's AMD hosts) the
+results are bit-identical to that array code; a numpy built with its own
+AVX-512 versions can differ in the last bits (tests/test_hand_kernel.py keeps
+the array code as the reference and checks which case a host is). A call
+costs a few microseconds against ~0.6 ms (angles) and ~1 ms (landmarks) for
+the array code, whose time went into numpy's per-call overhead on arrays of
+three numbers.
 """
 
 import math
