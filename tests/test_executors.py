@@ -122,11 +122,15 @@ def _ray_stop(node: subprocess.Popen) -> None:
 
 
 def _nodes_running(address: str, tasks: int) -> set[str]:
-    """The ids of the nodes that ran `tasks` tasks of 1 CPU, each held for 2 s so that none waits for another."""
+    """The ids of the nodes that ran `tasks` tasks of 1 CPU, each held for 2 s so that none waits for another,
+    once the cluster lists `tasks` live nodes (a raylet is up a moment before the cluster schedules on it: in
+    one fresh-clone CI run both tasks went to the head)."""
     import ray
 
     ray.init(address=address, logging_level="ERROR")
     try:
+        alive = lambda: sum(1 for node in ray.nodes() if node["Alive"])  # noqa: E731
+        assert wait_until(lambda: alive() >= tasks, 60), f"the cluster lists {alive()} live nodes, not {tasks}"
 
         @ray.remote(num_cpus=1)
         def node_id() -> str:
