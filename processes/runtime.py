@@ -24,9 +24,8 @@ import lcm
 import numpy as np
 
 from synteleop.channels import ENV_VAR, Channels, default_channels_file, load_channels, message_utime
+from synteleop.lcm_url import DEFAULT_LCM_URL
 from synteleop_lcm import process_status_t
-
-DEFAULT_LCM_URL = "udpm://239.255.76.67:7667?ttl=0"
 
 log = logging.getLogger("synteleop.processes")
 

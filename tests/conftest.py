@@ -13,7 +13,6 @@ import shutil
 import subprocess
 import threading
 import time
-import zlib
 from collections import Counter
 from pathlib import Path
 
@@ -21,6 +20,7 @@ import pytest
 
 from synteleop import shared
 from synteleop.drake_models import ENV_VAR as DRAKE_MODELS_ENV
+from synteleop.lcm_url import private_lcm_url
 
 ON_CI = os.environ.get("CI", "").strip().lower() in ("1", "true", "yes")
 MISSING = "missing: "
@@ -97,9 +97,7 @@ def drake_models_dir() -> Path:
 @pytest.fixture
 def lcm_url(request) -> str:
     """A host-local (ttl=0) multicast URL on a port unique to this test and process."""
-    key = f"{request.node.nodeid}:{os.getpid()}".encode()
-    port = 20000 + zlib.crc32(key) % 20000
-    return f"udpm://239.255.76.67:{port}?ttl=0"
+    return private_lcm_url(f"{request.node.nodeid}:{os.getpid()}")
 
 
 def pytest_addoption(parser):

@@ -47,6 +47,7 @@ import numpy as np
 from synteleop import shared
 from synteleop.allegro_map import AllegroMap, allegro_limits_from_model
 from synteleop.hand_angles import check_landmarks, landmarks_to_angles
+from synteleop.lcm_url import private_lcm_url
 from synteleop.retarget_core import LandmarksSample, RetargetConfig, RetargetCore
 from synteleop.synergies import default_basis
 
@@ -131,7 +132,7 @@ def tracker_row(max_frames: int) -> dict:
 
 def _private_lcm_url() -> str:
     """A host-local multicast URL on a port of this process's own (no cross-talk with other runs)."""
-    return f"udpm://239.255.76.67:{21000 + os.getpid() % 20000}?ttl=0"
+    return private_lcm_url(f"bench:{os.getpid()}")
 
 
 @contextlib.contextmanager

@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from synteleop import shared
+from synteleop.lcm_url import host_local_url, private_lcm_url
 from synteleop.sim.config import DEMO_CONFIG_PATH
 
 
@@ -39,7 +40,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--hand-core", action="store_true", help="only the hand-model core over the real video")
     parser.add_argument("--synthetic", action="store_true", help="with --hand-core: the synthetic hand, not the video")
     parser.add_argument("--meshcat", choices=["on", "off"], default="on", help="the simulation's Meshcat page")
-    parser.add_argument("--lcm-port", type=int, help="LCM multicast port (default: one derived from the process id)")
+    parser.add_argument("--lcm-port", type=int, help="LCM multicast port (default: a free private port)")
     parser.add_argument(
         "--clock",
         choices=["sim", "wall"],
@@ -86,13 +87,13 @@ def log_counts(path: Path) -> tuple[Counter, int]:
 def run_pipeline(out: Path, *, meshcat: str = "on", lcm_port: int | None = None, clock: str = "sim") -> dict:
     """Run the demo script of procman.yaml; returns the summary dict."""
     out.mkdir(parents=True, exist_ok=True)
-    port = lcm_port or 20000 + os.getpid() % 20000
+    url = host_local_url(lcm_port) if lcm_port else private_lcm_url(f"demo:{os.getpid()}")
     log_file = out / "demo.lcmlog"
     summary_file = out / "sim_summary.json"
     for old in list(out.glob("demo.lcmlog*")) + [summary_file]:
         old.unlink(missing_ok=True)
     argv = [sys.executable, "-m", "synteleop.cli", "up", "--script", "demo", "--headless",
-            "--set", f"LCM_URL=udpm://239.255.76.67:{port}?ttl=0",
+            "--set", f"LCM_URL={url}",
             "--set", f"SIM_CONFIG={DEMO_CONFIG_PATH}",
             "--set", f"LOG_FILE={log_file.resolve()}", "--set", f"LOG_DIR={out.resolve()}",
             "--set", f"SIM_SUMMARY={summary_file.resolve()}", "--set", f"MESHCAT={meshcat}",

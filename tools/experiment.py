@@ -68,6 +68,7 @@ from pathlib import Path
 
 import numpy as np
 
+from synteleop.lcm_url import private_lcm_url
 from synteleop.object_spec import PRESETS, ObjectSpecError, parse_object_spec, ycb_names
 
 from .executors import EXECUTORS, options_problem
@@ -760,7 +761,7 @@ def _run_camera(args, objects: list[str], conditions: list[str], out: Path) -> i
 
     trials = [(o, c, i) for i in range(args.trials) for o in objects for c in conditions]
     rows = []
-    port = 20000 + os.getpid() % 20000
+    url = private_lcm_url(f"camera-trials:{os.getpid()}")
     for n, (o, c, i) in enumerate(trials, start=1):
         preset = object_setup(o)
         offset = trial_rng(args.seed, o, i).uniform(-args.offset, args.offset, 2)
@@ -781,7 +782,7 @@ def _run_camera(args, objects: list[str], conditions: list[str], out: Path) -> i
         for stale in (out / "logs").glob(f"{name}.lcmlog*"):
             stale.unlink()  # lcm-logger -i would write NAME.01 beside an old NAME.00: one log per trial
         argv = [sys.executable, "-m", "synteleop.cli", "up", "--script", "trial", "-q",
-                "--set", f"LCM_URL=udpm://239.255.76.67:{port}?ttl=0", "--set", f"SIM_CONFIG={scene.resolve()}",
+                "--set", f"LCM_URL={url}", "--set", f"SIM_CONFIG={scene.resolve()}",
                 "--set", f"K={CONDITIONS[c]}", "--set", f"CAMERA={args.camera}", "--set", f"PROMPT={prompt}",
                 "--set", f"LOG_DIR={(out / 'logs').resolve()}", "--set", f"LOG_FILE={(out / 'logs' / name).resolve()}.lcmlog",
                 "--set", f"SIM_SUMMARY={summary_file.resolve()}", "--set", "MESHCAT=on"]  # fmt: skip

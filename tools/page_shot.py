@@ -24,6 +24,8 @@ import threading
 import time
 from pathlib import Path
 
+from synteleop.lcm_url import host_local_url, private_lcm_url
+
 from .headless_chromium import Chromium, chromium_path, stop_process
 
 REPO = Path(__file__).resolve().parent.parent
@@ -87,7 +89,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--size", type=window_size, default="1400x1000", help="browser window WIDTHxHEIGHT [px]")
     parser.add_argument("--script", default="power", help="the synthetic operator's script (a held posture)")
     parser.add_argument("--timeout", type=float, default=90.0, help="wait this long for the status rows [s]")
-    parser.add_argument("--lcm-port", type=int, default=0, help="LCM multicast port (0: one from the PID)")
+    parser.add_argument("--lcm-port", type=int, default=0, help="LCM multicast port (0: a free private port)")
 
 
 def window_size(text: str) -> tuple[int, int]:
@@ -100,8 +102,7 @@ def window_size(text: str) -> tuple[int, int]:
 
 def run(args: argparse.Namespace) -> int:
     width, height = args.size
-    port = args.lcm_port or 20000 + os.getpid() % 20000
-    url = f"udpm://239.255.76.67:{port}?ttl=0"
+    url = host_local_url(args.lcm_port) if args.lcm_port else private_lcm_url(f"page-shot:{os.getpid()}")
     env = dict(os.environ)
     env.pop("SYNTELEOP_HEADLESS", None)
     children: list[Child] = []

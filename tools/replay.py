@@ -62,13 +62,13 @@ import subprocess
 import sys
 import tempfile
 import time
-import zlib
 from collections import Counter
 from pathlib import Path
 
 import numpy as np
 
 from synteleop.channels import ENV_VAR, Channels, message_utime
+from synteleop.lcm_url import private_lcm_url
 from synteleop.sim.config import DEMO_CONFIG_PATH, LcmConfig
 
 from .logio import Decoder, Event, ReadReport, read_log, write_log
@@ -582,8 +582,7 @@ def compare_by_time(expected: list[Event], actual: list[Event], channel: str, *,
 
 
 def _isolated_url() -> str:
-    port = 20000 + zlib.crc32(f"replay:{os.getpid()}:{time.time_ns()}".encode()) % 20000
-    return f"udpm://239.255.76.67:{port}?ttl=0"
+    return private_lcm_url(f"replay:{os.getpid()}:{time.time_ns()}")
 
 
 def _bin(name: str) -> str:

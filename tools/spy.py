@@ -26,11 +26,11 @@ import zipfile
 from pathlib import Path
 
 from synteleop.channels import Channels
+from synteleop.lcm_url import DEFAULT_LCM_URL
 from synteleop.processes.runtime import add_channels_argument, channels_of
 from synteleop.tools import lcmgen
 
 DEFAULT_JAR = Path(__file__).resolve().parent.parent / "out" / "lcmtypes" / "synteleop_lcmtypes.jar"
-DEFAULT_LCM_URL = "udpm://239.255.76.67:7667?ttl=0"
 
 
 def lcm_files() -> list[Path]:
