@@ -12,9 +12,10 @@ command that arrived and every bad one, counted on arrival).
 
 Latency: the ALLEGRO_COMMAND utime is the utime (publish time) of the
 HAND_LANDMARKS message it answers, so receipt time minus utime is the
-landmarks-publish -> command-receipt latency; it is measured here on its own
-LCM handle and reported in the heartbeat and in --summary. The same handle
-reads HAND_LANDMARKS (publish utime -> camera-frame capture utime), and the
+landmarks-publish -> command-receipt latency; receipt is the moment the
+simulation's own receive thread takes the command (sim.lcm_interface.
+LcmReceiveThread), and it is reported in the heartbeat and in --summary. The
+same thread reads HAND_LANDMARKS (publish utime -> camera-frame capture utime), and the
 Allegro receiver reports the moment each command becomes the plant's joint
 target, which gives `applied_latency_ms`: camera-frame capture -> target
 applied in the plant, and landmarks publish -> applied.
@@ -33,7 +34,6 @@ import argparse
 import collections
 import json
 import logging
-import threading
 import time
 from pathlib import Path
 
@@ -51,7 +51,7 @@ CAPTURE_MEMORY = 300  # landmarks frames remembered for the capture -> applied l
 
 
 class CommandLatency:
-    """Receipt time minus utime of every command on a channel [ms], from a background LCM handle.
+    """Receipt time minus utime of every command on a channel [ms], fed by the simulation's receive thread.
 
     It also checks every message that arrives on `count_channels` ({channel: (lcm type, joints)}):
     `received` counts them all and `received_bad` those that do not decode or do not carry
@@ -60,34 +60,24 @@ class CommandLatency:
     before the simulation saw them (which then never reached it either).
     """
 
-    def __init__(
-        self, lcm_url: str, channel: str, max_samples: int = 200_000, count_channels=None, landmarks_channel=None
-    ):
-        import lcm
-
-        self._lcm = lcm.LCM(lcm_url)
+    def __init__(self, channel: str, max_samples: int = 200_000, count_channels=None, landmarks_channel=None):
         # Landmarks publish utime -> capture utime, the newest CAPTURE_MEMORY frames.
         self.capture_of: collections.OrderedDict[int, int] = collections.OrderedDict()
         self.applied_from_publish: list[float] = []
         self.applied_from_capture: list[float] = []
         self.landmarks_rejected_decode = 0
-        if landmarks_channel:
-            self._lcm.subscribe(landmarks_channel, self._on_landmarks)
         self._check = dict(count_channels or {})
         self.received: dict[str, int] = dict.fromkeys((channel, *self._check), 0)
         self.received_bad: dict[str, int] = dict.fromkeys(self._check, 0)
-        self._lcm.subscribe(channel, self._on)
-        for other in self._check:
-            if other != channel:
-                self._lcm.subscribe(other, self._count)
+        self.listeners = {other: self._count for other in self._check}
+        self.listeners[channel] = self._on
+        if landmarks_channel:
+            self.listeners[landmarks_channel] = self._on_landmarks
         self.samples: list[float] = []
         self.rejected = 0
         self._max = max_samples
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._loop, name="latency", daemon=True)
-        self._thread.start()
 
-    def _count(self, channel, data: bytes) -> None:
+    def _count(self, channel, data: bytes, _received_utime: int = 0) -> None:
         self.received[channel] += 1
         if channel in self._check:
             message_type, joints = self._check[channel]
@@ -99,8 +89,7 @@ class CommandLatency:
             if not good:
                 self.received_bad[channel] += 1
 
-    def _on(self, channel, data: bytes) -> None:
-        received = now_utime()
+    def _on(self, channel, data: bytes, received: int) -> None:
         self._count(channel, data)
         if len(data) < 16:
             self.rejected += 1
@@ -112,7 +101,7 @@ class CommandLatency:
         else:
             self.rejected += 1
 
-    def _on_landmarks(self, _channel, data: bytes) -> None:
+    def _on_landmarks(self, _channel, data: bytes, _received_utime: int) -> None:
         from synteleop_lcm import hand_landmarks_t
 
         try:
@@ -142,17 +131,6 @@ class CommandLatency:
             "from_publish": latency_stats(self.applied_from_publish),
             "from_capture": latency_stats(self.applied_from_capture),
         }
-
-    def _loop(self) -> None:
-        while not self._stop.is_set():
-            try:
-                self._lcm.handle_timeout(100)
-            except OSError:  # a signal interrupted the wait: not fatal
-                continue
-
-    def stop(self) -> None:
-        self._stop.set()
-        self._thread.join(timeout=2.0)
 
     def summary(self) -> dict:
         return latency_stats(self.samples)
@@ -216,27 +194,15 @@ def run(args: argparse.Namespace) -> int:
         params.host = "localhost"
         params.port = args.meshcat_port or None
         meshcat = Meshcat(params)
-    drake_lcm = DrakeLcm(args.lcm_url)
-    server = build_simulation(config, lcm=drake_lcm, meshcat=meshcat, command_source="lcm")
+    latency = _command_latency(config.lcm.channels)
+    server = build_simulation(
+        config, lcm=DrakeLcm(args.lcm_url), meshcat=meshcat, command_source="lcm", listeners=latency.listeners
+    )
     initial_z = {n: float(server.object_pose(n).translation()[2]) for n in server.handles.object_bodies}
     if meshcat is not None:
         print(f"sim: Meshcat at {meshcat.web_url()}", flush=True)
     print(f"sim: built in {server.build_time_s:.2f} s, listening on {args.lcm_url}", flush=True)
     rt = ProcessRuntime("sim", args.lcm_url, channels=config.lcm.channels, duration=args.duration)
-    from drake import lcmt_allegro_command, lcmt_iiwa_command
-
-    from synteleop.robot import ALLEGRO_JOINT_NAMES, IIWA_JOINT_NAMES
-
-    channels = rt.channels
-    latency = CommandLatency(
-        args.lcm_url,
-        channels.allegro_command,
-        count_channels={
-            channels.iiwa_command: (lcmt_iiwa_command, len(IIWA_JOINT_NAMES)),
-            channels.allegro_command: (lcmt_allegro_command, len(ALLEGRO_JOINT_NAMES)),
-        },
-        landmarks_channel=channels.hand_landmarks,
-    )
     server.allegro_receiver.on_accept = latency.on_applied
     rt.state = "running"
     # Drake paces from its statistics' start: restart them here, so the time spent starting up after the build
@@ -252,7 +218,7 @@ def run(args: argparse.Namespace) -> int:
             rt.counters["behind_max_ms"] = int(behind_max * 1e3)
             rt.heartbeat()
     finally:
-        latency.stop()
+        server.close()
         wall = time.perf_counter() - wall_start
         summary = {
             "sim_time_s": server.time,
@@ -273,6 +239,22 @@ def run(args: argparse.Namespace) -> int:
             Path(args.summary).write_text(json.dumps(summary, indent=1) + "\n")
         log.info("sim: %.1f s simulated in %.1f s; objects %s", server.time, wall, summary["objects"])
     return 0
+
+
+def _command_latency(channels) -> CommandLatency:
+    """The latency and arrival counts of the commands (and landmarks) the simulation receives."""
+    from drake import lcmt_allegro_command, lcmt_iiwa_command
+
+    from synteleop.robot import ALLEGRO_JOINT_NAMES, IIWA_JOINT_NAMES
+
+    return CommandLatency(
+        channels.allegro_command,
+        count_channels={
+            channels.iiwa_command: (lcmt_iiwa_command, len(IIWA_JOINT_NAMES)),
+            channels.allegro_command: (lcmt_allegro_command, len(ALLEGRO_JOINT_NAMES)),
+        },
+        landmarks_channel=channels.hand_landmarks,
+    )
 
 
 def _publish_counters(rt: ProcessRuntime, server, latency: CommandLatency) -> None:

@@ -1,7 +1,7 @@
 """Hardware-style LCM interface systems: receivers and senders that never touch the network.
 
 Like Drake's IiwaCommandReceiver / IiwaStatusSender, each system turns one
-message type into named vector ports (or back); LcmSubscriberSystem /
+message type into named vector ports (or back); the command inbox and
 LcmPublisherSystem sit beside them in the diagram (see sim/server.py).
 
 Joint order of every array in every message and port:
@@ -10,10 +10,12 @@ Joint order of every array in every message and port:
                                ring 8-11, thumb 12-15)
 Units: positions rad, velocities rad/s, torques N m, utime microseconds.
 
-Decoding (`tolerant_subscriber`): bytes on a command channel that do not decode
-as its type (garbage, truncated, wrong fingerprint) are counted
-(`rejected_decode`) and logged, and the previous message stays current; they
-never raise inside the simulator.
+Receiving (`LcmReceiveThread`, `CommandInbox`, `command_inbox_source`): the
+simulation's own LCM handle runs on its own thread and decodes each command as
+it arrives; the diagram's receivers read the newest one at their tick. Bytes on
+a command channel that do not decode as its type (garbage, truncated, wrong
+fingerprint) are counted (`rejected_decode`) and logged, and the previous
+message stays current; they never raise inside the simulator.
 
 Command validation (in the receivers): a message with the wrong num_joints or
 array length, or any NaN/inf position, is REJECTED (the previous target is
@@ -32,6 +34,8 @@ from __future__ import annotations
 
 import functools
 import logging
+import threading
+import time
 
 import numpy as np
 
@@ -179,50 +183,130 @@ def _receiver_class():
     return CommandReceiver
 
 
+class CommandInbox:
+    """The newest decoded message of each command channel, written by a receive thread, read by the diagram.
+
+    `put` decodes on the caller's thread; bytes that do not decode are counted
+    (`rejected_decode[channel]`) and logged, and the channel's current message
+    stays. Until a message arrives a channel holds an empty one (utime 0: "no
+    command yet" to the receivers). Storing a message is one reference
+    assignment, atomic under the GIL, so readers never see half a message.
+    """
+
+    def __init__(self, message_types: dict[str, type]):
+        self._types = dict(message_types)
+        self._latest = {channel: empty_message(t) for channel, t in self._types.items()}
+        self.rejected_decode = dict.fromkeys(self._types, 0)
+        self.taken = dict.fromkeys(self._types, 0)
+
+    @property
+    def channels(self) -> tuple[str, ...]:
+        return tuple(self._types)
+
+    def put(self, channel: str, data: bytes) -> bool:
+        """Decode `data` as `channel`'s type and make it current; False (counted, logged) if it does not decode."""
+        try:
+            message = self._types[channel].decode(data)
+        except Exception as exc:  # noqa: BLE001 - any decoding failure is bad input, never fatal
+            n = self.rejected_decode[channel] = self.rejected_decode[channel] + 1
+            if n <= 5 or n % 1000 == 0:
+                log.warning(
+                    "%s: undecodable %d-byte message (%s) [#%d]", channel, len(data), str(exc) or type(exc).__name__, n
+                )
+            return False
+        self._latest[channel] = message
+        self.taken[channel] += 1
+        return True
+
+    def latest(self, channel: str):
+        """The newest message of `channel` (the same object until a newer one arrives: do not mutate it)."""
+        return self._latest[channel]
+
+
+def empty_message(message_type):
+    """A message of `message_type` with utime 0: the receivers treat it as "no command yet"."""
+    msg = message_type()
+    msg.utime = 0
+    return msg
+
+
+class LcmReceiveThread:
+    """An LCM handle of the simulation's own, handled on a thread of its own.
+
+    Each message is taken the moment it arrives, not when the simulator's step
+    loop next looks: the thread blocks in the LCM handle (without the GIL) and
+    calls the subscribed handlers, `handler(channel, data, received_utime)`,
+    with the wall-clock receipt time [us]. Subscribe before `start`.
+    """
+
+    def __init__(self, url: str):
+        import lcm
+
+        self.url = url
+        self._lcm = lcm.LCM(url)
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    def subscribe(self, channel: str, handler) -> None:
+        if self._thread is not None:
+            raise RuntimeError("subscribe before start()")
+
+        def on_message(ch, data, handler=handler):
+            handler(ch, data, time.time_ns() // 1000)
+
+        if self._lcm.subscribe(channel, on_message) is None:
+            raise OSError(f"LCM could not subscribe to {channel} on {self.url}")
+
+    def start(self) -> None:
+        self._thread = threading.Thread(target=self._loop, name="sim-lcm-receive", daemon=True)
+        self._thread.start()
+
+    def _loop(self) -> None:
+        while not self._stop.is_set():
+            try:
+                self._lcm.handle_timeout(50)
+            except OSError:  # a signal interrupted the wait: not fatal
+                continue
+            except Exception:  # noqa: BLE001 - a failing handler must not end the simulation's input
+                log.exception("LCM receive thread: a handler failed; receiving on")
+
+    def stop(self) -> None:
+        """Stop the thread (within ~50 ms) and wait for it."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+
+
 @functools.cache
-def _tolerant_serializer_class():
-    from pydrake.systems.lcm import PySerializer
+def _inbox_source_class():
+    from pydrake.common.value import AbstractValue
+    from pydrake.systems.framework import LeafSystem
 
-    class TolerantSerializer(PySerializer):
-        """PySerializer whose Deserialize counts and logs undecodable bytes instead of raising.
+    class CommandInboxSource(LeafSystem):
+        """Ports: one abstract output per command channel, the inbox's newest message on it.
 
-        On a failure the subscriber's current message is left as it was, so the
-        receiver downstream sees nothing new.
+        The outputs depend on time (Drake's default, all sources), so a receiver that
+        evaluates one at its tick gets the message that is newest then.
         """
 
-        def __init__(self, lcm_type, channel: str):
-            super().__init__(lcm_type)
-            self.channel = channel
-            self.rejected_decode = 0
+        def __init__(self, inbox: CommandInbox, port_names: dict[str, str]):
+            super().__init__()
+            self._inbox = inbox
+            for channel, name in port_names.items():
+                model = AbstractValue.Make(inbox.latest(channel))
+                self.DeclareAbstractOutputPort(name, model.Clone, functools.partial(self._calc, channel))
 
-        def Deserialize(self, buffer, abstract_value):
-            try:
-                message = self._lcm_type.decode(bytes(buffer))
-            except Exception as exc:  # noqa: BLE001 - any decoding failure is bad input, never fatal
-                self.rejected_decode += 1
-                if self.rejected_decode <= 5 or self.rejected_decode % 1000 == 0:
-                    log.warning(
-                        "%s: undecodable %d-byte message (%s) [#%d]",
-                        self.channel,
-                        len(buffer),
-                        str(exc) or type(exc).__name__,
-                        self.rejected_decode,
-                    )
-                return
-            abstract_value.set_value(message)
+        def _calc(self, channel, _context, output):
+            output.set_value(self._inbox.latest(channel))
 
-    return TolerantSerializer
+    return CommandInboxSource
 
 
-def tolerant_subscriber(channel: str, lcm_type, lcm):
-    """(LcmSubscriberSystem on channel, its serializer): undecodable bytes are counted, never raised.
-
-    `serializer.rejected_decode` is the number of messages that did not decode.
-    """
-    from pydrake.systems.lcm import LcmSubscriberSystem
-
-    serializer = _tolerant_serializer_class()(lcm_type, channel)
-    return LcmSubscriberSystem(channel, serializer, lcm), serializer
+def command_inbox_source(inbox: CommandInbox, port_names: dict[str, str]):
+    """The LeafSystem `command_inbox` feeding the receivers from `inbox`; `port_names`: channel -> output port."""
+    system = _inbox_source_class()(inbox, port_names)
+    system.set_name("command_inbox")
+    return system
 
 
 def IiwaCommandReceiver(lower, upper, *, period=0.001, watchdog_timeout=0.5):

@@ -12,11 +12,13 @@ Diagram (names as in the code):
   display of sim/contact_display.py (force arrows, digit halos, force bar)
 
 Command sources (`command_source`):
-  "lcm"    LcmSubscriberSystems on IIWA_COMMAND / ALLEGRO_COMMAND feed the
-           receivers; messages are handled as they arrive (teleoperation).
-           Bytes that do not decode are counted (`rejected_decode`), never
-           raised inside the simulator.
-           Use `run_paced(duration)` to pace sim time to wall time.
+  "lcm"    the simulation's own LCM handle (on `lcm`'s URL) runs on a thread
+           of its own and takes each IIWA_COMMAND / ALLEGRO_COMMAND the moment
+           it arrives (lcm_interface.LcmReceiveThread); the receivers read the
+           newest at their tick (teleoperation). Bytes that do not decode are
+           counted (`rejected_decode`), never raised inside the simulator.
+           Use `run_paced(duration)` to pace sim time to wall time, and
+           `close()` to stop the receive thread.
   "queue"  no subscribers: `advance_to(t, messages)` applies each message at
            sim time utime * 1e-6 s (as fast as possible). The same message
            log gives a bit-identical trajectory on every run (replay,
@@ -42,11 +44,14 @@ from .controllers import actuation_map, add_controller, state_map
 from .lcm_interface import (
     AllegroCommandReceiver,
     AllegroStatusSender,
+    CommandInbox,
     ContactSummarySender,
     IiwaCommandReceiver,
     IiwaStatusSender,
+    LcmReceiveThread,
     ObjectStateSender,
-    tolerant_subscriber,
+    command_inbox_source,
+    empty_message,
 )
 from .scene import SceneHandles, add_scene, joint_limits
 
@@ -87,8 +92,9 @@ class SimulationServer:
     meshcat: object = None
     _channels: dict = dc.field(default_factory=dict)
     late_messages: int = 0
-    # robot ("iiwa", "allegro") -> the tolerant serializer of its command subscriber (lcm mode).
-    _serializers: dict = dc.field(default_factory=dict)
+    # lcm mode: the newest command of each channel, and the thread that fills it.
+    _inbox: CommandInbox | None = None
+    _receive: LcmReceiveThread | None = None
     # A default context of the diagram (queue mode), what reset() restores.
     _default_context: object = None
 
@@ -140,9 +146,15 @@ class SimulationServer:
             "allegro": self.allegro_receiver.counters(self.allegro_receiver.GetMyContextFromRoot(self.context)),
             "late_messages": self.late_messages,
         }
-        for robot, serializer in self._serializers.items():
-            out[robot]["rejected_decode"] = serializer.rejected_decode
+        if self._inbox is not None:
+            for robot, channel in _command_channels(self.config.lcm):
+                out[robot]["rejected_decode"] = self._inbox.rejected_decode[channel]
         return out
+
+    def close(self) -> None:
+        """Stop the receive thread (lcm mode); the simulation itself stays usable."""
+        if self._receive is not None:
+            self._receive.stop()
 
     def reset(self, object_offsets: dict[str, tuple[float, float, float]] | None = None) -> None:
         """Queue mode: back to the state just after the build, objects moved by `object_offsets` [m, in W].
@@ -158,7 +170,7 @@ class SimulationServer:
 
         self.context.SetTimeStateAndParametersFrom(self._default_context)
         for channel, fixed in self._channels.items():
-            self.apply_message(channel, _empty_message(type(fixed.GetMutableData().get_value())))
+            self.apply_message(channel, empty_message(type(fixed.GetMutableData().get_value())))
         self.late_messages = 0
         for name, offset in (object_offsets or {}).items():
             body = self.handles.object_bodies[name]
@@ -211,25 +223,22 @@ class SimulationServer:
         return time.perf_counter() - start
 
 
-def _empty_message(msg_type):
-    """A command message with utime 0: the receivers treat it as "no command yet"."""
-    msg = msg_type()
-    msg.utime = 0
-    return msg
-
-
 def build_simulation(
     config: SimConfig,
     lcm=None,
     meshcat=None,
     *,
     command_source: str = "queue",
+    listeners: dict | None = None,
 ) -> SimulationServer:
-    """Build the diagram and an initialized Simulator.
+    """Build the diagram and an initialized Simulator (in lcm mode, receiving).
 
     lcm: a pydrake DrakeLcm (needed for command_source="lcm"; optional for
     "queue", where it only receives the status messages). meshcat: a
     pydrake Meshcat to draw the scene in, or None for no visualization.
+    listeners (lcm mode): {channel: handler(channel, data, received_utime)}
+    called on the receive thread for every message on channel, the command
+    channels included (after the command is current).
     Steps, in order: scene and controller, measured state, command receivers,
     status senders, command inputs (LCM subscribers or exported ports), status
     publishers, Meshcat, then the simulator.
@@ -244,12 +253,15 @@ def build_simulation(
     split = _add_robot_state(builder, handles.plant, controller)
     receivers = _add_command_receivers(builder, handles.plant, config.lcm, split, controller)
     senders = _add_status_senders(builder, handles, split, receivers)
-    serializers = _add_command_inputs(builder, config.lcm, command_source, lcm, receivers)
+    inbox, receive = _add_command_inputs(builder, config.lcm, command_source, lcm, receivers, listeners or {})
     if lcm is not None:
         _add_status_publishers(builder, config.lcm, lcm, senders)
     if meshcat is not None:
         _add_meshcat(builder, handles, meshcat)
-    server = _make_server(builder, config, handles, receivers, controller, command_source, meshcat, serializers)
+    server = _make_server(builder, config, handles, receivers, controller, command_source, meshcat, inbox)
+    if receive is not None:
+        server._receive = receive
+        receive.start()
     server.build_time_s = time.perf_counter() - start
     log.info("built simulation in %.3f s (%s, %s)", server.build_time_s, config.controller.type, command_source)
     return server
@@ -335,27 +347,44 @@ def _add_status_senders(builder, handles, split, receivers: dict) -> dict:
     return senders
 
 
-def _add_command_inputs(builder, lc: LcmConfig, command_source: str, lcm, receivers: dict) -> dict:
-    """LCM subscribers into the receivers ("lcm"; returns their serializers by robot), or the receivers'
-    inputs exported as iiwa_command / allegro_command ("queue"; returns {})."""
+def _command_channels(lc: LcmConfig) -> tuple[tuple[str, str], ...]:
+    """(robot, its command channel as configured) for "iiwa" and "allegro"."""
+    return (("iiwa", lc.channels.iiwa_command), ("allegro", lc.channels.allegro_command))
+
+
+def _add_command_inputs(builder, lc: LcmConfig, command_source: str, lcm, receivers: dict, listeners: dict):
+    """lcm: the command inbox feeding the receivers and the receive thread that fills it (not started),
+    returned as (inbox, thread). queue: the receivers' inputs exported as iiwa_command / allegro_command,
+    returned as (None, None)."""
     from drake import lcmt_allegro_command, lcmt_iiwa_command
 
     if command_source != "lcm":
         for robot, rx in receivers.items():
             builder.ExportInput(rx.get_input_port(0), f"{robot}_command")
-        return {}
-    from pydrake.systems.lcm import LcmInterfaceSystem
+        return None, None
+    types = {"iiwa": lcmt_iiwa_command, "allegro": lcmt_allegro_command}
+    commands = dict(_command_channels(lc))
+    inbox = CommandInbox({commands[robot]: types[robot] for robot in commands})
+    source = builder.AddSystem(command_inbox_source(inbox, {commands[r]: f"{r}_command" for r in commands}))
+    for robot in commands:
+        builder.Connect(source.GetOutputPort(f"{robot}_command"), receivers[robot].get_input_port(0))
+    receive = LcmReceiveThread(lcm.get_lcm_url())
+    for channel in {*commands.values(), *listeners}:
+        receive.subscribe(channel, _receipt_handler(inbox, channel, listeners.get(channel)))
+    return inbox, receive
 
-    builder.AddSystem(LcmInterfaceSystem(lcm))
-    serializers = {}
-    for robot, channel, msg_type in (
-        ("iiwa", lc.channels.iiwa_command, lcmt_iiwa_command),
-        ("allegro", lc.channels.allegro_command, lcmt_allegro_command),
-    ):
-        sub, serializers[robot] = tolerant_subscriber(channel, msg_type, lcm)
-        builder.AddSystem(sub)
-        builder.Connect(sub.get_output_port(), receivers[robot].get_input_port(0))
-    return serializers
+
+def _receipt_handler(inbox: CommandInbox, channel: str, listener):
+    """The receive thread's handler of `channel`: a command into the inbox first, then `listener`."""
+    command = channel in inbox.channels
+
+    def handle(ch, data, received_utime):
+        if command:
+            inbox.put(ch, data)
+        if listener is not None:
+            listener(ch, data, received_utime)
+
+    return handle
 
 
 def _add_status_publishers(builder, lc: LcmConfig, lcm, senders: dict) -> None:
@@ -392,7 +421,7 @@ def _add_meshcat(builder, handles, meshcat) -> None:
     log.info("Meshcat: %s", meshcat.web_url())
 
 
-def _make_server(builder, config, handles, receivers, controller, command_source, meshcat, serializers):
+def _make_server(builder, config, handles, receivers, controller, command_source, meshcat, inbox):
     """Build the diagram and its Simulator; in queue mode, fix each command input to a message updated in place."""
     from drake import lcmt_allegro_command, lcmt_iiwa_command
     from pydrake.systems.analysis import Simulator
@@ -412,7 +441,7 @@ def _make_server(builder, config, handles, receivers, controller, command_source
         control_plant=controller.control_plant,
         meshcat=meshcat,
         _channels={},
-        _serializers=serializers,
+        _inbox=inbox,
     )
     if command_source == "queue":
         channels = config.lcm.channels
@@ -420,7 +449,7 @@ def _make_server(builder, config, handles, receivers, controller, command_source
             (channels.iiwa_command, diagram.GetInputPort("iiwa_command"), lcmt_iiwa_command),
             (channels.allegro_command, diagram.GetInputPort("allegro_command"), lcmt_allegro_command),
         ):
-            server._channels[channel] = port.FixValue(simulator.get_mutable_context(), _empty_message(msg_type))
+            server._channels[channel] = port.FixValue(simulator.get_mutable_context(), empty_message(msg_type))
         server._default_context = diagram.CreateDefaultContext()
     simulator.Initialize()
     return server

@@ -168,6 +168,54 @@ def test_status_rates_and_object_state_over_lcm(config, lcm_url):
     assert obj.position[0][2] == pytest.approx(0.0395, abs=1e-3)
     assert np.linalg.norm(obj.quaternion[0]) == pytest.approx(1.0)
     assert len(ALLEGRO_JOINT_NAMES) == last.num_joints
+    server.close()
+
+
+def test_commands_are_taken_on_arrival_by_the_receive_thread(config, lcm_url):
+    """The simulation's own thread takes a command while no step runs; the receiver applies it at its tick.
+
+    Undecodable bytes are counted and leave the current command; listeners see every message with its
+    wall-clock receipt time; close() stops the thread.
+    """
+    import lcm as lcm_py
+    from pydrake.lcm import DrakeLcm
+
+    from synteleop.sim.server import build_simulation
+
+    config.objects = []
+    heard = []
+    server = build_simulation(
+        config,
+        lcm=DrakeLcm(lcm_url),
+        command_source="lcm",
+        listeners={"ALLEGRO_COMMAND": lambda c, d, r: heard.append((c, len(d), r)), "OTHER": lambda *a: heard.append(a)},
+    )
+    thread = server._receive._thread
+    client = lcm_py.LCM(lcm_url)
+    target = np.full(16, 0.3)
+    sent = time.time_ns() // 1000
+    client.publish("ALLEGRO_COMMAND", _allegro(7, target).encode())
+    inbox = server._inbox
+    deadline = time.monotonic() + 2.0
+    while inbox.taken["ALLEGRO_COMMAND"] == 0 and time.monotonic() < deadline:
+        time.sleep(0.001)
+    assert server.time == 0.0 and inbox.taken["ALLEGRO_COMMAND"] == 1  # taken with the simulator idle
+    assert inbox.latest("ALLEGRO_COMMAND").utime == 7
+    assert heard and heard[0][0] == "ALLEGRO_COMMAND" and sent <= heard[0][2] <= time.time_ns() // 1000
+    assert server.counters()["allegro"]["accepted"] == 0
+    server.simulator.AdvanceTo(config.lcm.allegro_command_period + 1e-6)
+    assert server.counters()["allegro"]["accepted"] == 1
+    np.testing.assert_array_equal(_commanded(server), target)
+
+    client.publish("ALLEGRO_COMMAND", b"garbage that is no lcmt_allegro_command")
+    client.publish("OTHER", b"x")
+    deadline = time.monotonic() + 2.0
+    while len(heard) < 3 and time.monotonic() < deadline:
+        time.sleep(0.001)
+    assert server.counters()["allegro"]["rejected_decode"] == 1
+    assert inbox.latest("ALLEGRO_COMMAND").utime == 7 and [h[0] for h in heard] == ["ALLEGRO_COMMAND"] * 2 + ["OTHER"]
+    server.close()
+    assert not thread.is_alive()
 
 
 def test_paced_clock_follows_wall_time_and_queue_clock_checks_order(config):
@@ -178,6 +226,7 @@ def test_paced_clock_follows_wall_time_and_queue_clock_checks_order(config):
     config.objects = []
     server = build_simulation(config, lcm=DrakeLcm("memq://"), command_source="lcm")
     wall = server.run_paced(0.3)
+    server.close()
     assert server.time == pytest.approx(0.3)
     assert wall >= 0.29
     with pytest.raises(RuntimeError, match="queue"):
@@ -212,6 +261,7 @@ def test_commands_and_status_over_udp_multicast(config, lcm_url):
         server.simulator.AdvanceTo(server.time + 0.01)
         while client.handle_timeout(0) > 0:
             pass
+    server.close()
     assert server.counters()["allegro"]["accepted"] == 1
     assert len(statuses) >= 100
     assert list(statuses[-1].joint_position_commanded) == list(target)
