@@ -55,9 +55,9 @@ class CommandLatency:
 
     It also checks every message that arrives on `count_channels` ({channel: (lcm type, joints)}):
     `received` counts them all and `received_bad` those that do not decode or do not carry
-    `joints` finite positions. The simulation's subscribers keep only the newest message per
-    channel and step, so these are the counts of everything sent, including messages superseded
-    before the simulation saw them (which then never reached it either).
+    `joints` finite positions. The simulation's receivers take only the newest message per
+    channel at each tick, so these are the counts of everything sent, including messages superseded
+    before a tick (which then never reached the plant either).
     """
 
     def __init__(self, channel: str, max_samples: int = 200_000, count_channels=None, landmarks_channel=None):
@@ -198,6 +198,15 @@ def run(args: argparse.Namespace) -> int:
     server = build_simulation(
         config, lcm=DrakeLcm(args.lcm_url), meshcat=meshcat, command_source="lcm", listeners=latency.listeners
     )
+    try:
+        return _serve(args, config, server, latency)
+    finally:
+        server.close()
+
+
+def _serve(args: argparse.Namespace, config, server, latency: CommandLatency) -> int:
+    """Run the built simulation paced until stopped; heartbeat, counters and the --summary at the end."""
+    meshcat = server.meshcat
     initial_z = {n: float(server.object_pose(n).translation()[2]) for n in server.handles.object_bodies}
     if meshcat is not None:
         print(f"sim: Meshcat at {meshcat.web_url()}", flush=True)
@@ -218,7 +227,6 @@ def run(args: argparse.Namespace) -> int:
             rt.counters["behind_max_ms"] = int(behind_max * 1e3)
             rt.heartbeat()
     finally:
-        server.close()
         wall = time.perf_counter() - wall_start
         summary = {
             "sim_time_s": server.time,

@@ -262,13 +262,15 @@ class LcmReceiveThread:
         self._thread.start()
 
     def _loop(self) -> None:
+        failures = 0
         while not self._stop.is_set():
             try:
                 self._lcm.handle_timeout(50)
-            except OSError:  # a signal interrupted the wait: not fatal
-                continue
-            except Exception:  # noqa: BLE001 - a failing handler must not end the simulation's input
-                log.exception("LCM receive thread: a handler failed; receiving on")
+            except Exception as exc:  # noqa: BLE001 - a signal, a socket error or a failing handler: never fatal
+                failures += 1
+                if failures <= 5 or failures % 1000 == 0:
+                    log.warning("LCM receive thread: %s [#%d]; receiving on", str(exc) or type(exc).__name__, failures)
+                self._stop.wait(0.001)  # no busy loop on an error that repeats
 
     def stop(self) -> None:
         """Stop the thread (within ~50 ms) and wait for it."""

@@ -272,6 +272,11 @@ def _check_command_source(command_source: str, lcm) -> None:
         raise ValueError(f"command_source {command_source!r} not in {COMMAND_SOURCES}")
     if command_source == "lcm" and lcm is None:
         raise ValueError("command_source='lcm' needs an lcm (pydrake DrakeLcm)")
+    if command_source == "lcm" and not lcm.get_lcm_url().startswith("udpm://"):
+        raise ValueError(
+            f"command_source='lcm' receives on a handle of its own, so it needs a udpm:// URL, not "
+            f"{lcm.get_lcm_url()!r} (a memq:// queue is private to each handle)"
+        )
 
 
 def _add_robot_state(builder, plant, controller):

@@ -6,7 +6,9 @@ trials) needs a port that no other socket holds, because a socket bound
 without SO_REUSEADDR makes LCM's bind fail ("bind: Address already in use").
 Ports are therefore taken below the kernel's ephemeral range (where
 short-lived client sockets, a browser's for example, are given theirs) and
-probed before use.
+probed before use. The probe and LCM's own bind are two steps: two runs
+that draw the same port in that gap could still share it; the key spreads
+their starting points over the range to make that unlikely.
 """
 
 import socket
@@ -50,14 +52,17 @@ def private_lcm_url(key: str) -> str:
 
 
 def _private_range() -> tuple[int, int]:
-    """[low, high) of private ports: below the ephemeral range, or above it if that starts too low."""
+    """[low, high) of private ports: below the ephemeral range, else above it; if neither side has
+    1000 ports (a tuned range such as 1024-65535), [PRIVATE_LOW, 32768), left to the probe."""
     try:
         first, last = (int(v) for v in _EPHEMERAL_RANGE.read_text().split())
     except (OSError, ValueError):
         first, last = 32768, 60999
     if first - PRIVATE_LOW >= 1000:
         return PRIVATE_LOW, first
-    return last + 1, 65536
+    if 65536 - (last + 1) >= 1000:
+        return last + 1, 65536
+    return PRIVATE_LOW, 32768
 
 
 def _udp_port_free(port: int) -> bool:

@@ -23,10 +23,25 @@ def test_the_default_url_stays_on_this_host():
 
 def test_private_ports_lie_below_the_ephemeral_range_and_differ_by_key():
     low, high = lcm_url._private_range()
-    first = int(open("/proc/sys/net/ipv4/ip_local_port_range").read().split()[0])
-    assert high <= first or low > first
+    first, last = (int(v) for v in open("/proc/sys/net/ipv4/ip_local_port_range").read().split())
+    if first >= lcm_url.PRIVATE_LOW + 1000:
+        assert (low, high) == (lcm_url.PRIVATE_LOW, first)
+    else:
+        assert low > last or (low, high) == (lcm_url.PRIVATE_LOW, 32768)
     ports = {_port(lcm_url.private_lcm_url(f"key-{i}")) for i in range(20)}
     assert len(ports) >= 15 and all(low <= p < high for p in ports)
+
+
+@pytest.mark.parametrize(
+    ("ephemeral", "expected"),
+    [("32768\t60999\n", (20000, 32768)), ("10000 40000", (40001, 65536)), ("1024 65535", (20000, 32768))],
+)
+def test_the_private_range_avoids_the_ephemeral_one_or_falls_back(tmp_path, monkeypatch, ephemeral, expected):
+    path = tmp_path / "ip_local_port_range"
+    path.write_text(ephemeral)
+    monkeypatch.setattr(lcm_url, "_EPHEMERAL_RANGE", path)
+    assert lcm_url._private_range() == expected
+    assert expected[0] <= _port(lcm_url.private_lcm_url("k")) < expected[1]
 
 
 def test_a_port_held_by_another_socket_is_skipped_and_lcm_binds_the_one_given():

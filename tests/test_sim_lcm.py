@@ -25,6 +25,15 @@ def config(drake_models_dir):
     return config
 
 
+@pytest.fixture
+def closing():
+    """closing(server) -> server, whose receive thread is stopped when the test ends, passed or not."""
+    servers = []
+    yield lambda server: servers.append(server) or server
+    for server in servers:
+        server.close()
+
+
 def _allegro(utime, q, n=None):
     msg = lcmt_allegro_command()
     msg.utime = utime
@@ -118,7 +127,7 @@ def test_watchdog_holds_measured_posture_without_jump(config):
     assert server.counters()["allegro"]["mode"] == "commanded"
 
 
-def test_status_rates_and_object_state_over_lcm(config, lcm_url):
+def test_status_rates_and_object_state_over_lcm(config, lcm_url, closing):
     """LCM mode: commands in, statuses out at driver rates, read by another client between steps.
 
     The listener is a client of its own (lcm-python on the test's host-local URL), never a Python
@@ -142,7 +151,7 @@ def test_status_rates_and_object_state_over_lcm(config, lcm_url):
     for channel, decoder in decoders.items():
         sub = client.subscribe(channel, lambda _c, data, c=channel, d=decoder: received[c].append(d.decode(data)))
         sub.set_queue_capacity(1000)
-    server = build_simulation(config, lcm=DrakeLcm(lcm_url), command_source="lcm")
+    server = closing(build_simulation(config, lcm=DrakeLcm(lcm_url), command_source="lcm"))
     q_hand = np.full(16, 0.1)
     q_hand[12] = 0.5
     client.publish("ALLEGRO_COMMAND", _allegro(5, q_hand).encode())
@@ -168,10 +177,9 @@ def test_status_rates_and_object_state_over_lcm(config, lcm_url):
     assert obj.position[0][2] == pytest.approx(0.0395, abs=1e-3)
     assert np.linalg.norm(obj.quaternion[0]) == pytest.approx(1.0)
     assert len(ALLEGRO_JOINT_NAMES) == last.num_joints
-    server.close()
 
 
-def test_commands_are_taken_on_arrival_by_the_receive_thread(config, lcm_url):
+def test_commands_are_taken_on_arrival_by_the_receive_thread(config, lcm_url, closing):
     """The simulation's own thread takes a command while no step runs; the receiver applies it at its tick.
 
     Undecodable bytes are counted and leave the current command; listeners see every message with its
@@ -184,12 +192,8 @@ def test_commands_are_taken_on_arrival_by_the_receive_thread(config, lcm_url):
 
     config.objects = []
     heard = []
-    server = build_simulation(
-        config,
-        lcm=DrakeLcm(lcm_url),
-        command_source="lcm",
-        listeners={"ALLEGRO_COMMAND": lambda c, d, r: heard.append((c, len(d), r)), "OTHER": lambda *a: heard.append(a)},
-    )
+    listeners = {"ALLEGRO_COMMAND": lambda c, d, r: heard.append((c, len(d), r)), "OTHER": lambda *a: heard.append(a)}
+    server = closing(build_simulation(config, lcm=DrakeLcm(lcm_url), command_source="lcm", listeners=listeners))
     thread = server._receive._thread
     client = lcm_py.LCM(lcm_url)
     target = np.full(16, 0.3)
@@ -218,15 +222,16 @@ def test_commands_are_taken_on_arrival_by_the_receive_thread(config, lcm_url):
     assert not thread.is_alive()
 
 
-def test_paced_clock_follows_wall_time_and_queue_clock_checks_order(config):
+def test_paced_clock_follows_wall_time_and_queue_clock_checks_order(config, lcm_url, closing):
     from pydrake.lcm import DrakeLcm
 
     from synteleop.sim.server import build_simulation
 
     config.objects = []
-    server = build_simulation(config, lcm=DrakeLcm("memq://"), command_source="lcm")
+    with pytest.raises(ValueError, match="udpm"):
+        build_simulation(config, lcm=DrakeLcm("memq://"), command_source="lcm")
+    server = closing(build_simulation(config, lcm=DrakeLcm(lcm_url), command_source="lcm"))
     wall = server.run_paced(0.3)
-    server.close()
     assert server.time == pytest.approx(0.3)
     assert wall >= 0.29
     with pytest.raises(RuntimeError, match="queue"):
@@ -242,7 +247,7 @@ def test_paced_clock_follows_wall_time_and_queue_clock_checks_order(config):
         queued.apply_message("IIWA_STATUS", _iiwa(1, np.zeros(7)))
 
 
-def test_commands_and_status_over_udp_multicast(config, lcm_url):
+def test_commands_and_status_over_udp_multicast(config, lcm_url, closing):
     """The real wire: another LCM client (host-local URL, ttl=0) commands and listens."""
     import lcm as lcm_py
     from pydrake.lcm import DrakeLcm
@@ -250,7 +255,7 @@ def test_commands_and_status_over_udp_multicast(config, lcm_url):
     from synteleop.sim.server import build_simulation
 
     config.objects = []
-    server = build_simulation(config, lcm=DrakeLcm(lcm_url), command_source="lcm")
+    server = closing(build_simulation(config, lcm=DrakeLcm(lcm_url), command_source="lcm"))
     client = lcm_py.LCM(lcm_url)
     statuses = []
     client.subscribe("ALLEGRO_STATUS", lambda channel, data: statuses.append(lcmt_allegro_status.decode(data)))
@@ -261,7 +266,6 @@ def test_commands_and_status_over_udp_multicast(config, lcm_url):
         server.simulator.AdvanceTo(server.time + 0.01)
         while client.handle_timeout(0) > 0:
             pass
-    server.close()
     assert server.counters()["allegro"]["accepted"] == 1
     assert len(statuses) >= 100
     assert list(statuses[-1].joint_position_commanded) == list(target)
