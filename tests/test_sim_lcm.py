@@ -131,9 +131,9 @@ def test_status_rates_and_object_state_over_lcm(config, lcm_url, closing):
     """LCM mode: commands in, statuses out at driver rates, read by another client between steps.
 
     The listener is a client of its own (lcm-python on the test's host-local URL), never a Python
-    callback on the simulation's DrakeLcm: the diagram's LcmInterfaceSystem handles that bus inside
-    Simulator.AdvanceTo, which pydrake runs without the GIL, and a Python handler called there crashes
-    the interpreter (seen on Python 3.12: a segfault allocating the message's bytes).
+    callback on the simulation's DrakeLcm: a DrakeLcm handled inside Simulator.AdvanceTo (as Drake's
+    LcmInterfaceSystem did here before the receive thread) calls it without the GIL, which crashed the
+    interpreter (seen on Python 3.12: a segfault allocating the message's bytes).
     """
     import lcm as lcm_py
     from pydrake.lcm import DrakeLcm
