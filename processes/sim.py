@@ -22,7 +22,8 @@ applied in the plant, and landmarks publish -> applied.
 
 Real time: after each paced chunk of CHUNK_S sim seconds the simulation's lag behind the wall clock
 (wall time since start x the real-time rate, minus sim time since start) is taken; its largest value is
-the heartbeat's `behind_max_ms` and the summary's `behind_max_s`, and `kept_realtime` is whether it
+the heartbeat's `behind_max_ms` and the summary's `behind_max_s` (at sim time `behind_max_at_s`, None if
+it never fell behind), and `kept_realtime` is whether it
 stayed within KEPT_REALTIME_S (None when unpaced, --realtime-rate 0).
 
     synteleop sim [--config sim/scene.yaml] [--meshcat on|off] [--duration S] [--summary out.json]
@@ -217,12 +218,13 @@ def _serve(args: argparse.Namespace, config, server, latency: CommandLatency) ->
     # Drake paces from its statistics' start: restart them here, so the time spent starting up after the build
     # is neither raced through at the start nor hides a later lag.
     server.simulator.ResetStatistics()
-    wall_start, sim_start, behind_max = time.perf_counter(), server.time, 0.0
+    wall_start, sim_start, behind_max, behind_max_at = time.perf_counter(), server.time, 0.0, None
     try:
         while rt.running:
             server.run_paced(CHUNK_S, args.realtime_rate)
-            behind_max = max(behind_max, (time.perf_counter() - wall_start) * args.realtime_rate
-                             - (server.time - sim_start))  # fmt: skip
+            behind = (time.perf_counter() - wall_start) * args.realtime_rate - (server.time - sim_start)
+            if behind > behind_max:
+                behind_max, behind_max_at = behind, server.time
             _publish_counters(rt, server, latency)
             rt.counters["behind_max_ms"] = int(behind_max * 1e3)
             rt.heartbeat()
@@ -233,6 +235,7 @@ def _serve(args: argparse.Namespace, config, server, latency: CommandLatency) ->
             "wall_time_s": wall,
             "realtime_factor": server.time / wall if wall > 0 else None,
             "behind_max_s": behind_max,
+            "behind_max_at_s": behind_max_at,
             "kept_realtime": behind_max <= KEPT_REALTIME_S if args.realtime_rate > 0 else None,
             "objects": object_summary(server, initial_z),
             "latency_ms": latency.summary(),

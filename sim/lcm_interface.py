@@ -248,8 +248,8 @@ class LcmReceiveThread:
         self._thread: threading.Thread | None = None
 
     def subscribe(self, channel: str, handler) -> None:
-        if self._thread is not None:
-            raise RuntimeError("subscribe before start()")
+        if self._thread is not None or self._lcm is None:
+            raise RuntimeError("subscribe before start() and stop()")
 
         def on_message(ch, data, handler=handler):
             handler(ch, data, time.time_ns() // 1000)
@@ -273,10 +273,13 @@ class LcmReceiveThread:
                 self._stop.wait(0.001)  # no busy loop on an error that repeats
 
     def stop(self) -> None:
-        """Stop the thread (within ~50 ms) and wait for it."""
+        """Stop the thread (within ~50 ms), wait for it, and let go of the handle (lcm-python has no close:
+        its socket is released with the object)."""
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout=2.0)
+        if self._thread is None or not self._thread.is_alive():
+            self._lcm = None
 
 
 @functools.cache

@@ -83,6 +83,7 @@ def test_scripted_grasp_through_synteleop_up(tmp_path, lcm_url, drake_models_dir
     # 2 cores), and still the cube was lifted. The summary says whether it kept real time.
     assert result["behind_max_s"] > 0.05, f"the busy cores did not slow the simulation: {result['behind_max_s']}"
     assert result["kept_realtime"] == (result["behind_max_s"] <= 0.1)
+    assert 0.0 < result["behind_max_at_s"] <= 20.0  # the sim time of the worst lag, within the demo's 18 s
     assert "kept real time: " + ("yes" if result["kept_realtime"] else "NO") in output
     assert "killed" not in output.lower(), output[-3000:]
     assert "arm-scripted: exited 0" in output

@@ -100,7 +100,8 @@ def test_the_demo_says_whether_the_simulation_kept_real_time():
     late = {"behind_max_s": 4.2, "kept_realtime": False, "sim_realtime_factor": 0.61, "clock": "sim"}
     line = realtime_verdict(late)
     assert line.startswith("kept real time: NO, the simulation fell up to 4.20 s behind") and "0.61" in line
-    assert "does not depend on it" in line
+    assert "does not depend on it" in line and "the most at sim time" not in line
+    assert "(the most at sim time 13.4 s)" in realtime_verdict(dict(late, behind_max_at_s=13.42))
     assert "ran ahead of the simulation" in realtime_verdict(dict(late, clock="wall"))
     assert realtime_verdict({}) == "real time: not measured (no simulation summary)"
     assert realtime_verdict(dict(kept, kept_realtime=None)).startswith("real time: not paced")

@@ -219,7 +219,7 @@ def test_commands_are_taken_on_arrival_by_the_receive_thread(config, lcm_url, cl
     assert server.counters()["allegro"]["rejected_decode"] == 1
     assert inbox.latest("ALLEGRO_COMMAND").utime == 7 and [h[0] for h in heard] == ["ALLEGRO_COMMAND"] * 2 + ["OTHER"]
     server.close()
-    assert not thread.is_alive()
+    assert not thread.is_alive() and server._receive._lcm is None  # the handle (and its socket) let go
 
 
 def test_paced_clock_follows_wall_time_and_queue_clock_checks_order(config, lcm_url, closing):

@@ -117,6 +117,7 @@ def run_pipeline(out: Path, *, meshcat: str = "on", lcm_port: int | None = None,
         "kept_realtime": sim.get("kept_realtime"),
         "clock": clock,
         "behind_max_s": sim.get("behind_max_s"),
+        "behind_max_at_s": sim.get("behind_max_at_s"),
         "up_exit_code": code,
         "log_read_errors": read_errors,
     }
@@ -132,6 +133,8 @@ def realtime_verdict(result: dict) -> str:
     if result.get("kept_realtime"):
         return f"kept real time: yes (never more than {behind:.3f} s behind the wall clock)"
     line = f"kept real time: NO, the simulation fell up to {behind:.2f} s behind the wall clock"
+    if result.get("behind_max_at_s") is not None:
+        line += f" (the most at sim time {result['behind_max_at_s']:.1f} s)"
     if result.get("sim_realtime_factor") is not None:
         line += f" (real-time factor {result['sim_realtime_factor']:.2f})"
     if result.get("clock") == "sim":
@@ -160,7 +163,16 @@ def run(args: argparse.Namespace) -> int:
     print(f"  log {result['log']}: " + ", ".join(f"{c} {n}" for c, n in result["messages"].items()))
     print(f"  wall time {result['wall_time_s']:.1f} s, simulation real-time factor {result['sim_realtime_factor']}")
     print(f"  {realtime_verdict(result)}")
-    keys = ("lifted", "kept_realtime", "behind_max_s", "log", "messages", "latency_ms", "applied_latency_ms")
+    keys = (
+        "lifted",
+        "kept_realtime",
+        "behind_max_s",
+        "behind_max_at_s",
+        "log",
+        "messages",
+        "latency_ms",
+        "applied_latency_ms",
+    )
     print(json.dumps({k: result[k] for k in keys}))
     return 0 if result["up_exit_code"] == 0 else 1
 
