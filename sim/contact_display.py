@@ -104,6 +104,7 @@ def ContactStatusDisplay(plant, scene_graph, hand_instance, bodies: dict, meshca
     anchors = {d: (plant.GetBodyByName(s.link, hand_instance).index(), np.asarray(s.center)) for d, s in tips.items()}
     anchors["palm"] = (plant.GetBodyByName(HAND_FRAME, hand_instance).index(), np.asarray(PALM_CENTER_H))
     palm = anchors["palm"]
+    links = measures.hand_link_names(plant, hand_instance)
 
     class Display(LeafSystem):
         def __init__(self):
@@ -130,7 +131,8 @@ def ContactStatusDisplay(plant, scene_graph, hand_instance, bodies: dict, meshca
 
         def _draw(self, context):
             results = self._results.Eval(context)
-            contacts = {n: measures.hand_contacts_in(plant, results, hand_instance, b) for n, b in bodies.items()}
+            contacts = {n: measures.hand_contacts_in(plant, results, hand_instance, b, links)
+                        for n, b in bodies.items()}  # fmt: skip
             status = contact_status(contacts)
             poses = self._poses.Eval(context)
             shown = set(status.digits) | ({"total_force"} if status.digits else set())

@@ -466,6 +466,7 @@ def ContactSummarySender(plant, hand_instance, bodies: dict):
     from . import measures
 
     names = list(bodies)
+    links = measures.hand_link_names(plant, hand_instance)
 
     class Sender(LeafSystem):
         def __init__(self):
@@ -479,7 +480,7 @@ def ContactSummarySender(plant, hand_instance, bodies: dict):
 
         def _calc(self, context, output):
             results = self._results.Eval(context)
-            contacts = {n: measures.hand_contacts_in(plant, results, hand_instance, bodies[n]) for n in names}
+            contacts = {n: measures.hand_contacts_in(plant, results, hand_instance, bodies[n], links) for n in names}
             output.set_value(contact_summary_message(int(round(context.get_time() * 1e6)), contacts))
 
     system = Sender()

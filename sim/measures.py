@@ -15,6 +15,7 @@ label. Frames: W world (z up), H the Allegro `hand_root`. Metres, newtons.
 """
 
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
@@ -38,7 +39,7 @@ class HandContacts:
     links: tuple[str, ...] = ()
     digit_force: dict[str, float] = field(default_factory=dict)
 
-    @property
+    @cached_property
     def digits(self) -> tuple[str, ...]:
         """Digits touching, in DIGIT_NAMES order."""
         return tuple(d for d in DIGIT_NAMES if d in self.digit_force)
@@ -67,24 +68,31 @@ def hand_contacts(plant, context, hand_instance, object_body) -> HandContacts:
     return hand_contacts_in(plant, results, hand_instance, object_body)
 
 
-def hand_contacts_in(plant, results, hand_instance, object_body) -> HandContacts:
-    """Contacts between the hand's model instance and `object_body` in a ContactResults value (point pairs)."""
-    target = object_body.index()
-    links: set[str] = set()
+def hand_link_names(plant, hand_instance) -> dict[int, str]:
+    """Body index (int) -> link name, for every body of the hand's model instance (a finalized plant's)."""
+    return {int(i): plant.get_body(i).name() for i in plant.GetBodyIndices(hand_instance)}
+
+
+def hand_contacts_in(plant, results, hand_instance, object_body, links: dict[int, str] | None = None) -> HandContacts:
+    """Contacts between the hand's model instance and `object_body` in a ContactResults value (point pairs).
+
+    `links`: hand_link_names(plant, hand_instance), looked up once by callers that ask every step.
+    """
+    links = hand_link_names(plant, hand_instance) if links is None else links
+    target = int(object_body.index())
+    touching: set[str] = set()
     force: dict[str, float] = {}
     for i in range(results.num_point_pair_contacts()):
         info = results.point_pair_contact_info(i)
-        a, b = info.bodyA_index(), info.bodyB_index()
-        if target not in (a, b):
+        a, b = int(info.bodyA_index()), int(info.bodyB_index())
+        name = links.get(b) if a == target else links.get(a) if b == target else None
+        if name is None:
             continue
-        mine = plant.get_body(b if a == target else a)
-        if mine.model_instance() != hand_instance:
-            continue
-        links.add(mine.name())
-        digit = DIGIT_OF_LINK.get(mine.name(), mine.name())
+        touching.add(name)
+        digit = DIGIT_OF_LINK.get(name, name)
         normal = abs(float(np.dot(info.contact_force(), info.point_pair().nhat_BA_W)))
         force[digit] = force.get(digit, 0.0) + normal
-    return HandContacts(links=tuple(sorted(links)), digit_force=force)
+    return HandContacts(links=tuple(sorted(touching)), digit_force=force)
 
 
 def grasped(contacts: HandContacts) -> bool:

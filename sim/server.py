@@ -97,6 +97,9 @@ class SimulationServer:
     _receive: LcmReceiveThread | None = None
     # A default context of the diagram (queue mode), what reset() restores.
     _default_context: object = None
+    # Looked up once: the plant's context in the simulator's, and frames by (name, model instance).
+    _plant_context: object = None
+    _frames: dict = dc.field(default_factory=dict)
 
     @property
     def context(self):
@@ -108,7 +111,10 @@ class SimulationServer:
 
     @property
     def plant_context(self):
-        return self.plant.GetMyContextFromRoot(self.context)
+        """The plant's context within the simulator's (looked up once: the simulator keeps its context)."""
+        if self._plant_context is None:
+            self._plant_context = self.plant.GetMyContextFromRoot(self.context)
+        return self._plant_context
 
     @property
     def time(self) -> float:
@@ -133,7 +139,11 @@ class SimulationServer:
 
     def frame_pose(self, frame_name: str, model=None):
         """X_WF of a plant frame."""
-        frame = self.plant.GetFrameByName(frame_name) if model is None else self.plant.GetFrameByName(frame_name, model)
+        frame = self._frames.get((frame_name, model))
+        if frame is None:
+            plant = self.plant
+            frame = plant.GetFrameByName(frame_name) if model is None else plant.GetFrameByName(frame_name, model)
+            self._frames[(frame_name, model)] = frame
         return frame.CalcPoseInWorld(self.plant_context)
 
     def counters(self) -> dict[str, dict]:

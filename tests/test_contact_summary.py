@@ -74,6 +74,20 @@ def test_pinch_summary_has_the_thumb_and_index_and_their_forces(config):
     assert list(msg.grasped) == [True]
 
 
+def test_hand_link_names_are_the_digits_links_and_the_palm(config):
+    """The lookup the senders keep (body index -> link name) covers the hand's bodies, and only them."""
+    from pydrake.multibody.tree import BodyIndex
+
+    from synteleop.sim.server import build_simulation
+
+    server = build_simulation(config)
+    links = measures.hand_link_names(server.plant, server.handles.hand)
+    assert set(links.values()) == set(measures.DIGIT_OF_LINK)
+    ball = int(server.handles.object_bodies[BALL].index())
+    assert ball not in links
+    assert all(server.plant.get_body(BodyIndex(i)).name() == name for i, name in links.items())
+
+
 def test_summary_is_all_zero_when_nothing_touches(config):
     from synteleop.sim.server import build_simulation
 

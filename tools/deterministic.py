@@ -100,6 +100,7 @@ def run_trial(
     n_arm = int(np.floor(end / trial.arm_period_s)) + 1
     trace = _Trace(server, obj, p_obj0)
     status = _status_outputs(server) if log_status else []
+    summary_port = _summary_port(server) if frames.watcher is not None else None
     next_frame, next_arm = 0, 0
     t_status = 0.0
     grasp_contacts = None
@@ -114,7 +115,7 @@ def run_trial(
         server.advance_to(t_status, batch)
         X_WH = trace.sample(t_status)
         if frames.watcher is not None:
-            frames.watcher(page_state(server, obj, X_WH, traj_cfg.phase(t_status), t_status))
+            frames.watcher(page_state(server, obj, X_WH, traj_cfg.phase(t_status), t_status, summary_port))
         if writer and log_status:
             _write_status(writer, status, t_status)
         if on_sample is not None:
@@ -286,16 +287,23 @@ def _write_status(writer: LogWriter, status: list[tuple], t: float) -> None:
         writer.write(channel, port.Eval(context).encode(), utime)
 
 
-def page_state(server, object_name: str, X_WH, arm_phase: str, t: float):
-    """What the operator page shows now (visual_operator.Seen): arm phase, digits touching and their drawn
-    normal force [N] (the simulation's CONTACT_SUMMARY message now), the object's position in the hand
-    frame [m]. The message is the diagram's cached output, so logging it after this costs nothing more."""
-    from synteleop.sim.measures import object_in_hand
+def _summary_port(server):
+    """The diagram's CONTACT_SUMMARY output port."""
     from synteleop.sim.server import status_ports
-    from synteleop.visual_operator import Seen
 
     lc = server.config.lcm
-    summary = server.diagram.GetOutputPort(status_ports(lc)[lc.channels.contact_summary]).Eval(server.context)
+    return server.diagram.GetOutputPort(status_ports(lc)[lc.channels.contact_summary])
+
+
+def page_state(server, object_name: str, X_WH, arm_phase: str, t: float, summary_port=None):
+    """What the operator page shows now (visual_operator.Seen): arm phase, digits touching and their drawn
+    normal force [N] (the simulation's CONTACT_SUMMARY message now), the object's position in the hand
+    frame [m]. The message is the diagram's cached output, so logging it after this costs nothing more.
+    `summary_port`: _summary_port(server), looked up once by a caller that asks every status period."""
+    from synteleop.sim.measures import object_in_hand
+    from synteleop.visual_operator import Seen
+
+    summary = (summary_port or _summary_port(server)).Eval(server.context)
     i = list(summary.object).index(object_name)
     p_HO = object_in_hand(X_WH, server.object_pose(object_name).translation())
     return Seen(t=t, arm_phase=arm_phase, digits=tuple(summary.digits[i].split()),
