@@ -34,7 +34,10 @@ The rules (the README has them in words):
    object), keep closing what does not touch yet: after the movement has
    played out, the fingers' amplitude grows at `close_rate` per second until a
    finger touches, and the thumb's (a second amplitude for the thumb's four
-   joints) until the thumb touches: "turn the thumb in".
+   joints) until the thumb touches: "turn the thumb in". With
+   `close_each_finger`, each finger closes further on its own until it is
+   seen touching (the little finger with the ring, which the Allegro lacks),
+   also once a grasp is seen: the fingers still in the air wrap the object.
 4. Once a grasp is seen, squeeze: both amplitudes grow by `squeeze` over
    `squeeze_s`, then hold.
 5. While the arm rises, if the object is seen to move in the palm by more than
@@ -52,12 +55,18 @@ import dataclasses
 
 import numpy as np
 
-from .joints import HUMAN_JOINT_NAMES
+from .joints import FINGERS, HUMAN_JOINT_NAMES
 from .synthetic_hand import POSTURES
 
 ARM_PHASES = ("wait", "descend", "approach", "hold", "rise", "done")
 # The human joints of the thumb; the operator closes the thumb and the fingers each until they touch.
 THUMB = np.array([n.startswith("thumb_") for n in HUMAN_JOINT_NAMES])
+# Each human joint's finger (its index in FINGERS), -1 for the thumb's; and the page's digit of each finger
+# (the Allegro has no little finger: the human little finger closes with the ring).
+FINGER_OF_JOINT = np.array(
+    [-1 if n.startswith("thumb_") else FINGERS.index(n.split("_")[0]) for n in HUMAN_JOINT_NAMES]
+)
+DIGIT_OF_FINGER = ("index", "middle", "ring", "ring")
 
 
 @dataclasses.dataclass
@@ -82,6 +91,9 @@ class VisualFeedbackConfig:
     # path at an even speed: the same path, every stretch of it given time in proportion to its length).
     thumb_pace: str = "recorded"
     close_rate: float = 1.0
+    # Rule 3 for the fingers: each finger closes further until it is seen touching (True), or all of them
+    # until any one is (False).
+    close_each_finger: bool = False
     max_amplitude: float = 3.0
     squeeze: float = 0.3
     squeeze_s: float = 0.3
@@ -159,6 +171,8 @@ class VisualFeedbackOperator:
         self.finger_phase = 0.0
         self.amplitude = 1.0
         self.thumb_amplitude = 1.0
+        # close_each_finger: what each finger (FINGERS order) has closed further on its own, on top of amplitude.
+        self.finger_extra = np.zeros(len(FINGERS))
         self._squeeze_left = 0.0
         self._slip_ref = None
         self.events: list[tuple[float, str]] = []
@@ -184,7 +198,7 @@ class VisualFeedbackOperator:
         phase = np.where(THUMB, self.thumb_phase, self.finger_phase)
         grid = [self._thumb_phases if THUMB[j] else self._phases for j in range(self.movement.shape[1])]
         at = np.array([np.interp(phase[j], grid[j], self.movement[:, j]) for j in range(self.movement.shape[1])])
-        gain = np.where(self._closing, np.where(THUMB, self.thumb_amplitude, self.amplitude), 1.0)
+        gain = np.where(self._closing, np.where(THUMB, self.thumb_amplitude, self._finger_gain()), 1.0)
         return np.clip(self._reference + gain * (at - self._reference), self.lower, self.upper)
 
     def _perceive(self, t: float) -> None:
@@ -216,6 +230,7 @@ class VisualFeedbackOperator:
         step = min(self._squeeze_left, c.squeeze / c.squeeze_s * dt)
         self._squeeze_left -= step
         self._grow(step, step)
+        self._close_each_finger(seen, dt)
 
     def _play(self, seen: Seen, dt: float) -> None:
         """Rule 2: play each part of the movement to its end, whether or not a grasp is seen: the thumb's part
@@ -231,12 +246,32 @@ class VisualFeedbackOperator:
         if self._fingers_go and self.finger_phase < 1.0:
             self.finger_phase = min(1.0, self.finger_phase + dt / c.grasp_s)
 
+    @property
+    def finger_amplitudes(self) -> np.ndarray:
+        """The amplitude of each finger (FINGERS order): the fingers' amplitude plus what it closed on its own."""
+        grown = np.minimum(self.config.max_amplitude, self.amplitude + self.finger_extra)
+        return np.where(self.finger_extra > 0, grown, self.amplitude)
+
+    def _finger_gain(self) -> np.ndarray:
+        """Per human joint, its finger's amplitude (the thumb's joints get a placeholder: THUMB selects)."""
+        return np.where(FINGER_OF_JOINT >= 0, self.finger_amplitudes[FINGER_OF_JOINT], self.amplitude)
+
     def _close_further(self, seen: Seen, dt: float) -> None:
         """Rule 3: once a part has played out, close further the thumb or the fingers while not seen touching."""
         rate = self.config.close_rate * dt
         thumb = rate if self.thumb_phase >= 1.0 and not seen.thumb else 0.0
-        fingers = rate if self.finger_phase >= 1.0 and not seen.finger else 0.0
-        self._grow(fingers, thumb)
+        together = not self.config.close_each_finger and self.finger_phase >= 1.0 and not seen.finger
+        self._grow(rate if together else 0.0, thumb)
+        self._close_each_finger(seen, dt)
+
+    def _close_each_finger(self, seen: Seen, dt: float) -> None:
+        """Rule 3 with close_each_finger: once the fingers' part has played out, each finger not seen touching
+        closes further, also while a grasp is seen (the others wrap the object too)."""
+        if not self.config.close_each_finger or self.finger_phase < 1.0:
+            return
+        untouched = np.array([d not in seen.digits for d in DIGIT_OF_FINGER])
+        grown = np.minimum(self.config.max_amplitude - self.amplitude, self.finger_extra + self.config.close_rate * dt)
+        self.finger_extra = np.where(untouched, np.maximum(self.finger_extra, grown), self.finger_extra)
 
     def _grow(self, fingers: float, thumb: float) -> None:
         self.amplitude = min(self.config.max_amplitude, self.amplitude + fingers)

@@ -77,6 +77,29 @@ def test_slip_during_the_rise_squeezes_harder_and_not_before():
     assert op.amplitude == pytest.approx(1.0 + 0.3 + 0.2)
 
 
+def test_with_close_each_finger_the_fingers_in_the_air_close_on_after_a_grasp_is_seen():
+    """The thumb touches (seen 1.2 s), the fingers play 1.2-2.2 s and close further together until the index
+    touches (seen 2.7 s: a grasp); then the middle finger, still in the air, closes on to the cap alone."""
+    middle = JOINT_INDEX["middle_mcp"]
+    movement = MOVEMENT.copy()
+    movement[:, middle] = np.linspace(0.0, 1.0, 11)
+
+    def seen(t):
+        return Seen(t, "hold", ("index", "thumb") if t >= 2.5 else ("thumb",) if t >= 1.0 else ())
+
+    each = VisualFeedbackConfig(grasp_s=1.0, close_rate=1.0, close_each_finger=True)
+    op, q = run(seen, until=6.0, config=each, movement=movement)
+    assert [e for _, e in op.events] == ["start closing", "grasp seen: squeeze"]
+    assert op.amplitude == pytest.approx(1.0 + 0.3)  # the squeeze; rule 3 grew each finger on its own
+    assert op.finger_amplitudes[0] == pytest.approx(1.3 + 0.5, abs=0.02)  # the index stopped when seen touching
+    assert op.finger_amplitudes[1] == pytest.approx(each.max_amplitude)
+    assert q[6.0][INDEX] == pytest.approx(1.8, abs=0.02) and q[6.0][middle] == pytest.approx(2.5)  # range-clipped
+    # Closing all fingers together (the default) stops every finger once the grasp is seen.
+    together, q = run(seen, until=6.0, movement=movement)
+    assert together.amplitude == pytest.approx(1.8, abs=0.02)
+    assert q[6.0][INDEX] == pytest.approx(q[6.0][middle]) == pytest.approx(1.8, abs=0.02)
+
+
 def test_it_never_reads_the_future():
     """Two runs that differ only after t = 2 s give the same postures up to 2.2 s (the delay)."""
     _, a = run(lambda t: Seen(t, "hold"), until=3.0)

@@ -8,6 +8,7 @@ grasp_s: 0.6          # playing the fingers' part of the recorded movement
 thumb_s: 1.2          # playing the thumb's part: the Allegro thumb needs it to tuck before it turns in
 thumb_pace: even      # ... along its recorded path at an even speed (the glove's abduction jumps early)
 close_rate: 2.0       # amplitude per second added while no grasp is seen
+close_each_finger: false  # true: each finger closes further until it touches (five seeds: no gain, README)
 max_amplitude: 3.0    # the most a person scales the recorded excursion (postures are clipped to human ranges anyway)
 squeeze: 0.3          # amplitude added once a grasp is seen
 squeeze_s: 0.3        # ... over this long
