@@ -198,7 +198,8 @@ class VisualFeedbackOperator:
         phase = np.where(THUMB, self.thumb_phase, self.finger_phase)
         grid = [self._thumb_phases if THUMB[j] else self._phases for j in range(self.movement.shape[1])]
         at = np.array([np.interp(phase[j], grid[j], self.movement[:, j]) for j in range(self.movement.shape[1])])
-        gain = np.where(self._closing, np.where(THUMB, self.thumb_amplitude, self._finger_gain()), 1.0)
+        fingers = self._finger_gain() if self.config.close_each_finger else self.amplitude
+        gain = np.where(self._closing, np.where(THUMB, self.thumb_amplitude, fingers), 1.0)
         return np.clip(self._reference + gain * (at - self._reference), self.lower, self.upper)
 
     def _perceive(self, t: float) -> None:
