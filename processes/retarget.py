@@ -10,15 +10,21 @@ counters).
 
 The command's utime is the utime of the landmarks message it answers, so a
 replayed landmarks log gives the same command stream, and the simulation can
-measure the latency from the landmarks' publication. Only the newest landmarks
+measure the latency from the landmarks' publication. `--summary FILE` writes,
+at exit, the counters and the service's share of that latency [ms]: landmarks
+publish -> receipt here (`landmarks_receipt_ms`, the bus hop from the tracker)
+and landmarks publish -> command published (`landmarks_to_command_ms`, that
+hop plus decoding, the core's step and encoding). Only the newest landmarks
 message is processed when several are waiting: older ones are stale, dropped
 and counted (`landmarks_dropped_stale`). Everything else is
 synteleop.retarget_core.RetargetCore.
 """
 
 import argparse
+import json
 import logging
 import time
+from pathlib import Path
 
 import numpy as np
 from drake import lcmt_allegro_command
@@ -31,10 +37,12 @@ from synteleop.retarget_core import LandmarksSample, RetargetConfig, RetargetCor
 from synteleop.synergies import PROJECTION_MODES, SynergyBasis, default_basis
 from synteleop_lcm import hand_angles_t, hand_landmarks_t, synergy_state_t, teleop_mode_t
 
-from .runtime import ProcessRuntime, add_common_arguments, channels_of, now_utime, setup_logging
+from .runtime import ProcessRuntime, add_common_arguments, channels_of, latency_stats, now_utime, setup_logging
 from .teleop_mode import applied_message
 
 HANDEDNESS = {hand_landmarks_t.RIGHT: "right", hand_landmarks_t.LEFT: "left"}
+# Latency samples kept per figure (about 1.8 h at 30 fps); later ones are not recorded.
+MAX_LATENCY_SAMPLES = 200_000
 log = logging.getLogger("synteleop.retarget")
 
 
@@ -105,13 +113,18 @@ class RetargetProcess:
         self.announce_period = announce_period
         self._next_announce = 0.0
         self._pending: hand_landmarks_t | None = None
+        # Landmarks publish -> receipt here, and -> command published [ms] (wall clock; see the module doc).
+        self.receipt_ms: list[float] = []
+        self.to_command_ms: list[float] = []
         rt.lcm.subscribe(rt.channels.hand_landmarks, self._on_landmarks)
         rt.lcm.subscribe(rt.channels.teleop_mode, self._on_mode)
 
     def _on_landmarks(self, channel: str, data: bytes) -> None:
+        received = now_utime()
         msg = self.rt.decode(hand_landmarks_t, data, channel)
         if msg is None:
             return
+        _add_latency(self.receipt_ms, received, msg.utime)
         if self._pending is not None:
             self.rt.count("landmarks_dropped_stale")
         self._pending = msg
@@ -155,6 +168,7 @@ class RetargetProcess:
         self.rt.state = out.state
         channels = self.rt.channels
         self.rt.lcm.publish(channels.allegro_command, command_message(msg.utime, out.command).encode())
+        _add_latency(self.to_command_ms, now_utime(), msg.utime)
         self.rt.count("commands")
         if self.publish_extras:
             stamp = now_utime()
@@ -162,12 +176,27 @@ class RetargetProcess:
             self.rt.lcm.publish(channels.synergy_state, synergy_message(stamp, msg.utime, self.core, out).encode())
         return out
 
+    def summary(self) -> dict:
+        """The --summary JSON: counters and the latencies {median, p99, max, count} [ms]."""
+        return {
+            "counters": dict(sorted(self.rt.counters.items())),
+            "landmarks_receipt_ms": latency_stats(self.receipt_ms),
+            "landmarks_to_command_ms": latency_stats(self.to_command_ms),
+        }
+
     def spin(self) -> None:
         while self.rt.running:
             self.rt.drain(0.05)
             self.process_pending()
             self.announce()
             self.rt.heartbeat()
+
+
+def _add_latency(samples: list[float], now: int, utime: int) -> None:
+    """Append now - utime [us] as ms, unless negative or over a minute (a replayed or foreign stamp) or full."""
+    latency_ms = (now - int(utime)) / 1e3
+    if 0.0 <= latency_ms < 60_000 and len(samples) < MAX_LATENCY_SAMPLES:
+        samples.append(latency_ms)
 
 
 def apply_mode(core: RetargetCore, msg: teleop_mode_t) -> None:
@@ -209,6 +238,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         choices=["direct", "vector", "dexpilot"],
         help="overrides the config (a mode request changes it live)",
     )
+    parser.add_argument("--summary", help="write a JSON summary (counters, latency) here at exit")
     add_common_arguments(parser)
 
 
@@ -232,4 +262,7 @@ def run(args: argparse.Namespace) -> int:
     finally:
         rt.state = "stopped"
         rt.heartbeat(force=True)
+        if args.summary:
+            Path(args.summary).parent.mkdir(parents=True, exist_ok=True)
+            Path(args.summary).write_text(json.dumps(process.summary(), indent=1) + "\n")
     return 0

@@ -98,6 +98,67 @@ def test_only_the_newest_waiting_landmarks_are_processed(lcm_url, drake_models_d
     assert rt.counters["commands"] == 1 and rt.counters["landmarks_dropped_stale"] == 9
 
 
+def test_the_service_reports_its_share_of_the_latency_and_ignores_foreign_stamps(lcm_url, drake_models_dir):
+    """In process: each landmarks message gives one receipt sample, each command one landmarks -> command sample
+    (no earlier than the receipt); a stamp a minute old (a replayed log's) or from the future gives none."""
+    import lcm
+
+    from synteleop.processes.retarget import RetargetProcess, build_core
+    from synteleop.processes.runtime import ProcessRuntime, now_utime
+    from synteleop.retarget_core import RetargetConfig
+
+    handlers = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        rt = ProcessRuntime("retarget", lcm_url)
+    finally:
+        for sig, handler in handlers.items():
+            signal.signal(sig, handler)
+    service = RetargetProcess(rt, build_core(RetargetConfig()), publish_extras=False)
+    frame = SyntheticOperator(make_script("open")).frame(0.0)
+    sender = lcm.LCM(lcm_url)
+    stamps = []
+    for i, offset_us in enumerate((0, 0, -120_000_000, 0, 3_600_000_000)):
+        stamp = now_utime() + offset_us
+        stamps.append(stamp)
+        sender.publish("HAND_LANDMARKS", landmarks_message(i, stamp, world=frame.world, image=frame.image,
+                                                           utime=stamp).encode())  # fmt: skip
+        assert wait_until(lambda: rt.drain(0.05) > 0 or service._pending is not None, poll=0.0)
+        assert service.process_pending() is not None
+    summary = service.summary()
+    receipt, command = summary["landmarks_receipt_ms"], summary["landmarks_to_command_ms"]
+    assert receipt["count"] == 3 and command["count"] == 3, summary
+    assert summary["counters"]["commands"] == 5
+    assert 0.0 <= receipt["median"] <= command["median"] and receipt["max"] <= command["max"] < 60_000
+
+
+def test_the_service_writes_its_summary_at_exit(lcm_url, drake_models_dir, tmp_path):
+    """`synteleop retarget --summary FILE` writes the counters and both latencies when its --duration ends."""
+    import json
+
+    import lcm
+
+    from synteleop.processes.runtime import now_utime
+
+    out = tmp_path / "retarget_summary.json"
+    proc = subprocess.Popen([sys.executable, "-m", "synteleop.cli", "retarget", "--lcm-url", lcm_url,
+                             "--duration", "4", "--summary", str(out)])  # fmt: skip
+    try:
+        sender, frame = lcm.LCM(lcm_url), SyntheticOperator(make_script("open")).frame(0.0)
+        deadline = time.monotonic() + 30.0
+        while proc.poll() is None and time.monotonic() < deadline:
+            stamp = now_utime()
+            sender.publish("HAND_LANDMARKS", landmarks_message(0, stamp, world=frame.world, image=frame.image,
+                                                               utime=stamp).encode())  # fmt: skip
+            time.sleep(1 / 30)
+        assert proc.wait(timeout=10) == 0
+    finally:
+        stop_process(proc)
+    summary = json.loads(out.read_text())
+    commands = summary["counters"]["commands"]
+    assert commands > 0 and summary["landmarks_to_command_ms"]["count"] == commands, summary
+    assert summary["landmarks_receipt_ms"]["count"] >= commands
+
+
 def _tail(path, n=40) -> str:
     return "\n".join(path.read_text(errors="replace").splitlines()[-n:]) if path.exists() else ""
 

@@ -15,7 +15,8 @@ Rows (each measured in this run):
   lagged at 1, 2 and 4 ms: real-time factor, the cube's rise and the lift verdict.
 - `latency_ms`: HAND_LANDMARKS publish -> ALLEGRO_COMMAND receipt in the sim process and frame capture ->
   joint target applied in the plant, over 30 s at 30 Hz, with the synthetic operator and with the real
-  video played as a camera.
+  video played as a camera; and where the first part goes: landmarks publish -> receipt in the retargeting
+  service (`retarget_receipt`, the tracker -> service hop) and -> its command published (`retarget_command`).
 - `filter_lag_frames`: the One Euro filter's step response and ramp lag at 30 fps.
 - `wrist_pose`: the wrist pose from one camera (camera.WristPoseEstimator) on the synthetic camera
   (tools/wrist_tool.synthetic_sequence: 640x480, fx 600 px, 0.45-0.75 m, 1.5 px and 2 mm noise): cost per frame
@@ -150,7 +151,7 @@ def background_processes(names: list[str], lcm_url: str, duration_s: float, out_
     argv = {
         "tracker": [*base, "tracker", "--camera", str(video), *common],
         "tracker_synthetic": [*base, "tracker", "--synthetic", "tour", *common],
-        "retarget": [*base, "retarget", *common],
+        "retarget": [*base, "retarget", "--summary", str(out_dir / SUMMARY_FILES["retarget"]), *common],
         "arm": [*base, "arm", "--scripted", "--headless", *common],
         "tracker_sweep": [*base, "tracker", "--synthetic", "open", "--wrist-path", "sweep", *common],
         "arm_wrist": [
@@ -385,10 +386,13 @@ def latency_row(seconds: float) -> dict:
     set-point), landmarks publish -> applied, and the paced simulation's real-time factor.
     """
 
-    def figures(sim: dict) -> dict:
+    def figures(summaries: dict) -> dict:
+        sim, retarget = summaries["sim"], summaries.get("retarget", {})
         applied = sim["applied_latency_ms"]
         return {"publish_to_receipt": sim["latency_ms"], "capture_to_applied": applied["from_capture"],
-                "publish_to_applied": applied["from_publish"], "sim_realtime_factor": sim["realtime_factor"]}  # fmt: skip
+                "publish_to_applied": applied["from_publish"], "sim_realtime_factor": sim["realtime_factor"],
+                "retarget_receipt": retarget.get("landmarks_receipt_ms"),
+                "retarget_command": retarget.get("landmarks_to_command_ms")}  # fmt: skip
 
     trackers = {"synthetic": "tracker_synthetic", "camera": "tracker"}
     return _pipeline_row(["sim", "retarget"], trackers, "sim", seconds, figures)
@@ -400,8 +404,8 @@ def wrist_latency_row(seconds: float) -> dict:
     when a frame is rendered) and `camera` (MediaPipe on the real video played as a camera). Also HAND_POSE publish
     -> command publish, the arm's IK failures and how many poses it answered."""
 
-    def figures(arm: dict) -> dict:
-        latency, counters = arm["wrist_latency_ms"], arm["counters"]
+    def figures(summaries: dict) -> dict:
+        latency, counters = summaries["arm_wrist"]["wrist_latency_ms"], summaries["arm_wrist"]["counters"]
         return {"capture_to_command": latency["from_capture"], "pose_to_command": latency["from_pose"],
                 "ik_failures": counters.get("ik_failures", 0), "poses": counters.get("wrist_poses", 0)}  # fmt: skip
 
@@ -410,14 +414,14 @@ def wrist_latency_row(seconds: float) -> dict:
     return _pipeline_row(["sim", "arm_wrist"], trackers, "arm_wrist", seconds, figures, files)
 
 
-SUMMARY_FILES = {"sim": "sim_summary.json", "arm_wrist": "arm_summary.json"}
+SUMMARY_FILES = {"sim": "sim_summary.json", "arm_wrist": "arm_summary.json", "retarget": "retarget_summary.json"}
 
 
 def _pipeline_row(names, trackers: dict, reporter: str, seconds: float, figures, files=None) -> dict:
-    """{label: figures(summary)} of a run of the processes `names` + trackers[label] for `seconds` each, the
-    summary being the JSON the `reporter` process writes at exit; `files` ({name: text}) are written into the
-    run's folder first. A label whose tracker needs the absent real video is skipped, a missing summary is an
-    error naming the reporter's log."""
+    """{label: figures(summaries)} of a run of the processes `names` + trackers[label] for `seconds` each,
+    `summaries` being {name: the JSON it wrote at exit} of the processes among `names` that write one
+    (SUMMARY_FILES); `files` ({name: text}) are written into the run's folder first. A label whose tracker
+    needs the absent real video is skipped; a missing summary of the `reporter` is an error naming its log."""
     import tempfile
 
     row = {}
@@ -431,11 +435,12 @@ def _pipeline_row(names, trackers: dict, reporter: str, seconds: float, figures,
             with background_processes([*names, tracker], _private_lcm_url(), seconds, Path(tmp)) as procs:
                 for proc in procs.values():
                     proc.wait(timeout=seconds + 60.0)
-            summary_file = Path(tmp) / SUMMARY_FILES[reporter]
-            if not summary_file.exists():
+            summaries = {name: json.loads((Path(tmp) / SUMMARY_FILES[name]).read_text())
+                         for name in names if (Path(tmp) / SUMMARY_FILES.get(name, "-")).exists()}  # fmt: skip
+            if reporter not in summaries:
                 row[label] = {"error": f"no {reporter} summary: " + (Path(tmp) / f"{reporter}.log").read_text()[-500:]}
                 continue
-            row[label] = figures(json.loads(summary_file.read_text()))
+            row[label] = figures(summaries)
     return row
 
 
