@@ -37,7 +37,15 @@ from synteleop.retarget_core import LandmarksSample, RetargetConfig, RetargetCor
 from synteleop.synergies import PROJECTION_MODES, SynergyBasis, default_basis
 from synteleop_lcm import hand_angles_t, hand_landmarks_t, synergy_state_t, teleop_mode_t
 
-from .runtime import ProcessRuntime, add_common_arguments, channels_of, latency_stats, now_utime, setup_logging
+from .runtime import (
+    ProcessRuntime,
+    add_common_arguments,
+    channels_of,
+    latency_ms,
+    latency_stats,
+    now_utime,
+    setup_logging,
+)
 from .teleop_mode import applied_message
 
 HANDEDNESS = {hand_landmarks_t.RIGHT: "right", hand_landmarks_t.LEFT: "left"}
@@ -193,10 +201,10 @@ class RetargetProcess:
 
 
 def _add_latency(samples: list[float], now: int, utime: int) -> None:
-    """Append now - utime [us] as ms, unless negative or over a minute (a replayed or foreign stamp) or full."""
-    latency_ms = (now - int(utime)) / 1e3
-    if 0.0 <= latency_ms < 60_000 and len(samples) < MAX_LATENCY_SAMPLES:
-        samples.append(latency_ms)
+    """Append now - utime [ms] (runtime.latency_ms; none for a foreign stamp), until MAX_LATENCY_SAMPLES."""
+    latency = latency_ms(now, utime)
+    if latency is not None and len(samples) < MAX_LATENCY_SAMPLES:
+        samples.append(latency)
 
 
 def apply_mode(core: RetargetCore, msg: teleop_mode_t) -> None:

@@ -61,6 +61,16 @@ def now_utime() -> int:
     return int(time.time() * 1e6)
 
 
+# A latency [ms] outside [0, LATENCY_WINDOW_MS) is not one: a replayed log's stamp, another host's clock.
+LATENCY_WINDOW_MS = 60_000.0
+
+
+def latency_ms(now: int, utime: int) -> float | None:
+    """now - utime (both wall-clock utimes [us]) in ms, or None when outside [0, LATENCY_WINDOW_MS)."""
+    value = (int(now) - int(utime)) / 1e3
+    return value if 0.0 <= value < LATENCY_WINDOW_MS else None
+
+
 def latency_stats(samples) -> dict:
     """{"median", "p99", "max", "count"} of latency samples [ms] (None for each figure when there are none)."""
     if len(samples) == 0:

@@ -42,7 +42,15 @@ import numpy as np
 
 from synteleop.channels import message_utime
 
-from .runtime import ProcessRuntime, add_common_arguments, channels_of, latency_stats, now_utime, setup_logging
+from .runtime import (
+    ProcessRuntime,
+    add_common_arguments,
+    channels_of,
+    latency_ms,
+    latency_stats,
+    now_utime,
+    setup_logging,
+)
 
 log = logging.getLogger("synteleop.sim")
 CHUNK_S = 0.05  # sim time advanced per paced step [s]
@@ -95,10 +103,9 @@ class CommandLatency:
         if len(data) < 16:
             self.rejected += 1
             return
-        utime = message_utime(data)
-        latency_ms = (received - utime) / 1e3
-        if 0.0 <= latency_ms < 60_000 and len(self.samples) < self._max:
-            self.samples.append(latency_ms)
+        latency = latency_ms(received, message_utime(data))
+        if latency is not None and len(self.samples) < self._max:
+            self.samples.append(latency)
         else:
             self.rejected += 1
 
@@ -119,8 +126,8 @@ class CommandLatency:
         now = now_utime()
         if len(self.applied_from_publish) >= self._max:
             return
-        from_publish = (now - utime) / 1e3
-        if 0.0 <= from_publish < 60_000:
+        from_publish = latency_ms(now, utime)
+        if from_publish is not None:
             self.applied_from_publish.append(from_publish)
             capture = self.capture_of.get(utime)
             if capture is not None and 0 < capture <= utime:
