@@ -40,8 +40,8 @@ from synteleop_lcm import hand_angles_t, hand_landmarks_t, synergy_state_t, tele
 from .runtime import (
     ProcessRuntime,
     add_common_arguments,
+    add_latency_sample,
     channels_of,
-    latency_ms,
     latency_stats,
     now_utime,
     setup_logging,
@@ -132,7 +132,7 @@ class RetargetProcess:
         msg = self.rt.decode(hand_landmarks_t, data, channel)
         if msg is None:
             return
-        _add_latency(self.receipt_ms, received, msg.utime)
+        add_latency_sample(self.receipt_ms, received, msg.utime, MAX_LATENCY_SAMPLES)
         if self._pending is not None:
             self.rt.count("landmarks_dropped_stale")
         self._pending = msg
@@ -176,7 +176,7 @@ class RetargetProcess:
         self.rt.state = out.state
         channels = self.rt.channels
         self.rt.lcm.publish(channels.allegro_command, command_message(msg.utime, out.command).encode())
-        _add_latency(self.to_command_ms, now_utime(), msg.utime)
+        add_latency_sample(self.to_command_ms, now_utime(), msg.utime, MAX_LATENCY_SAMPLES)
         self.rt.count("commands")
         if self.publish_extras:
             stamp = now_utime()
@@ -198,13 +198,6 @@ class RetargetProcess:
             self.process_pending()
             self.announce()
             self.rt.heartbeat()
-
-
-def _add_latency(samples: list[float], now: int, utime: int) -> None:
-    """Append now - utime [ms] (runtime.latency_ms; none for a foreign stamp), until MAX_LATENCY_SAMPLES."""
-    latency = latency_ms(now, utime)
-    if latency is not None and len(samples) < MAX_LATENCY_SAMPLES:
-        samples.append(latency)
 
 
 def apply_mode(core: RetargetCore, msg: teleop_mode_t) -> None:

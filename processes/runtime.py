@@ -71,6 +71,13 @@ def latency_ms(now: int, utime: int) -> float | None:
     return value if 0.0 <= value < LATENCY_WINDOW_MS else None
 
 
+def add_latency_sample(samples: list[float], now: int, utime: int, max_samples: int) -> None:
+    """Append latency_ms(now, utime) to samples, unless it is None or samples holds max_samples already."""
+    latency = latency_ms(now, utime)
+    if latency is not None and len(samples) < max_samples:
+        samples.append(latency)
+
+
 def latency_stats(samples) -> dict:
     """{"median", "p99", "max", "count"} of latency samples [ms] (None for each figure when there are none)."""
     if len(samples) == 0:
