@@ -25,7 +25,7 @@ from importlib import resources
 
 import numpy as np
 
-from .joints import HUMAN_JOINT_NAMES, west_hogan_to_ours
+from .joints import HUMAN_JOINT_NAMES, JOINT_INDEX, west_hogan_to_ours
 from .landmarks import INDEX, THUMB
 from .synthetic_hand import POSTURES, forward_kinematics
 
@@ -90,6 +90,13 @@ def final_apertures(movements: np.ndarray) -> np.ndarray:
     last = np.stack([rezero(m)[-1] for m in moves.reshape(-1, *moves.shape[-2:])])
     tips = forward_kinematics(last)
     return np.linalg.norm(tips[:, THUMB[-1]] - tips[:, INDEX[-1]], axis=-1).reshape(moves.shape[:-2])
+
+
+def thumb_turns(movements: np.ndarray) -> np.ndarray:
+    """(..., 200, 20) movements -> (...) how far [rad] the thumb turns toward opposition: its CMC rotation at the
+    last sample minus at the first (the glove's opposition angle; re-zeroing shifts both alike)."""
+    rotation = np.asarray(movements, dtype=float)[..., JOINT_INDEX["thumb_cmc_rotation"]]
+    return rotation[..., -1] - rotation[..., 0]
 
 
 def fit_jitter(world: np.ndarray) -> np.ndarray:

@@ -49,6 +49,11 @@ The rules (the README has them in words):
    hand ends at least as open (human_grasps.final_apertures) as the object is
    wide (sim.objects.visible_width), a grasp made on an object at least that
    big; the trial loop chooses it (tools/experiment.py).
+8. With `choose_opposed`, only movements in which the thumb turns toward
+   opposition (its CMC rotation ends more than `opposed_rad` beyond where it
+   starts, human_grasps.thumb_turns) are played: a person lifting an object
+   opposes the thumb to the fingers. Rules 7 and 8 together; if no movement of
+   the subject passes both, rule 7's choice; if none passes rule 7, any.
 """
 
 import dataclasses
@@ -87,6 +92,9 @@ class VisualFeedbackConfig:
     thumb_first: bool = True
     # Rule 7: play one of the drawn subject's movements whose hand ends at least as open as the object is wide.
     choose_by_size: bool = False
+    # Rule 8: play only movements whose thumb CMC rotation ends more than opposed_rad [rad] beyond its start.
+    choose_opposed: bool = False
+    opposed_rad: float = 0.05
     # How the thumb's part is timed: "recorded" (the movement's own timing) or "even" (along its recorded
     # path at an even speed: the same path, every stretch of it given time in proportion to its length).
     thumb_pace: str = "recorded"

@@ -124,10 +124,41 @@ def test_the_operator_chooses_a_movement_that_ends_open_enough_for_the_object(tm
 
     from synteleop.config import packaged
 
-    without = tmp_path / "operator_without_rule_7.yaml"
-    text = Path(packaged(E.OPERATOR_CONFIG)).read_text().replace("choose_by_size: true", "choose_by_size: false")
+    without = tmp_path / "operator_without_rules_7_and_8.yaml"
+    text = Path(packaged(E.OPERATOR_CONFIG)).read_text()
+    for rule in ("choose_by_size", "choose_opposed"):
+        assert f"{rule}: true" in text
+        text = text.replace(f"{rule}: true", f"{rule}: false")
     without.write_text(text)
     assert drawn("visual", str(without)) == drawn("none")
     chosen = drawn("visual")
     s, m = (int(v) for v in chosen[1:].split("m"))
     assert m in E._sized_movements(movements, s, cube) and apertures[s, m] >= width
+
+
+def test_the_operator_plays_only_movements_whose_thumb_turns_toward_opposition():
+    """Rule 8: with choose_opposed, of rule 7's movements only those whose thumb CMC rotation ends more than
+    opposed_rad beyond its start are played; rule 7's alone where none passes both; without the rule, rule 7's."""
+    import dataclasses
+
+    from synteleop import shared
+    from synteleop.tools import experiment as E
+
+    require_shared("data/synergies/west_hogan_2024/X_R2G_bySubject.mat")
+    movements = E._movements(str(shared.west_hogan_file("X_R2G_bySubject.mat")))
+    config = E._operator_config(TrialSpec("sphere_mu0.2", "all", 0, 0, "human", "pd", 0.002, 0.01, "", False))
+    assert config.choose_by_size and config.choose_opposed and config.opposed_rad == pytest.approx(0.05)
+    turns = E._thumb_turns(movements)
+    assert sorted(map(tuple, np.argwhere(turns <= config.opposed_rad).tolist())) == [(6, 10), (6, 13), (6, 15), (6, 19)]
+    sphere = E.object_setup("sphere_mu0.2").object
+    for subject in range(movements.shape[0]):
+        sized = E._sized_movements(movements, subject, sphere)
+        chosen = E._chosen_movements(movements, subject, sphere, config)
+        assert chosen == [k for k in sized if turns[subject, k] > config.opposed_rad]
+    assert E._chosen_movements(movements, 6, sphere, config) == [2, 7, 12, 17]
+    off = dataclasses.replace(config, choose_opposed=False)
+    assert E._chosen_movements(movements, 6, sphere, off) == [2, 7, 10, 12, 13, 15, 17, 19]
+    never = dataclasses.replace(config, opposed_rad=10.0)  # no recorded thumb turns this far
+    assert E._chosen_movements(movements, 6, sphere, never) == E._sized_movements(movements, 6, sphere)
+    neither = dataclasses.replace(config, choose_by_size=False, choose_opposed=False)
+    assert E._chosen_movements(movements, 6, sphere, neither) == list(range(movements.shape[1]))

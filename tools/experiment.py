@@ -187,7 +187,7 @@ def _trial_scene(spec: TrialSpec, rng: np.random.Generator):
 
 def _trial_operator(spec: TrialSpec, rng: np.random.Generator, close_at: float, noise_seed: int, obj):
     """(SyntheticOperator, movement id or None); a human operator draws its subject and movement from rng (the
-    closed-loop one, with choose_by_size, among the subject's movements that suit `obj`'s size)."""
+    closed-loop one among the subject's movements that suit `obj`'s size and oppose the thumb: rules 7 and 8)."""
     from synteleop import shared
     from synteleop.human_grasps import default_jitter, movement_script
     from synteleop.synthetic_operator import SyntheticOperator, make_script
@@ -202,7 +202,7 @@ def _trial_operator(spec: TrialSpec, rng: np.random.Generator, close_at: float, 
     subject = int(rng.integers(movements.shape[0]))
     if spec.feedback == "visual":
         config = _operator_config(spec)
-        choices = _sized_movements(movements, subject, obj) if config.choose_by_size else range(movements.shape[1])
+        choices = _chosen_movements(movements, subject, obj, config)
         movement = int(choices[int(rng.integers(len(choices)))])
         script = _visual_operator(movements, movements[subject, movement], config, spec)
     else:
@@ -289,6 +289,18 @@ def _operator_config(spec: TrialSpec):
     return load_config(VisualFeedbackConfig, spec.operator_config or packaged(OPERATOR_CONFIG))
 
 
+def _chosen_movements(movements: np.ndarray, subject: int, obj, config) -> list[int]:
+    """Rules 7 and 8 of the closed-loop operator (config: its VisualFeedbackConfig): the subject's movements
+    that suit `obj`'s size (choose_by_size) and turn the thumb toward opposition (choose_opposed); rule 7's
+    alone if none passes both, all if none passes rule 7."""
+    every = list(range(movements.shape[1]))
+    sized = _sized_movements(movements, subject, obj) if config.choose_by_size else every
+    if not config.choose_opposed:
+        return sized
+    turns = _thumb_turns(movements)[subject]
+    return [k for k in sized if turns[k] > config.opposed_rad] or sized
+
+
 def _sized_movements(movements: np.ndarray, subject: int, obj) -> list[int]:
     """Rule 7: the subject's movements whose hand ends at least as open as `obj` is wide (all if none does)."""
     from synteleop.sim.objects import visible_width
@@ -334,6 +346,13 @@ def _apertures(movements: np.ndarray) -> np.ndarray:
     from synteleop.human_grasps import final_apertures
 
     return _derived(final_apertures, movements)
+
+
+def _thumb_turns(movements: np.ndarray) -> np.ndarray:
+    """(subjects, movements) thumb turns toward opposition [rad] (human_grasps.thumb_turns)."""
+    from synteleop.human_grasps import thumb_turns
+
+    return _derived(thumb_turns, movements)
 
 
 _SIMULATIONS: dict = {}
@@ -424,7 +443,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--feedback", default="visual", choices=["visual", "none"],
         help="human operator: visual (default) = a person watching the operator page closes the loop (contacts, "
              "forces, slip, arm phase) and plays a recorded movement that ends at least as open as the object is "
-             "wide (synteleop/visual_operator.py); none = a recorded movement drawn at random, played open loop",
+             "wide and turns the thumb toward opposition (synteleop/visual_operator.py); none = a recorded movement drawn at random, played open loop",
     )  # fmt: skip
     parser.add_argument(
         "--operator-config", help=f"--feedback visual: the operator's parameters (default config/{OPERATOR_CONFIG})"

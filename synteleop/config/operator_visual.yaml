@@ -16,3 +16,5 @@ slip_m: 0.005         # object motion in the palm seen as slip during the rise
 slip_squeeze: 0.2     # amplitude added per slip seen
 thumb_first: true     # the thumb's part of the movement first, then the fingers'
 choose_by_size: true  # play a recorded movement whose hand ends at least as open as the object is wide
+choose_opposed: true  # ... and whose thumb turns toward opposition (README: 4 of the 140 recorded ones do not)
+opposed_rad: 0.05     # ... by more than this: the CMC rotation's last sample beyond its first
