@@ -90,8 +90,9 @@ def grasp_center_in_hand(lo: np.ndarray, hi: np.ndarray, sphere: bool = False) -
     relative to the origin) [m]. Palm down (x_H = -z_W, y_H = y_W, z_H = x_W): the palm plane
     PALM_ABOVE_TOP above the top face, the box centred across the hand (y_H) and ALONG_FINGERS
     out along them. Derived from the cube preset, which it reproduces exactly (0.05, 0, 0.082):
-    the cube's clearance was set so the fingertips close without touching the table, which any
-    flat-sided object needs. For the mustard preset the rule gives x 0.068 (the preset: 0.059,
+    the cube's clearance was set so the scripted top grasp's fingertips close without touching the
+    table (the human operator's curling fingertips do press on it: README, "The thumb that never
+    turns in"). For the mustard preset the rule gives x 0.068 (the preset: 0.059,
     placed lower by hand) and z 0.082 (the same). A `sphere` takes the sphere preset's clearance
     and reach instead (SPHERE_PALM_ABOVE_TOP, SPHERE_ALONG_FINGERS), which it reproduces for the
     preset's box."""
