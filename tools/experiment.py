@@ -443,7 +443,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--feedback", default="visual", choices=["visual", "none"],
         help="human operator: visual (default) = a person watching the operator page closes the loop (contacts, "
              "forces, slip, arm phase) and plays a recorded movement that ends at least as open as the object is "
-             "wide and turns the thumb toward opposition (synteleop/visual_operator.py); none = a recorded movement drawn at random, played open loop",
+             "wide and turns the thumb toward opposition (synteleop/visual_operator.py); none = a recorded movement "
+             "drawn at random, played open loop",
     )  # fmt: skip
     parser.add_argument(
         "--operator-config", help=f"--feedback visual: the operator's parameters (default config/{OPERATOR_CONFIG})"
