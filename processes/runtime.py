@@ -71,11 +71,14 @@ def latency_ms(now: int, utime: int) -> float | None:
     return value if 0.0 <= value < LATENCY_WINDOW_MS else None
 
 
-def add_latency_sample(samples: list[float], now: int, utime: int, max_samples: int) -> None:
-    """Append latency_ms(now, utime) to samples, unless it is None or samples holds max_samples already."""
+def add_latency_sample(samples: list[float], now: int, utime: int, max_samples: int) -> bool:
+    """Append latency_ms(now, utime) to samples, unless it is None or samples holds max_samples already;
+    whether it was appended."""
     latency = latency_ms(now, utime)
-    if latency is not None and len(samples) < max_samples:
-        samples.append(latency)
+    if latency is None or len(samples) >= max_samples:
+        return False
+    samples.append(latency)
+    return True
 
 
 def latency_stats(samples) -> dict:

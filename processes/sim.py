@@ -45,6 +45,7 @@ from synteleop.channels import message_utime
 from .runtime import (
     ProcessRuntime,
     add_common_arguments,
+    add_latency_sample,
     channels_of,
     latency_ms,
     latency_stats,
@@ -103,10 +104,7 @@ class CommandLatency:
         if len(data) < 16:
             self.rejected += 1
             return
-        latency = latency_ms(received, message_utime(data))
-        if latency is not None and len(self.samples) < self._max:
-            self.samples.append(latency)
-        else:
+        if not add_latency_sample(self.samples, received, message_utime(data), self._max):
             self.rejected += 1
 
     def _on_landmarks(self, _channel, data: bytes, _received_utime: int) -> None:
