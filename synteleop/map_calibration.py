@@ -11,7 +11,11 @@ it closes (ends more flexed than it starts) in at least `min_closing_share` of
 the recorded movements. The glove's thumb IP closes in only 31 % of them and
 its thumb MCP in 74 %; an Allegro joint whose published source fails takes the
 best-fitting reliable joint of the same digit instead. Abduction joints the
-published map holds constant stay constant.
+published map holds constant stay constant. Each fitted line holds at the most
+closed of its five Allegro values (a ceiling): the glove's weak distal joints
+need gains of 2-3.7, so an operator closing further than any calibrated grasp
+would otherwise drive every finger joint to its limit, a fist with no room
+inside (README, "The calibrated map").
 
 The human side comes from the West & Hogan glove data (DOI
 10.5281/zenodo.14532969), so the map is calibrated to the hands that operate
@@ -64,14 +68,16 @@ def canonical_human(movements: np.ndarray, prototypes: dict[str, np.ndarray], ne
 
 def fit_rule(source: str | None, human: np.ndarray, allegro: np.ndarray, constant: float) -> tuple[JointRule, float]:
     """(rule, RMS error [rad]) of one Allegro joint: the least-squares line from human[:, source] over the
-    paired grasps, human (grasps, 20), allegro (grasps,) [rad]; a None source keeps the constant."""
+    paired grasps, human (grasps, 20), allegro (grasps,) [rad], held at most at the most closed of the
+    paired Allegro values (its ceiling: the line is not carried past the postures it was fitted to); a
+    None source keeps the constant."""
     if source is None:
         return JointRule(source=None, gain=0.0, offset=float(constant)), 0.0
     x = human[:, JOINT_INDEX[source]]
     design = np.stack([x, np.ones_like(x)], axis=1)
     (gain, offset), *_ = np.linalg.lstsq(design, allegro, rcond=None)
     rms = float(np.sqrt(np.mean((design @ [gain, offset] - allegro) ** 2)))
-    return JointRule(source=source, gain=float(gain), offset=float(offset)), rms
+    return JointRule(source=source, gain=float(gain), offset=float(offset), ceiling=float(np.max(allegro))), rms
 
 
 def closing_share(movements: np.ndarray) -> dict[str, float]:

@@ -15,6 +15,7 @@ def test_fit_rule_recovers_an_exact_line_and_reports_its_error():
     rule, rms = fit_rule("index_mcp", human, 0.8 * human[:, 4] - 0.1, 0.0)
     assert (rule.source, rule.gain, rule.offset) == ("index_mcp", pytest.approx(0.8), pytest.approx(-0.1))
     assert rms == pytest.approx(0.0, abs=1e-12)
+    assert rule.ceiling == pytest.approx(1.5)  # the most closed paired value: 0.8 * 2.0 - 0.1
     noisy = 0.8 * human[:, 4] - 0.1 + np.array([0.1, -0.1, 0.1, -0.1, 0.0])
     assert fit_rule("index_mcp", human, noisy, 0.0)[1] > 0.05
 
@@ -48,6 +49,36 @@ def test_fit_map_keeps_reliable_published_sources_and_replaces_unreliable_ones()
     with pytest.raises(ValueError, match="no glove channel"):
         fit_map(human, config.allegro_postures(), published, {**unreliable, "thumb_cmc_rotation": 0.0,
                                                               "thumb_cmc_abduction": 0.0}, 0.85)  # fmt: skip
+
+
+def test_a_fitted_joint_is_not_carried_past_the_most_closed_paired_posture():
+    """Beyond the fit data (a human closing further than any calibrated grasp) the line holds at the most
+    closed Allegro value of the pairs; below it the line is unchanged."""
+    from synteleop.allegro_map import AllegroLimits, AllegroMap
+
+    human = np.zeros((5, 20))
+    human[:, JOINT_INDEX["index_dip"]] = [0.0, 0.1, 0.2, 0.3, 0.4]
+    rule, _ = fit_rule("index_dip", human, 3.0 * human[:, JOINT_INDEX["index_dip"]], 0.0)
+    rules = {**load_map_rules("published"), "joint_3": rule}
+    m = AllegroMap(rules, AllegroLimits(np.full(16, -2.0), np.full(16, 2.0)))
+    h = np.zeros(20)
+    for dip, want in ((0.2, 0.6), (0.4, 1.2), (0.6, 1.2)):
+        h[JOINT_INDEX["index_dip"]] = dip
+        assert m(h)[3] == pytest.approx(want), dip
+
+
+def test_the_shipped_maps_hold_each_calibrated_finger_joint_at_the_most_closed_paired_posture():
+    """Every map built on the calibrated fingers (calibrated, sequenced, coupled and their k-synergy refits):
+    each finger flexion joint's ceiling is its largest value over the five canonical Allegro postures."""
+    config = load_config(CalibrationConfig, packaged("map_calibration.yaml"))
+    most_closed = np.max([config.allegro_postures()[g] for g in GRASPS], axis=0)
+    maps = [NAMED_MAPS[n] for n in ("calibrated", "sequenced", "coupled")]
+    maps += [per_synergy_file(NAMED_MAPS[n], k) for n in ("sequenced", "coupled") for k in SYNERGY_COUNTS]
+    for name in maps:
+        rules = load_map_rules(name)
+        for j in (1, 2, 3, 5, 6, 7, 9, 10, 11):
+            assert rules[f"joint_{j}"].ceiling == most_closed[j], (name, j)
+    assert most_closed[[1, 2, 3]].tolist() == [1.4, 1.5, 1.19]  # lateral's MCP and PIP, power's DIP
 
 
 def test_closing_share_counts_movements_that_end_more_flexed():
@@ -129,6 +160,27 @@ def test_calibrate_map_regenerates_both_shipped_maps(tmp_path, capsys):
                 assert getattr(new[name], field) == pytest.approx(getattr(rule, field), rel=1e-9, abs=1e-12), name
             for joint, weight in rule.weights.items():
                 assert new[name].weights[joint] == pytest.approx(weight, rel=1e-9, abs=1e-12), (name, joint)
+
+
+def test_calibrate_map_adds_new_ceilings_to_a_map_whose_fit_it_keeps(tmp_path, capsys):
+    """A calibrated map written before the ceilings (same gains and offsets) is rewritten with them, its gains and
+    offsets kept as they are: the result is the shipped map, byte for byte."""
+    import argparse
+    import re
+
+    from synteleop.tools import calibrate_map
+
+    from .conftest import require_shared
+
+    require_shared("data/synergies/west_hogan_2024/X_R2G_bySubject.mat")
+    shipped = packaged("allegro_map_calibrated.yaml").read_text()
+    old = tmp_path / "cal.yaml"
+    old.write_text(re.sub(r", ceiling: [0-9.]+", "", shipped))
+    args = argparse.Namespace(pairs=None, out=str(old), out_sequenced=str(tmp_path / "seq.yaml"),
+                              out_coupled=str(tmp_path / "coupled.yaml"), plot="")  # fmt: skip
+    assert calibrate_map.run(args) == 0
+    assert f"wrote {old} (its gains and offsets kept" in capsys.readouterr().out
+    assert old.read_text() == shipped
 
 
 def test_the_coupled_thumb_is_the_2_synergy_refit_of_the_sequenced_thumb_on_the_unprojected_angles(drake_models_dir):

@@ -24,6 +24,7 @@ all 20 angles (JointRule.weights).
 """
 
 import argparse
+import dataclasses
 import sys
 from pathlib import Path
 from typing import NamedTuple
@@ -67,12 +68,14 @@ def run(args: argparse.Namespace) -> int:
     fitted = fit_map(human, allegro, published, share, config.min_closing_share)
     out = Path(args.out) if args.out else packaged(MAP_FILE)
     kept = _kept_rules(out, fitted)
-    if kept is not None:
-        fitted = {name: (kept[name], rms) for name, (_, rms) in fitted.items()}
+    unchanged = kept is not None and all(kept[n].ceiling == r.ceiling for n, (r, _) in fitted.items())
+    if kept is not None:  # the file's gains and offsets, which other CPUs refit differently in the last bits
+        fitted = {n: (dataclasses.replace(kept[n], ceiling=r.ceiling), rms) for n, (r, rms) in fitted.items()}
+    if unchanged:
         print(f"kept {out}: the refit agrees with it within {SAME_RAD:g} (other CPUs differ in the last bits)")
     else:
         out.write_text(_yaml(fitted, human, allegro, config.nearest))
-        print(f"wrote {out}")
+        print(f"wrote {out}" + (" (its gains and offsets kept, within the refit's last bits)" if kept else ""))
     for name, (rule, rms) in fitted.items():
         print(
             f"  {name:9s} <- {str(rule.source):20s} gain {rule.gain:7.3f} offset {rule.offset:7.3f} rms {rms:.3f} rad"
@@ -127,7 +130,8 @@ def _yaml(fitted: dict, human: dict, allegro: dict, nearest: int) -> str:
         "# from config/map_calibration.yaml and the West & Hogan reach-and-grasp data (DOI 10.5281/zenodo.14532969);",
         "# do not edit by hand. Same format as allegro_map.yaml. Each rule is the least-squares line over the five",
         "# canonical grasps below, from the published map's human joint, or, where that glove channel closes in",
-        "# fewer than min_closing_share of the recorded movements, the best-fitting reliable joint of the same digit.",
+        "# fewer than min_closing_share of the recorded movements, the best-fitting reliable joint of the same digit;",
+        "# its ceiling is the most closed of the five Allegro values (the line is not carried past its fit data).",
         f"# Human side (the {nearest} recorded final postures nearest each prototype, median) [rad]:",
     ]
     for g in GRASPS:
@@ -231,7 +235,8 @@ def _plot(path: Path, fitted: dict, moves: np.ndarray, human: dict, allegro: dic
             x = samples[:, JOINT_INDEX[rule.source]]
             lo, hi = np.percentile(x, [0.5, 99.5])
             grid = np.linspace(lo, hi, 50)
-            ax.plot(grid, np.clip(rule.gain * grid + rule.offset, limits.lower[i], limits.upper[i]), "C0")
+            line = np.minimum(rule.gain * grid + rule.offset, rule.ceiling)
+            ax.plot(grid, np.clip(line, limits.lower[i], limits.upper[i]), "C0")
             ax.axvspan(x.min(), x.max(), color="C1", alpha=0.12, label="human range (glove, all samples)")
             ax.set_xlabel(f"human {rule.source} [rad]", fontsize=8)
             for g, marker in zip(GRASPS, "osP^v", strict=True):

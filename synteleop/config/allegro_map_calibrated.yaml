@@ -2,7 +2,8 @@
 # from config/map_calibration.yaml and the West & Hogan reach-and-grasp data (DOI 10.5281/zenodo.14532969);
 # do not edit by hand. Same format as allegro_map.yaml. Each rule is the least-squares line over the five
 # canonical grasps below, from the published map's human joint, or, where that glove channel closes in
-# fewer than min_closing_share of the recorded movements, the best-fitting reliable joint of the same digit.
+# fewer than min_closing_share of the recorded movements, the best-fitting reliable joint of the same digit;
+# its ceiling is the most closed of the five Allegro values (the line is not carried past its fit data).
 # Human side (the 10 recorded final postures nearest each prototype, median) [rad]:
 #   open: thumb_cmc_rotation -0.450, thumb_cmc_abduction 0.150, thumb_mcp 0.152, thumb_ip -0.052, index_mcp 0.276, index_pip 0.118, index_dip 0.016, index_abduction 0.120, middle_mcp 0.332, middle_pip 0.055, middle_dip 0.007, middle_abduction 0.000, ring_mcp 0.195, ring_pip 0.090, ring_dip 0.013, ring_abduction -0.100, little_mcp 0.034, little_pip 0.109, little_dip 0.013, little_abduction -0.200
 #   power: thumb_cmc_rotation 1.031, thumb_cmc_abduction 0.502, thumb_mcp 0.381, thumb_ip 0.334, index_mcp 1.089, index_pip 1.338, index_dip 0.346, index_abduction -0.114, middle_mcp 1.728, middle_pip 1.286, middle_dip 0.311, middle_abduction 0.005, ring_mcp 1.668, ring_pip 1.574, ring_dip 0.526, ring_abduction 0.110, little_mcp 1.382, little_pip 1.103, little_dip 0.202, little_abduction -0.073
@@ -17,18 +18,18 @@
 #   lateral: 0.00 1.40 1.50 1.10 0.00 1.40 1.50 1.10 0.00 1.40 1.50 1.10 0.40 0.30 0.70 0.50
 joints:
   joint_0: {source: null, gain: 0.0, offset: 0.3141592653589793}  # rms 0.000
-  joint_1: {source: index_mcp, gain: 1.38241262183083, offset: -0.31161061845692195}  # rms 0.252
-  joint_2: {source: index_pip, gain: 1.1169838292955905, offset: -0.18077272540756287}  # rms 0.104
-  joint_3: {source: index_dip, gain: 2.8360575678051245, offset: 0.11977859899442336}  # rms 0.136
+  joint_1: {source: index_mcp, gain: 1.38241262183083, offset: -0.31161061845692195, ceiling: 1.4}  # rms 0.252
+  joint_2: {source: index_pip, gain: 1.1169838292955905, offset: -0.18077272540756287, ceiling: 1.5}  # rms 0.104
+  joint_3: {source: index_dip, gain: 2.8360575678051245, offset: 0.11977859899442336, ceiling: 1.19}  # rms 0.136
   joint_4: {source: null, gain: 0.0, offset: 0.0}  # rms 0.000
-  joint_5: {source: middle_mcp, gain: 0.9705575360477167, offset: -0.24279273779459976}  # rms 0.155
-  joint_6: {source: middle_pip, gain: 1.1296667940097087, offset: -0.19361849580438237}  # rms 0.189
-  joint_7: {source: middle_dip, gain: 3.693991874645359, offset: -0.014404445490331}  # rms 0.063
+  joint_5: {source: middle_mcp, gain: 0.9705575360477167, offset: -0.24279273779459976, ceiling: 1.4}  # rms 0.155
+  joint_6: {source: middle_pip, gain: 1.1296667940097087, offset: -0.19361849580438237, ceiling: 1.5}  # rms 0.189
+  joint_7: {source: middle_dip, gain: 3.693991874645359, offset: -0.014404445490331, ceiling: 1.19}  # rms 0.063
   joint_8: {source: null, gain: 0.0, offset: -0.3141592653589793}  # rms 0.000
-  joint_9: {source: ring_mcp, gain: 0.9571985885286192, offset: -0.2098024083741502}  # rms 0.101
-  joint_10: {source: ring_pip, gain: 0.9590059135456359, offset: -0.2803549808421186}  # rms 0.205
-  joint_11: {source: ring_dip, gain: 2.06213426559227, offset: -0.02004273405118299}  # rms 0.074
-  joint_12: {source: thumb_cmc_abduction, gain: 1.5330619699004668, offset: 0.04986937834434257}  # rms 0.183
-  joint_13: {source: thumb_cmc_rotation, gain: 0.6063674388225379, offset: 0.2771042839457787}  # rms 0.135
-  joint_14: {source: thumb_cmc_abduction, gain: 2.5217890455468828, offset: -0.3785546618779997}  # rms 0.039
-  joint_15: {source: thumb_cmc_abduction, gain: 3.8523554394634196, offset: -0.7443148966918929}  # rms 0.301
+  joint_9: {source: ring_mcp, gain: 0.9571985885286192, offset: -0.2098024083741502, ceiling: 1.4}  # rms 0.101
+  joint_10: {source: ring_pip, gain: 0.9590059135456359, offset: -0.2803549808421186, ceiling: 1.5}  # rms 0.205
+  joint_11: {source: ring_dip, gain: 2.06213426559227, offset: -0.02004273405118299, ceiling: 1.19}  # rms 0.074
+  joint_12: {source: thumb_cmc_abduction, gain: 1.5330619699004668, offset: 0.04986937834434257, ceiling: 0.9}  # rms 0.183
+  joint_13: {source: thumb_cmc_rotation, gain: 0.6063674388225379, offset: 0.2771042839457787, ceiling: 1.16}  # rms 0.135
+  joint_14: {source: thumb_cmc_abduction, gain: 2.5217890455468828, offset: -0.3785546618779997, ceiling: 0.9}  # rms 0.039
+  joint_15: {source: thumb_cmc_abduction, gain: 3.8523554394634196, offset: -0.7443148966918929, ceiling: 1.7}  # rms 0.301

@@ -13,17 +13,17 @@
 # map at k = 1 with that basis and projection.
 joints:
   joint_0: {source: null, gain: 0.0, offset: 0.3141592653589793}  # rms 0.000
-  joint_1: {source: index_mcp, gain: 1.38241262183083, offset: -0.31161061845692195}  # rms 0.252
-  joint_2: {source: index_pip, gain: 1.1169838292955905, offset: -0.18077272540756287}  # rms 0.104
-  joint_3: {source: index_dip, gain: 2.8360575678051245, offset: 0.11977859899442336}  # rms 0.136
+  joint_1: {source: index_mcp, gain: 1.38241262183083, offset: -0.31161061845692195, ceiling: 1.4}  # rms 0.252
+  joint_2: {source: index_pip, gain: 1.1169838292955905, offset: -0.18077272540756287, ceiling: 1.5}  # rms 0.104
+  joint_3: {source: index_dip, gain: 2.8360575678051245, offset: 0.11977859899442336, ceiling: 1.19}  # rms 0.136
   joint_4: {source: null, gain: 0.0, offset: 0.0}  # rms 0.000
-  joint_5: {source: middle_mcp, gain: 0.9705575360477167, offset: -0.24279273779459976}  # rms 0.155
-  joint_6: {source: middle_pip, gain: 1.1296667940097087, offset: -0.19361849580438237}  # rms 0.189
-  joint_7: {source: middle_dip, gain: 3.693991874645359, offset: -0.014404445490331}  # rms 0.063
+  joint_5: {source: middle_mcp, gain: 0.9705575360477167, offset: -0.24279273779459976, ceiling: 1.4}  # rms 0.155
+  joint_6: {source: middle_pip, gain: 1.1296667940097087, offset: -0.19361849580438237, ceiling: 1.5}  # rms 0.189
+  joint_7: {source: middle_dip, gain: 3.693991874645359, offset: -0.014404445490331, ceiling: 1.19}  # rms 0.063
   joint_8: {source: null, gain: 0.0, offset: -0.3141592653589793}  # rms 0.000
-  joint_9: {source: ring_mcp, gain: 0.9571985885286192, offset: -0.2098024083741502}  # rms 0.101
-  joint_10: {source: ring_pip, gain: 0.9590059135456359, offset: -0.2803549808421186}  # rms 0.205
-  joint_11: {source: ring_dip, gain: 2.06213426559227, offset: -0.02004273405118299}  # rms 0.074
+  joint_9: {source: ring_mcp, gain: 0.9571985885286192, offset: -0.2098024083741502, ceiling: 1.4}  # rms 0.101
+  joint_10: {source: ring_pip, gain: 0.9590059135456359, offset: -0.2803549808421186, ceiling: 1.5}  # rms 0.205
+  joint_11: {source: ring_dip, gain: 2.06213426559227, offset: -0.02004273405118299, ceiling: 1.19}  # rms 0.074
   joint_12: {source: thumb_cmc_abduction, gain: 17.970235680698163, offset: -0.5655926286819181, floor: 0.263, ceiling: 0.92, weights: {thumb_cmc_rotation: 0.0558338047678615, thumb_cmc_abduction: 0.005394159064388636, thumb_mcp: 0.007866161360854891, thumb_ip: -0.01093226208668415, index_mcp: 0.032646407281234836, index_pip: 0.0039015708503313245, index_dip: -0.0009705590896807015, index_abduction: 0.0010489695368751965, middle_mcp: 0.021491166570346033, middle_pip: 0.00926456176896976, middle_dip: -0.000529050708589129, middle_abduction: 0.0002710186914401178, ring_mcp: 0.011660268437580886, ring_pip: 0.013157714477956425, ring_dip: 0.0015658420797478646, ring_abduction: -0.0016068470438621962, little_mcp: 0.0038921767084542152, little_pip: 0.010002946542899552, little_dip: 0.001098097670764854, little_abduction: -0.002148116684819438}}
   joint_13: {source: thumb_cmc_abduction, gain: 31.728269999406187, offset: -0.3029641541415903, floor: 0.0, ceiling: 1.16, weights: {thumb_cmc_rotation: 0.0558338047678615, thumb_cmc_abduction: 0.005394159064388636, thumb_mcp: 0.007866161360854891, thumb_ip: -0.01093226208668415, index_mcp: 0.032646407281234836, index_pip: 0.0039015708503313245, index_dip: -0.0009705590896807015, index_abduction: 0.0010489695368751965, middle_mcp: 0.021491166570346033, middle_pip: 0.00926456176896976, middle_dip: -0.000529050708589129, middle_abduction: 0.0002710186914401178, ring_mcp: 0.011660268437580886, ring_pip: 0.013157714477956425, ring_dip: 0.0015658420797478646, ring_abduction: -0.0016068470438621962, little_mcp: 0.0038921767084542152, little_pip: 0.010002946542899552, little_dip: 0.001098097670764854, little_abduction: -0.002148116684819438}}
   joint_14: {source: thumb_cmc_abduction, gain: 26.257878620198227, offset: -0.25072895515166094, floor: 0.0, ceiling: 0.96, weights: {thumb_cmc_rotation: 0.0558338047678615, thumb_cmc_abduction: 0.005394159064388636, thumb_mcp: 0.007866161360854891, thumb_ip: -0.01093226208668415, index_mcp: 0.032646407281234836, index_pip: 0.0039015708503313245, index_dip: -0.0009705590896807015, index_abduction: 0.0010489695368751965, middle_mcp: 0.021491166570346033, middle_pip: 0.00926456176896976, middle_dip: -0.000529050708589129, middle_abduction: 0.0002710186914401178, ring_mcp: 0.011660268437580886, ring_pip: 0.013157714477956425, ring_dip: 0.0015658420797478646, ring_abduction: -0.0016068470438621962, little_mcp: 0.0038921767084542152, little_pip: 0.010002946542899552, little_dip: 0.001098097670764854, little_abduction: -0.002148116684819438}}
