@@ -235,7 +235,7 @@ def _plot(path: Path, fitted: dict, moves: np.ndarray, human: dict, allegro: dic
             x = samples[:, JOINT_INDEX[rule.source]]
             lo, hi = np.percentile(x, [0.5, 99.5])
             grid = np.linspace(lo, hi, 50)
-            line = np.minimum(rule.gain * grid + rule.offset, rule.ceiling)
+            line = np.clip(rule.gain * grid + rule.offset, rule.floor, rule.ceiling)  # JointRule's value
             ax.plot(grid, np.clip(line, limits.lower[i], limits.upper[i]), "C0")
             ax.axvspan(x.min(), x.max(), color="C1", alpha=0.12, label="human range (glove, all samples)")
             ax.set_xlabel(f"human {rule.source} [rad]", fontsize=8)
