@@ -10,6 +10,7 @@ did not run for each missing thing.
 
 import os
 import shutil
+import signal
 import subprocess
 import threading
 import time
@@ -72,6 +73,28 @@ def stop_process(proc: subprocess.Popen, timeout: float = 10.0) -> None:
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait(5)
+
+
+def stop_group(proc: subprocess.Popen, sig: int = signal.SIGINT, timeout: float = 10.0) -> None:
+    """Stop a process this test started with start_new_session=True, and all it started in turn (the
+    lcm-logger console script runs the real binary as its child): `sig` to the process group, SIGKILL to it
+    after `timeout` seconds if anything of it is left; the leader reaped either way."""
+
+    def signal_group(s: int) -> bool:
+        try:
+            os.killpg(proc.pid, s)
+        except ProcessLookupError:
+            return False
+        return True
+
+    signal_group(sig)
+    try:
+        proc.wait(timeout)
+    except subprocess.TimeoutExpired:
+        signal_group(signal.SIGKILL)
+        proc.wait(5)
+    if not wait_until(lambda: not signal_group(0), timeout):
+        signal_group(signal.SIGKILL)
 
 
 def wait_until(condition, timeout: float = 60.0, poll: float = 0.05) -> bool:

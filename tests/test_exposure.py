@@ -12,7 +12,7 @@ import pytest
 from synteleop.processes.runtime import DEFAULT_LCM_URL
 from synteleop.tools import procman, up
 
-from .conftest import stop_process
+from .conftest import stop_group, stop_process
 
 SHELLS = {"sh", "bash", "dash", "zsh", "ksh", "csh", "fish"}
 
@@ -62,7 +62,7 @@ def test_lcm_logger_keeps_every_message_at_nominal_rates(tmp_path, lcm_url):
 
     logger_bin = Path(sys.executable).parent / "lcm-logger"
     log = tmp_path / "run.lcmlog"
-    logger = subprocess.Popen([str(logger_bin), f"--lcm-url={lcm_url}", "--quiet", str(log)])
+    logger = subprocess.Popen([str(logger_bin), f"--lcm-url={lcm_url}", "--quiet", str(log)], start_new_session=True)
     rates = {"HAND_LANDMARKS": (30, 1100), "ALLEGRO_COMMAND": (30, 300), "IIWA_COMMAND": (100, 150),
              "IIWA_STATUS": (200, 450), "ALLEGRO_STATUS": (333, 600), "OBJECT_STATE": (100, 200)}  # fmt: skip
     sent = dict.fromkeys(rates, 0)
@@ -98,12 +98,7 @@ def test_lcm_logger_keeps_every_message_at_nominal_rates(tmp_path, lcm_url):
         # message (what the processes' heartbeats do in a real run) until it has logged that traffic too.
         assert wait_logged("END"), "lcm-logger stopped logging"
     finally:
-        logger.send_signal(2)
-        try:
-            logger.wait(10)
-        except subprocess.TimeoutExpired:
-            logger.kill()
-            logger.wait(5)
+        stop_group(logger)  # SIGINT: lcm-logger flushes; the group: the console script and the binary it runs
     counts = dict.fromkeys(rates, 0)
     seen = {c: set() for c in rates}
     for event in lcm.EventLog(str(log), "r"):
