@@ -78,23 +78,18 @@ def stop_process(proc: subprocess.Popen, timeout: float = 10.0) -> None:
 def stop_group(proc: subprocess.Popen, sig: int = signal.SIGINT, timeout: float = 10.0) -> None:
     """Stop a process this test started with start_new_session=True, and all it started in turn (the
     lcm-logger console script runs the real binary as its child): `sig` to the process group, SIGKILL to it
-    after `timeout` seconds if anything of it is left; the leader reaped either way."""
+    after `timeout` seconds if anything of it is left; the leader reaped either way (so, unlike
+    guardian.stop_groups, no zombie keeps the group alive)."""
+    from synteleop.tools.guardian import signal_group
 
-    def signal_group(s: int) -> bool:
-        try:
-            os.killpg(proc.pid, s)
-        except ProcessLookupError:
-            return False
-        return True
-
-    signal_group(sig)
+    signal_group(proc.pid, sig)
     try:
         proc.wait(timeout)
     except subprocess.TimeoutExpired:
-        signal_group(signal.SIGKILL)
+        signal_group(proc.pid, signal.SIGKILL)
         proc.wait(5)
-    if not wait_until(lambda: not signal_group(0), timeout):
-        signal_group(signal.SIGKILL)
+    if not wait_until(lambda: not signal_group(proc.pid, 0), timeout):
+        signal_group(proc.pid, signal.SIGKILL)
 
 
 def wait_until(condition, timeout: float = 60.0, poll: float = 0.05) -> bool:

@@ -37,7 +37,7 @@ def read_groups(lines) -> Groups | None:
     return groups
 
 
-def _signal_group(pgid: int, sig: signal.Signals) -> bool:
+def signal_group(pgid: int, sig: signal.Signals) -> bool:
     """Send sig to process group pgid; False when the group is gone."""
     try:
         os.killpg(pgid, sig)
@@ -51,15 +51,15 @@ def _signal_group(pgid: int, sig: signal.Signals) -> bool:
 def stop_groups(groups: Groups, poll_s: float = 0.05) -> None:
     """Each group's stop signal, then SIGKILL for those still alive after their grace [s]."""
     start = time.monotonic()
-    deadlines = {pgid: start + grace for pgid, (sig, grace) in groups.items() if _signal_group(pgid, sig)}
+    deadlines = {pgid: start + grace for pgid, (sig, grace) in groups.items() if signal_group(pgid, sig)}
     while deadlines:
         time.sleep(poll_s)
         now = time.monotonic()
         for pgid, deadline in list(deadlines.items()):
-            if not _signal_group(pgid, 0):
+            if not signal_group(pgid, 0):
                 del deadlines[pgid]
             elif now >= deadline:
-                _signal_group(pgid, signal.SIGKILL)
+                signal_group(pgid, signal.SIGKILL)
                 del deadlines[pgid]
 
 
