@@ -11,7 +11,8 @@ grasps, then rises. Its joint targets are solved once, at knots along the
 path, and interpolated in joint space, so it is a pure function of time.
 
 Approaches (`TrajectoryConfig.approach`):
-  top   palm down (R_WH_PALM_DOWN); G descends straight onto the object.
+  top   palm down (R_WH_PALM_DOWN, turned about z_W by `top_yaw`: top_rotation); G descends
+        straight onto the object.
   side  palm vertical beside the object, as one grasps a bottle (R_WH_SIDE):
         the hand sits on the object's +y_W side, palmar normal x_H = -y_W
         towards the object, thumb up (y_H = +z_W: the Allegro thumb sits on
@@ -146,6 +147,12 @@ class ArmIK:
         return X_WH.rotation().matrix(), X_WH @ self.p_HG
 
 
+def top_rotation(yaw: float) -> np.ndarray:
+    """R_WH of the top grasp: the palm-down hand turned by yaw [rad] about z_W (0: fingers along +x_W)."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]) @ R_WH_PALM_DOWN
+
+
 def side_center_in_hand(size) -> np.ndarray:
     """Where the centre of the object's bounding box sits in H at a side grasp [m].
 
@@ -194,6 +201,8 @@ class TrajectoryConfig:
     rise_s: float = 4.0  # grasp -> grasp + lift_height
     knot_spacing: float = 0.02  # IK knots along the path [m]
     object_xyz: list[float] = field(default_factory=lambda: [0.55, 0.0, 0.04])  # object centre in W [m]
+    # Top approach: the palm-down hand turned about z_W by this much [rad] (top_rotation).
+    top_yaw: float = 0.0
     # The object's visible bounding box (side and auto only): extents along x_W, y_W, z_W [m] and
     # its centre minus object_xyz in W [m] (with_object_box of sim.scene.visible_box).
     object_size: list[float] = field(default_factory=list)
@@ -203,6 +212,8 @@ class TrajectoryConfig:
         """Raise ValueError for an unknown approach or a malformed bounding box (an empty size is allowed)."""
         if self.approach not in APPROACHES:
             raise ValueError(f"approach must be one of {list(APPROACHES)}, got {self.approach!r}")
+        if not np.isfinite(self.top_yaw):
+            raise ValueError(f"top_yaw must be a finite angle [rad], got {self.top_yaw}")
         if len(self.object_box_offset) != 3 or not np.isfinite(self.object_box_offset).all():
             raise ValueError(f"object_box_offset must be 3 finite values [m], got {self.object_box_offset}")
         size = np.asarray(self.object_size, dtype=float)
@@ -273,9 +284,10 @@ class ScriptedTrajectory:
         span = max(c.start_height, c.lift_height)
         knot_heights = np.unique(np.round(np.concatenate([np.arange(0.0, span + 1e-9, c.knot_spacing), heights]), 6))
         solutions = {}
-        q = ik.solve(R_WH_PALM_DOWN, obj, seed)
+        R_WH = top_rotation(c.top_yaw)
+        q = ik.solve(R_WH, obj, seed)
         for h in knot_heights:
-            q = ik.solve(R_WH_PALM_DOWN, obj + [0.0, 0.0, h], q)
+            q = ik.solve(R_WH, obj + [0.0, 0.0, h], q)
             solutions[h] = q
         self._knots = np.array(sorted(solutions))
         self._q = np.array([solutions[h] for h in self._knots])
@@ -340,7 +352,8 @@ class ScriptedTrajectory:
     def target(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """(R_WH, p_WG) the path asks for at time t; the joint targets interpolate between knots."""
         if self.approach == "top":
-            return R_WH_PALM_DOWN, np.asarray(self.config.object_xyz, dtype=float) + [0.0, 0.0, self._coordinate(t)]
+            p_WG = np.asarray(self.config.object_xyz, dtype=float) + [0.0, 0.0, self._coordinate(t)]
+            return top_rotation(self.config.top_yaw), p_WG
         return R_WH_SIDE, self._point(self._coordinate(t))
 
     def __call__(self, t: float) -> np.ndarray:

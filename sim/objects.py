@@ -22,6 +22,8 @@ PRESET_SHAPES = ("sphere", "cube", "mustard")
 # Fingers (index, middle, ring: joint_1..3 etc.) closing targets of sim-check's scripted grasp [rad];
 # the PD saturates at the 0.7 N m effort limit long before reaching them.
 FINGER_CLOSE = (1.3, 1.2, 1.0)
+SPHERE_RADIUS = 0.04  # the sphere presets' [m]
+CUBE_SIZE = 0.055  # the cube presets' edge [m]
 
 
 @dc.dataclass(frozen=True)
@@ -38,6 +40,7 @@ class GraspSpec:
     # object so the saturated PD squeezes it).
     finger_close: tuple[float, float, float] | None = FINGER_CLOSE
     finger_tip_in_hand: tuple[float, float, float] | None = None
+    hand_yaw: float = 0.0  # the top grasp's turn of the palm-down hand about z_W [rad] (arm_plan.top_rotation)
 
 
 def object_preset(name: str, mu: float) -> GraspSpec:
@@ -45,13 +48,13 @@ def object_preset(name: str, mu: float) -> GraspSpec:
     xyz = [OBJECT_XY[0], OBJECT_XY[1], 0.0]
     if name == "sphere":
         # Palm 1 mm above the top; fingertips and thumb reach below the equator.
-        obj = ObjectConfig(name="sphere", shape="sphere", size=0.04, mass=0.1, mu=mu, xyz=xyz)
+        obj = ObjectConfig(name="sphere", shape="sphere", size=SPHERE_RADIUS, mass=0.1, mu=mu, xyz=xyz)
         return GraspSpec(obj, (0.052, 0.0, 0.105), (0.068, 0.0, 0.055))
     if name == "cube":
         # Palm 1.2 cm above the top face so the fingertips stay off the table (the
         # table's friction would pin them); the middle fingertip's target lies
         # 0.8 cm inside the cube's centre line so the saturated PD squeezes it.
-        obj = ObjectConfig(name="cube", shape="cube", size=0.055, mass=0.1, mu=mu, xyz=xyz)
+        obj = ObjectConfig(name="cube", shape="cube", size=CUBE_SIZE, mass=0.1, mu=mu, xyz=xyz)
         return GraspSpec(obj, (0.05, 0.0, 0.082), (0.058, 0.0, 0.047), None, (0.055, 0.0, 0.074))
     if name == "mustard":
         # Lying on its side: its 0.09 m width vertical, its 0.052 m thickness
@@ -75,6 +78,18 @@ ALONG_FINGERS = 0.082
 # "The thumb's path: the ablation continued", objects never tuned on).
 SPHERE_PALM_ABOVE_TOP = 0.0125
 SPHERE_ALONG_FINGERS = 0.105
+# The palm plane is never lower above the table than the preset's of the object's kind [m]: for the
+# cube the clearance above its top was set so that the closing fingertips stay off the table, and
+# above a lower object the same clearance brings them onto it (a 54 mm sphere: thumb and index tip
+# pressed 10-20 N on the table from the start of the hold, the sphere untouched until the rise).
+# (Heights of the presets' collision geometry: the cube's corner spheres touch its visual corners,
+# the sphere's collision sphere is inset.)
+PALM_ABOVE_TABLE = CUBE_SIZE + PALM_ABOVE_TOP
+SPHERE_PALM_ABOVE_TABLE = 2.0 * (SPHERE_RADIUS - ObjectConfig.collision_inset) + SPHERE_PALM_ABOVE_TOP
+# The top grasp's turn about z_W [rad] for an object narrower along y_W than along x_W: the fingers
+# then point along +y_W and the thumb towards the robot. Either quarter turn leaves the arm's path
+# the same least joint-limit margin (0.34 rad at joint 6, the box 70 x 50 x 80 mm).
+QUARTER_TURN = 0.5 * np.pi
 
 
 @dc.dataclass(frozen=True)
@@ -83,22 +98,25 @@ class ObjectGrasp:
 
     object: ObjectConfig
     center_in_hand: tuple[float, float, float]
+    hand_yaw: float = 0.0
 
 
 def grasp_center_in_hand(lo: np.ndarray, hi: np.ndarray, sphere: bool = False) -> tuple[float, float, float]:
     """Where the body origin sits in H at the grasp, from the resting bounding box [lo, hi] (W axes,
     relative to the origin) [m]. Palm down (x_H = -z_W, y_H = y_W, z_H = x_W): the palm plane
-    PALM_ABOVE_TOP above the top face, the box centred across the hand (y_H) and ALONG_FINGERS
-    out along them. Derived from the cube preset, which it reproduces exactly (0.05, 0, 0.082):
-    the cube's clearance was set so the scripted top grasp's fingertips close without touching the
-    table (the human operator's curling fingertips do press on it: README, "The thumb that never
-    turns in"). For the mustard preset the rule gives x 0.068 (the preset: 0.059,
-    placed lower by hand) and z 0.082 (the same). A `sphere` takes the sphere preset's clearance
-    and reach instead (SPHERE_PALM_ABOVE_TOP, SPHERE_ALONG_FINGERS), which it reproduces for the
-    preset's box."""
+    PALM_ABOVE_TOP above the top face but at least PALM_ABOVE_TABLE above the box's bottom (the
+    table), the box centred across the hand (y_H) and ALONG_FINGERS out along them. Derived from
+    the cube preset, which it reproduces exactly (0.05, 0, 0.082): the cube's clearance was set so
+    the scripted top grasp's fingertips close without touching the table (the human operator's
+    curling fingertips do press on it: README, "The thumb that never turns in"). For the mustard
+    preset the rule gives x 0.068 (the preset: 0.059, placed lower by hand) and z 0.082 (the same). A `sphere` takes the sphere preset's clearances
+    and reach instead (SPHERE_PALM_ABOVE_TOP, SPHERE_PALM_ABOVE_TABLE, SPHERE_ALONG_FINGERS), which
+    it reproduces for the preset's box."""
     centre = 0.5 * (np.asarray(lo, float) + np.asarray(hi, float))
     across = float(-centre[1]) + 0.0  # + 0.0: 0.0, not -0.0, for a centred box
     above, along = (SPHERE_PALM_ABOVE_TOP, SPHERE_ALONG_FINGERS) if sphere else (PALM_ABOVE_TOP, ALONG_FINGERS)
+    floor = SPHERE_PALM_ABOVE_TABLE if sphere else PALM_ABOVE_TABLE
+    above = max(above, floor - float(hi[2] - lo[2]))
     return (float(hi[2] + above), across, float(along - centre[0]))
 
 
@@ -131,4 +149,19 @@ def object_grasp(spec: ObjectSpec, drake_models: str = ""):
     lo, hi = resting_box(obj, drake_models)
     centre = 0.5 * (lo + hi)
     obj = dc.replace(obj, xyz=[OBJECT_XY[0] - float(centre[0]), OBJECT_XY[1] - float(centre[1]), 0.0])
-    return ObjectGrasp(obj, grasp_center_in_hand(lo, hi, sphere=spec.kind == "sphere"))
+    yaw = spanning_yaw(hi - lo)
+    if yaw:
+        lo, hi = quarter_turned_box(lo, hi)
+    return ObjectGrasp(obj, grasp_center_in_hand(lo, hi, sphere=spec.kind == "sphere"), yaw)
+
+
+def spanning_yaw(size) -> float:
+    """The top grasp's turn about z_W [rad] for a box of extents `size` along x_W, y_W, z_W [m]: the
+    fingers along its narrower horizontal extent, so that thumb and fingers span the width the
+    operator preshapes for (visible_width). QUARTER_TURN if y_W is strictly the narrower, else 0."""
+    return QUARTER_TURN if float(size[1]) < float(size[0]) else 0.0
+
+
+def quarter_turned_box(lo, hi) -> tuple[np.ndarray, np.ndarray]:
+    """The box [lo, hi] (W axes) [m] in W turned by QUARTER_TURN about z_W: x' = y_W, y' = -x_W."""
+    return np.array([lo[1], -hi[0], lo[2]]) + 0.0, np.array([hi[1], -lo[0], hi[2]]) + 0.0

@@ -317,3 +317,49 @@ def test_a_side_trial_runs_and_records_its_approach(tmp_path, drake_models_dir):
 
 if __name__ == "__main__":
     np.savez(sys.argv[1] if len(sys.argv) > 1 else REFERENCE, **top_samples(_control_plant()))
+
+
+def test_the_top_grasp_turns_to_span_the_narrow_side(drake_models_dir):
+    """A box narrower along y_W than along x_W is grasped with the hand turned a quarter about z_W,
+    so that thumb and fingers span its narrow side as they span its x_W-narrow twin's: the same grasp
+    point in H, fingers along +y_W. Square and x_W-narrow objects, and the presets, are not turned."""
+    from synteleop.object_spec import parse_object_spec
+    from synteleop.sim.arm_plan import ArmIK, ScriptedTrajectory, protocol_trajectory, top_rotation
+    from synteleop.sim.objects import QUARTER_TURN, object_grasp, spanning_yaw
+    from synteleop.sim.scene import resting_box
+    from synteleop.tools.experiment import OBJECTS, TrialSpec, _trial_scene
+
+    assert spanning_yaw([0.07, 0.05, 0.08]) == QUARTER_TURN == pytest.approx(np.pi / 2)
+    assert spanning_yaw([0.05, 0.07, 0.08]) == spanning_yaw([0.06, 0.06, 0.06]) == 0.0
+    narrow_y = object_grasp(parse_object_spec("box:x=0.07,y=0.05,z=0.08,mu=0.3,mass=0.15"))
+    narrow_x = object_grasp(parse_object_spec("box:x=0.05,y=0.07,z=0.08,mu=0.3,mass=0.15"))
+    assert (narrow_y.hand_yaw, narrow_x.hand_yaw) == (QUARTER_TURN, 0.0)
+    assert narrow_y.center_in_hand == pytest.approx(narrow_x.center_in_hand, abs=1e-12)
+    # An off-centre model turned (the potted meat can, 102 x 84 mm): its box centre, not its origin,
+    # sits where the rule puts every box in H, across the hand's middle and 0.082 m out.
+    meat = object_grasp(parse_object_spec("ycb:010_potted_meat_can"), str(drake_models_dir))
+    lo, hi = resting_box(meat.object, str(drake_models_dir))
+    assert meat.hand_yaw == QUARTER_TURN
+    centre_H = top_rotation(meat.hand_yaw).T @ (0.5 * (lo + hi)) + np.asarray(meat.center_in_hand)
+    assert centre_H[1:] == pytest.approx([0.0, 0.082], abs=1e-12)
+
+    # The arm flies it: at the grasp the hand is turned, G at the object.
+    xyz = [0.55, 0.0, 0.04]
+    config = dataclasses.replace(protocol_trajectory(), object_xyz=xyz, top_yaw=narrow_y.hand_yaw)
+    ik = ArmIK(_control_plant(), narrow_y.center_in_hand)
+    trajectory = ScriptedTrajectory(ik, config)
+    R_WH, p_WG = ik.pose_of(trajectory(config.rise_start))
+    np.testing.assert_allclose(R_WH, top_rotation(QUARTER_TURN), atol=2e-2)
+    np.testing.assert_allclose(R_WH[:, 2], [0.0, 1.0, 0.0], atol=2e-2)  # fingers along +y_W
+    np.testing.assert_allclose(p_WG, xyz, atol=2e-3)
+    assert trajectory.target(config.rise_start)[0] == pytest.approx(top_rotation(QUARTER_TURN))
+    with pytest.raises(ValueError, match="top_yaw must be a finite angle"):
+        dataclasses.replace(config, top_yaw=float("nan")).validate()
+
+    # The experiment's trial threads the object's turn into the arm's path; no preset is turned.
+    def top_yaw(key):
+        spec = TrialSpec(key, "all", 0, 0, "top_grasp", "pd", 0.002, 0.01, ".", False)
+        return _trial_scene(spec, np.random.default_rng(0))[3].top_yaw
+
+    assert top_yaw("box:x=0.07,y=0.05,z=0.08,mu=0.3,mass=0.15") == QUARTER_TURN
+    assert [top_yaw(key) for key in OBJECTS] == [0.0] * 5

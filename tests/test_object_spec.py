@@ -136,8 +136,10 @@ def test_the_five_keys_are_the_unchanged_presets():
 def test_grasp_rule_uses_only_the_resting_box(drake_models_dir):
     from synteleop.sim.objects import (
         ALONG_FINGERS,
+        PALM_ABOVE_TABLE,
         PALM_ABOVE_TOP,
         SPHERE_ALONG_FINGERS,
+        SPHERE_PALM_ABOVE_TABLE,
         SPHERE_PALM_ABOVE_TOP,
         grasp_center_in_hand,
         object_grasp,
@@ -153,20 +155,29 @@ def test_grasp_rule_uses_only_the_resting_box(drake_models_dir):
     assert grasp_center_in_hand(*resting_box(preset.object), sphere=True) == pytest.approx(
         preset.center_in_hand, abs=1e-12
     )
-    small = object_grasp(parse_object_spec("sphere:r=0.035,mu=0.5,mass=0.08"))
-    top = resting_box(small.object)[1][2]
-    assert small.center_in_hand == pytest.approx((top + SPHERE_PALM_ABOVE_TOP, 0.0, SPHERE_ALONG_FINGERS))
-    assert small.center_in_hand[0] == pytest.approx(0.047)
+    big = object_grasp(parse_object_spec("sphere:r=0.045,mu=0.5,mass=0.08"))
+    top = resting_box(big.object)[1][2]
+    assert big.center_in_hand == pytest.approx((top + SPHERE_PALM_ABOVE_TOP, 0.0, SPHERE_ALONG_FINGERS))
+    assert big.center_in_hand[0] == pytest.approx(0.057)  # its collision top 44.5 mm up
     assert SPHERE_PALM_ABOVE_TOP < PALM_ABOVE_TOP
     box = object_grasp(parse_object_spec("box:x=0.05,y=0.06,z=0.07,mu=0.8,mass=0.1"))
     assert box.center_in_hand == pytest.approx((0.035 + PALM_ABOVE_TOP, 0.0, ALONG_FINGERS))
+    # Lower than the preset of its kind, an object is grasped with the palm as high above the table
+    # as the preset's (body origin at mid-height here, so the table is half the height below it).
+    assert (PALM_ABOVE_TABLE, SPHERE_PALM_ABOVE_TABLE) == pytest.approx((0.0775, 0.0915))
+    low_sphere = object_grasp(parse_object_spec("sphere:r=0.027,mu=0.5,mass=0.08"))
+    assert low_sphere.center_in_hand == pytest.approx((SPHERE_PALM_ABOVE_TABLE - 0.0265, 0.0, SPHERE_ALONG_FINGERS))
+    low_box = object_grasp(parse_object_spec("box:x=0.05,y=0.06,z=0.035,mu=0.8,mass=0.1"))
+    assert low_box.center_in_hand == pytest.approx((PALM_ABOVE_TABLE - 0.0175, 0.0, ALONG_FINGERS))
+    assert low_box.center_in_hand[0] - 0.0175 == pytest.approx(0.0425)  # the palm plane 42.5 mm above its top
     # An off-centre model (the mustard's collision box sits 15 mm along its y): the box, not the
     # body origin, is centred at the presets' place and under the hand.
     mustard = object_grasp(parse_object_spec("ycb:006_mustard_bottle"), str(drake_models_dir))
     lo, hi = resting_box(mustard.object, str(drake_models_dir))
     centre_W = np.asarray(mustard.object.xyz[:2]) + 0.5 * (lo + hi)[:2]
     assert centre_W == pytest.approx([0.55, 0.0], abs=1e-9) and abs(0.5 * (lo + hi)[1]) > 0.01
-    assert mustard.center_in_hand == pytest.approx((hi[2] + PALM_ABOVE_TOP, -0.5 * (lo + hi)[1], ALONG_FINGERS))
+    above = max(PALM_ABOVE_TOP, PALM_ABOVE_TABLE - (hi - lo)[2])  # its collision box: 53 mm high
+    assert mustard.center_in_hand == pytest.approx((hi[2] + above, -0.5 * (lo + hi)[1], ALONG_FINGERS))
 
 
 def test_resting_box_follows_the_orientation():

@@ -182,7 +182,8 @@ def _trial_scene(spec: TrialSpec, rng: np.random.Generator):
     config.plant = dataclasses.replace(config.plant, time_step=spec.time_step)
     config.controller = dataclasses.replace(config.controller, type=spec.controller)
     config.objects = [obj]
-    return preset, offset, config, _approach_trajectory(protocol_trajectory(), spec.approach, obj, config)
+    trajectory = dataclasses.replace(protocol_trajectory(), top_yaw=preset.hand_yaw)
+    return preset, offset, config, _approach_trajectory(trajectory, spec.approach, obj, config)
 
 
 def _trial_operator(spec: TrialSpec, rng: np.random.Generator, close_at: float, noise_seed: int, obj):
