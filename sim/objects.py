@@ -109,9 +109,9 @@ def grasp_center_in_hand(lo: np.ndarray, hi: np.ndarray, sphere: bool = False) -
     the cube preset, which it reproduces exactly (0.05, 0, 0.082): the cube's clearance was set so
     the scripted top grasp's fingertips close without touching the table (the human operator's
     curling fingertips do press on it: README, "The thumb that never turns in"). For the mustard
-    preset the rule gives x 0.068 (the preset: 0.059, placed lower by hand) and z 0.082 (the same). A `sphere` takes the sphere preset's clearances
-    and reach instead (SPHERE_PALM_ABOVE_TOP, SPHERE_PALM_ABOVE_TABLE, SPHERE_ALONG_FINGERS), which
-    it reproduces for the preset's box."""
+    preset the rule gives x 0.068 (the preset: 0.059, placed lower by hand) and z 0.082 (the same).
+    A `sphere` takes the sphere preset's clearances and reach instead (SPHERE_PALM_ABOVE_TOP,
+    SPHERE_PALM_ABOVE_TABLE, SPHERE_ALONG_FINGERS), which it reproduces for the preset's box."""
     centre = 0.5 * (np.asarray(lo, float) + np.asarray(hi, float))
     across = float(-centre[1]) + 0.0  # + 0.0: 0.0, not -0.0, for a centred box
     above, along = (SPHERE_PALM_ABOVE_TOP, SPHERE_ALONG_FINGERS) if sphere else (PALM_ABOVE_TOP, ALONG_FINGERS)
