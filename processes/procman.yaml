@@ -37,6 +37,10 @@ variables:
   MESHCAT: "on"  # the simulation's Meshcat page: on or off
   SIM_SUMMARY: out/logs/sim_summary.json  # the simulation writes its summary (objects, latency) here at exit
   K: 0  # synergies of the trial group's retargeting service (0 = all DOF)
+  # The trial group's arm commander and retargeting configs; "" = their defaults. `synteleop experiment
+  # --operator camera` writes them: the object's grasp point and hand turn, and the experiment's map.
+  ARM_CONFIG: ""
+  RETARGET_CONFIG: ""
   # What drives the teleop group's arm: sliders (the page's), wrist (the hand's pose on HAND_POSE,
   # behind the clutch) or script.
   ARM_SOURCE: sliders
@@ -129,7 +133,8 @@ groups:
         env: *drake
         stop_time_allowed: 7
       - name: trial-retarget
-        exec: ["${PYTHON}", "-m", "synteleop.cli", "retarget", "--lcm-url", "${LCM_URL}", "--k", "${K}"]
+        exec: ["${PYTHON}", "-m", "synteleop.cli", "retarget", "--lcm-url", "${LCM_URL}", "--k", "${K}",
+               "--config", "${RETARGET_CONFIG}"]
         env: *drake
         auto_respawn: true
         stop_time_allowed: 3
@@ -141,7 +146,7 @@ groups:
         stop_time_allowed: 3
       - name: trial-arm
         exec: ["${PYTHON}", "-m", "synteleop.cli", "arm", "--lcm-url", "${LCM_URL}", "--scripted",
-               "--sim-config", "${SIM_CONFIG}", "--prompt", "${PROMPT}"]
+               "--sim-config", "${SIM_CONFIG}", "--prompt", "${PROMPT}", "--config", "${ARM_CONFIG}"]
         env: *drake
         auto_respawn: on_failure
         stop_time_allowed: 3

@@ -256,8 +256,8 @@ def run(args: argparse.Namespace) -> int:
     rt = ProcessRuntime("retarget", args.lcm_url, channels=channels_of(args), duration=args.duration)
     rt.state = "waiting"
     process = RetargetProcess(rt, core, announce_period=1.0)
-    log.info("retarget: %s, k=%d (%s), basis %s, listening on %s", config.retargeter, config.k, config.projection,
-             core.basis_id, rt.channels.hand_landmarks)  # fmt: skip
+    log.info("retarget: %s, k=%d (%s), map %s, basis %s, listening on %s", config.retargeter, config.k,
+             config.projection, core.map_file_in_use or "published", core.basis_id, rt.channels.hand_landmarks)  # fmt: skip
     try:
         process.spin()
     finally:

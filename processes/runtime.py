@@ -37,7 +37,9 @@ def add_common_arguments(parser: argparse.ArgumentParser) -> None:
         help="LCM provider URL (default: host-local multicast, ttl=0)",
     )
     add_channels_argument(parser)
-    parser.add_argument("--config", help="YAML config file (unknown keys are errors)")
+    parser.add_argument(
+        "--config", type=lambda path: path or None, help='YAML config file (unknown keys are errors; "" = the defaults)'
+    )
     parser.add_argument("--duration", type=float, help="stop after this many seconds (bounded run)")
     parser.add_argument("--log-level", default="INFO", help="logging level")
 

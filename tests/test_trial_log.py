@@ -58,13 +58,14 @@ def test_camera_verdict_comes_from_the_log_or_says_why_not(lifted_trial, tmp_pat
     scene.write_text("objects: []\n")
     from synteleop.processes.arm import ArmConfig
 
-    verdict = experiment.camera_verdict(out / "logs" / "cube_mu0.8_all_000.lcmlog", scene, {})
-    expected = trial_log.measure(files, experiment._base_sim_config(), ArmConfig().trajectory.rise_start)
+    rise_start = ArmConfig().trajectory.rise_start
+    verdict = experiment.camera_verdict(out / "logs" / "cube_mu0.8_all_000.lcmlog", scene, {}, rise_start)
+    expected = trial_log.measure(files, experiment._base_sim_config(), rise_start)
     assert verdict["verdict"] == "log"
     assert verdict["lifted"] == expected["lifted"]
     assert verdict["trace"] == experiment.row_trace(expected["trace"]) and len(verdict["trace"]["t"]) > 50
     summary = {"objects": {"cube": {"lifted": True, "rise_m": 0.2}}}
-    missing = experiment.camera_verdict(tmp_path / "absent.lcmlog", scene, summary)
+    missing = experiment.camera_verdict(tmp_path / "absent.lcmlog", scene, summary, rise_start)
     assert missing["verdict"].startswith("simulation summary (no log")
     assert missing["lifted"] is True and missing["grasped"] is None and missing["lift_height_m"] == 0.2
     assert set(missing) == set(verdict)  # the same columns: a session mixing both writes one table
@@ -80,7 +81,7 @@ def test_any_failure_of_the_log_measure_falls_back_with_its_reason(tmp_path, mon
         raise KeyError("joint_position_measured")
 
     monkeypatch.setattr(trial_log, "measure", broken)
-    got = experiment.camera_verdict(log, scene, {"objects": {"cube": {"lifted": False, "rise_m": 0.01}}})
+    got = experiment.camera_verdict(log, scene, {"objects": {"cube": {"lifted": False, "rise_m": 0.01}}}, 7.3)
     assert got["verdict"] == "simulation summary (KeyError: 'joint_position_measured')"
     assert got["lifted"] is False and np.isnan(got["final_palm_distance_m"])
 

@@ -37,7 +37,8 @@ the real video; `top_grasp`, `power_grasp`, `pinch_grasp` are scripted
 baselines; `camera` guides a live person through the same trials (a prompt in
 the terminal and on the arm's Meshcat page, Enter to start each trial), runs
 `synteleop up --script trial` per trial (real tracker on the camera, the
-trial's k and scene, lcm-logger), then measures the grasp, the lift and the
+trial's k, scene, grasp point, hand turn and approach, the experiment's map and
+retargeter, lcm-logger), then measures the grasp, the lift and the
 height trace from the trial's log (OBJECT_STATE, CONTACT_SUMMARY, IIWA_STATUS:
 synteleop.tools.trial_log, the same definitions as the simulated trials).
 `--control-row` adds the published controller (inverse dynamics,
@@ -504,11 +505,7 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     if args.operator == "camera":
-        if args.approach != "top":
-            print("synteleop experiment: --approach is for simulated operators; camera trials fly the arm "
-                  "commander's configured approach (synteleop arm --approach)", file=sys.stderr)  # fmt: skip
-            return 2
-        return _run_camera(args, objects, conditions, out)
+        return _run_camera(args, objects, conditions, out, basis_file)
     specs = [TrialSpec(o, c, i, args.seed, args.operator, "pd", args.time_step, args.offset, str(out), not args.no_logs,
                        args.retargeter, args.map or "", args.amplitude, args.feedback, args.operator_config or "",
                        args.approach, args.synergy_space, basis_file)
@@ -774,8 +771,9 @@ def _reconstruction_plot(out: Path) -> None:
     plt.close(fig)
 
 
-def _run_camera(args, objects: list[str], conditions: list[str], out: Path) -> int:
-    """Guide a live operator through the trials: one `synteleop up --script trial` per trial."""
+def _run_camera(args, objects: list[str], conditions: list[str], out: Path, basis_file: str) -> int:
+    """Guide a live operator through the trials: one `synteleop up --script trial` per trial, its arm
+    flying the trial's grasp (camera_trajectory) and its retargeting the experiment's (camera_retarget_config)."""
     import subprocess
 
     import yaml
@@ -783,15 +781,15 @@ def _run_camera(args, objects: list[str], conditions: list[str], out: Path) -> i
     trials = [(o, c, i) for i in range(args.trials) for o in objects for c in conditions]
     rows = []
     url = private_lcm_url(f"camera-trials:{os.getpid()}")
+    (out / "trials").mkdir(parents=True, exist_ok=True)
+    retarget = out / "trials" / "retarget.yaml"
+    retarget.write_text(
+        yaml.safe_dump(camera_retarget_config(args.retargeter, args.map, args.synergy_space, basis_file))
+    )
     for n, (o, c, i) in enumerate(trials, start=1):
-        preset = object_setup(o)
-        offset = trial_rng(args.seed, o, i).uniform(-args.offset, args.offset, 2)
-        obj = dataclasses.asdict(preset.object)
-        obj["xyz"] = [float(obj["xyz"][0] + offset[0]), float(obj["xyz"][1] + offset[1]), float(obj["xyz"][2])]
         name = f"{o}_{c}_{i:03d}"
-        scene = out / "trials" / f"{name}.yaml"
-        scene.parent.mkdir(parents=True, exist_ok=True)
-        scene.write_text(yaml.safe_dump({"objects": [obj]}))
+        offset = trial_rng(args.seed, o, i).uniform(-args.offset, args.offset, 2)
+        scene, arm, trajectory = _camera_trial_files(out / "trials", name, object_setup(o), offset, args.approach)
         label = "all DOF" if c == "all" else f"{c} synerg{'y' if c == '1' else 'ies'}"
         prompt = f"Trial {n}/{len(trials)}: {o}, {label}. Close your hand on it when the arm stops above it."
         print(
@@ -806,15 +804,18 @@ def _run_camera(args, objects: list[str], conditions: list[str], out: Path) -> i
                 "--set", f"LCM_URL={url}", "--set", f"SIM_CONFIG={scene.resolve()}",
                 "--set", f"K={CONDITIONS[c]}", "--set", f"CAMERA={args.camera}", "--set", f"PROMPT={prompt}",
                 "--set", f"LOG_DIR={(out / 'logs').resolve()}", "--set", f"LOG_FILE={(out / 'logs' / name).resolve()}.lcmlog",
-                "--set", f"SIM_SUMMARY={summary_file.resolve()}", "--set", "MESHCAT=on"]  # fmt: skip
+                "--set", f"SIM_SUMMARY={summary_file.resolve()}", "--set", "MESHCAT=on",
+                "--set", f"ARM_CONFIG={arm.resolve()}", "--set", f"RETARGET_CONFIG={retarget.resolve()}"]  # fmt: skip
         start = time.perf_counter()
         code = subprocess.call(argv)
         sim = json.loads(summary_file.read_text()) if summary_file.exists() else {}
-        row = {"object": o, "condition": c, "trial": i, "operator": "camera", "movement": "", "controller": "pd",
+        row = {"object": o, "condition": c, "trial": i, "operator": "camera", "movement": "",
+               "retargeter": args.retargeter, "map": args.map, "controller": "pd",
+               "approach": _approach_label(args.approach, trajectory),
                "offset_x_m": float(offset[0]), "offset_y_m": float(offset[1]), "max_object_speed": float("nan"),
                "sim_time_s": float(sim.get("sim_time_s", 0.0)), "wall_time_s": time.perf_counter() - start,
                "log": str(out / "logs" / name) + ".lcmlog*", "error": "" if code == 0 else f"synteleop up exited {code}"}  # fmt: skip
-        row.update(camera_verdict(out / "logs" / f"{name}.lcmlog", scene, sim))
+        row.update(camera_verdict(out / "logs" / f"{name}.lcmlog", scene, sim, trajectory.rise_start))
         rows.append(row)
         write_outputs(out, rows, summarise(rows, objects, conditions), objects)  # nothing lost if a later trial fails
         grasp = {True: "grasped", False: "not grasped", None: "grasp not measured"}[rows[-1]["grasped"]]
@@ -827,12 +828,50 @@ def _run_camera(args, objects: list[str], conditions: list[str], out: Path) -> i
     return 0
 
 
-def camera_verdict(log_stem: Path, scene: Path, sim_summary: dict) -> dict:
+def _camera_trial_files(folder: Path, name: str, preset, offset, approach: str):
+    """(scene YAML, arm config YAML, TrajectoryConfig) of one live trial, written to `folder`: the object
+    moved by the trial's xy `offset` [m], and the arm flying camera_trajectory to the preset's grasp point."""
+    import yaml
+
+    obj = dataclasses.asdict(preset.object)
+    obj["xyz"] = [float(obj["xyz"][0] + offset[0]), float(obj["xyz"][1] + offset[1]), float(obj["xyz"][2])]
+    scene = folder / f"{name}.yaml"
+    scene.write_text(yaml.safe_dump({"objects": [obj]}))
+    trajectory = camera_trajectory(preset, approach)
+    arm = folder / f"{name}_arm.yaml"
+    arm.write_text(yaml.safe_dump({"p_HG": [float(v) for v in preset.center_in_hand],
+                                   "trajectory": dataclasses.asdict(trajectory)}))  # fmt: skip
+    return scene, arm, trajectory
+
+
+def camera_trajectory(preset, approach: str):
+    """The arm path of a live trial of the object `preset` (object_setup's): the simulated trials' top-grasp
+    turn and approach (_trial_scene; the object's visible box for side and auto) at the arm commander's own,
+    slower pace (the default TrajectoryConfig: time for a person to watch and close). The trial's arm
+    config is this path and the preset's grasp point (p_HG = center_in_hand)."""
+    from synteleop.sim.arm_plan import TrajectoryConfig
+
+    trajectory = dataclasses.replace(TrajectoryConfig(), top_yaw=float(preset.hand_yaw))
+    return _approach_trajectory(trajectory, approach, preset.object, _base_sim_config())
+
+
+def camera_retarget_config(retargeter: str, map_name: str, synergy_space: str, basis_file: str) -> dict:
+    """The retargeting service's config (retarget_core.RetargetConfig, as YAML data) for live trials: the
+    experiment's --retargeter, --map, --synergy-space and --basis (k comes per trial from --k)."""
+    basis = str(Path(basis_file).resolve()) if basis_file else ""
+    return {
+        "retargeter": retargeter,
+        "map_file": map_name or "",
+        "synergy_space": synergy_space,
+        "allegro_basis": basis,
+    }
+
+
+def camera_verdict(log_stem: Path, scene: Path, sim_summary: dict, rise_start_s: float) -> dict:
     """A live trial's grasped, lifted, lift height and height trace, measured from its log with the
-    experiment's definitions (tools.trial_log; the rise start is the default ArmConfig's, which the
-    trial's arm runs: procman's trial-arm passes no --config); the simulation's end-of-run summary
-    (lift only, from the final palm distance) when the log cannot give them, with the reason in `verdict`."""
-    from synteleop.processes.arm import ArmConfig
+    experiment's definitions (tools.trial_log; the rise starts at rise_start_s [s] after the arm starts, the
+    trial arm's trajectory); the simulation's end-of-run summary (lift only, from the final palm distance)
+    when the log cannot give them, with the reason in `verdict`."""
     from synteleop.sim.config import load_sim_config
 
     from .trial_log import TrialLogError, log_files, measure
@@ -841,7 +880,7 @@ def camera_verdict(log_stem: Path, scene: Path, sim_summary: dict) -> dict:
     try:
         if not files:
             raise TrialLogError(f"no log {log_stem} or {log_stem}.NN")
-        measured = measure(files, load_sim_config(str(scene)), ArmConfig().trajectory.rise_start)
+        measured = measure(files, load_sim_config(str(scene)), rise_start_s)
         keys = ("grasped", "lifted", "lift_height_m", "final_palm_distance_m")
         return {**{k: measured[k] for k in keys}, "trace": row_trace(measured["trace"]), "verdict": "log"}
     except Exception as exc:  # noqa: BLE001 - a log that cannot be measured must not end a live session
