@@ -86,6 +86,18 @@ SPHERE_ALONG_FINGERS = 0.105
 # the sphere's collision sphere is inset.)
 PALM_ABOVE_TABLE = CUBE_SIZE + PALM_ABOVE_TOP
 SPHERE_PALM_ABOVE_TABLE = 2.0 * (SPHERE_RADIUS - ObjectConfig.collision_inset) + SPHERE_PALM_ABOVE_TOP
+# An object longer along the fingers (z_H) than the cube keeps its near face, the one the thumb closes
+# on, where the cube's is: ALONG_FINGERS - CUBE_SIZE / 2 = 54.5 mm out along the fingers [m]. Centred
+# where the cube is, a longer box's near face is nearer the palm, and the sweeping thumb struck it and
+# pushed it away (the potted meat can turned, 79 mm along the fingers: the thumb met its face at
+# z_H 46 mm and lost it 0.1 s later, the can 4 mm further out; with the near face at 59 mm the thumb
+# met it at 58 mm and stayed on it).
+NEAR_FACE_ALONG = ALONG_FINGERS - 0.5 * CUBE_SIZE
+# Likewise a sphere larger than the preset keeps its nearest point along the fingers where the
+# preset's is: SPHERE_ALONG_FINGERS less the preset's collision radius, 65.5 mm [m]. (Centred where the
+# preset is, a 49 mm sphere was pushed out along the fingers by the thumb, 15-20 mm in 0.5 s, in each of
+# three failed trials traced; the fingers then pressed it on the table and it squirted out in the rise.)
+SPHERE_NEAR_ALONG = SPHERE_ALONG_FINGERS - (SPHERE_RADIUS - ObjectConfig.collision_inset)
 # The top grasp's turn about z_W [rad] for an object narrower along y_W than along x_W: the fingers
 # then point along +y_W and the thumb towards the robot. Either quarter turn leaves the arm's path
 # the same least joint-limit margin (0.34 rad at joint 6, the box 70 x 50 x 80 mm).
@@ -105,18 +117,24 @@ def grasp_center_in_hand(lo: np.ndarray, hi: np.ndarray, sphere: bool = False) -
     """Where the body origin sits in H at the grasp, from the resting bounding box [lo, hi] (W axes,
     relative to the origin) [m]. Palm down (x_H = -z_W, y_H = y_W, z_H = x_W): the palm plane
     PALM_ABOVE_TOP above the top face but at least PALM_ABOVE_TABLE above the box's bottom (the
-    table), the box centred across the hand (y_H) and ALONG_FINGERS out along them. Derived from
+    table), the box centred across the hand (y_H) and ALONG_FINGERS out along them, or further for a box
+    longer along them than the cube: its near face stays at NEAR_FACE_ALONG. Derived from
     the cube preset, which it reproduces exactly (0.05, 0, 0.082): the cube's clearance was set so
     the scripted top grasp's fingertips close without touching the table (the human operator's
     curling fingertips do press on it: README, "The thumb that never turns in"). For the mustard
     preset the rule gives x 0.068 (the preset: 0.059, placed lower by hand) and z 0.082 (the same).
     A `sphere` takes the sphere preset's clearances and reach instead (SPHERE_PALM_ABOVE_TOP,
-    SPHERE_PALM_ABOVE_TABLE, SPHERE_ALONG_FINGERS), which it reproduces for the preset's box."""
+    SPHERE_PALM_ABOVE_TABLE, SPHERE_ALONG_FINGERS; larger than the preset, its nearest point at
+    SPHERE_NEAR_ALONG), which it reproduces for the preset's box."""
     centre = 0.5 * (np.asarray(lo, float) + np.asarray(hi, float))
     across = float(-centre[1]) + 0.0  # + 0.0: 0.0, not -0.0, for a centred box
-    above, along = (SPHERE_PALM_ABOVE_TOP, SPHERE_ALONG_FINGERS) if sphere else (PALM_ABOVE_TOP, ALONG_FINGERS)
-    floor = SPHERE_PALM_ABOVE_TABLE if sphere else PALM_ABOVE_TABLE
+    if sphere:
+        above, along, floor = SPHERE_PALM_ABOVE_TOP, SPHERE_ALONG_FINGERS, SPHERE_PALM_ABOVE_TABLE
+        half = SPHERE_RADIUS - ObjectConfig.collision_inset  # SPHERE_NEAR_ALONG = along - half
+    else:
+        above, along, floor, half = PALM_ABOVE_TOP, ALONG_FINGERS, PALM_ABOVE_TABLE, 0.5 * CUBE_SIZE
     above = max(above, floor - float(hi[2] - lo[2]))
+    along += max(0.0, 0.5 * float(hi[0] - lo[0]) - half)  # never nearer the palm than the preset's
     return (float(hi[2] + above), across, float(along - centre[0]))
 
 

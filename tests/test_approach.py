@@ -325,7 +325,7 @@ def test_the_top_grasp_turns_to_span_the_narrow_side(drake_models_dir):
     point in H, fingers along +y_W. Square and x_W-narrow objects, and the presets, are not turned."""
     from synteleop.object_spec import parse_object_spec
     from synteleop.sim.arm_plan import ArmIK, ScriptedTrajectory, protocol_trajectory, top_rotation
-    from synteleop.sim.objects import QUARTER_TURN, object_grasp, spanning_yaw
+    from synteleop.sim.objects import NEAR_FACE_ALONG, QUARTER_TURN, object_grasp, spanning_yaw
     from synteleop.sim.scene import resting_box
     from synteleop.tools.experiment import OBJECTS, TrialSpec, _trial_scene
 
@@ -335,13 +335,14 @@ def test_the_top_grasp_turns_to_span_the_narrow_side(drake_models_dir):
     narrow_x = object_grasp(parse_object_spec("box:x=0.05,y=0.07,z=0.08,mu=0.3,mass=0.15"))
     assert (narrow_y.hand_yaw, narrow_x.hand_yaw) == (QUARTER_TURN, 0.0)
     assert narrow_y.center_in_hand == pytest.approx(narrow_x.center_in_hand, abs=1e-12)
-    # An off-centre model turned (the potted meat can, 102 x 84 mm): its box centre, not its origin,
-    # sits where the rule puts every box in H, across the hand's middle and 0.082 m out.
+    # An off-centre model turned (the potted meat can, 97 x 79 mm): its box centre, not its origin, sits
+    # where the rule puts every box in H, across the hand's middle, and its near face (its 79 mm side
+    # along the fingers, longer than the cube's) where the cube's is.
     meat = object_grasp(parse_object_spec("ycb:010_potted_meat_can"), str(drake_models_dir))
     lo, hi = resting_box(meat.object, str(drake_models_dir))
     assert meat.hand_yaw == QUARTER_TURN
     centre_H = top_rotation(meat.hand_yaw).T @ (0.5 * (lo + hi)) + np.asarray(meat.center_in_hand)
-    assert centre_H[1:] == pytest.approx([0.0, 0.082], abs=1e-12)
+    assert centre_H[1:] == pytest.approx([0.0, NEAR_FACE_ALONG + 0.5 * (hi - lo)[1]], abs=1e-12)
 
     # The arm flies it: at the grasp the hand is turned, G at the object.
     xyz = [0.55, 0.0, 0.04]

@@ -136,9 +136,12 @@ def test_the_five_keys_are_the_unchanged_presets():
 def test_grasp_rule_uses_only_the_resting_box(drake_models_dir):
     from synteleop.sim.objects import (
         ALONG_FINGERS,
+        CUBE_SIZE,
+        NEAR_FACE_ALONG,
         PALM_ABOVE_TABLE,
         PALM_ABOVE_TOP,
         SPHERE_ALONG_FINGERS,
+        SPHERE_NEAR_ALONG,
         SPHERE_PALM_ABOVE_TABLE,
         SPHERE_PALM_ABOVE_TOP,
         grasp_center_in_hand,
@@ -157,8 +160,12 @@ def test_grasp_rule_uses_only_the_resting_box(drake_models_dir):
     )
     big = object_grasp(parse_object_spec("sphere:r=0.045,mu=0.5,mass=0.08"))
     top = resting_box(big.object)[1][2]
-    assert big.center_in_hand == pytest.approx((top + SPHERE_PALM_ABOVE_TOP, 0.0, SPHERE_ALONG_FINGERS))
+    # Larger than the preset, its nearest point along the fingers stays where the preset's is.
+    assert big.center_in_hand == pytest.approx((top + SPHERE_PALM_ABOVE_TOP, 0.0, SPHERE_NEAR_ALONG + top))
     assert big.center_in_hand[0] == pytest.approx(0.057)  # its collision top 44.5 mm up
+    assert (SPHERE_NEAR_ALONG, big.center_in_hand[2]) == pytest.approx((0.0655, 0.110))
+    same = object_grasp(parse_object_spec("sphere:r=0.04,mu=0.5,mass=0.08"))
+    assert same.center_in_hand[2] == SPHERE_ALONG_FINGERS
     assert SPHERE_PALM_ABOVE_TOP < PALM_ABOVE_TOP
     box = object_grasp(parse_object_spec("box:x=0.05,y=0.06,z=0.07,mu=0.8,mass=0.1"))
     assert box.center_in_hand == pytest.approx((0.035 + PALM_ABOVE_TOP, 0.0, ALONG_FINGERS))
@@ -170,6 +177,14 @@ def test_grasp_rule_uses_only_the_resting_box(drake_models_dir):
     low_box = object_grasp(parse_object_spec("box:x=0.05,y=0.06,z=0.035,mu=0.8,mass=0.1"))
     assert low_box.center_in_hand == pytest.approx((PALM_ABOVE_TABLE - 0.0175, 0.0, ALONG_FINGERS))
     assert low_box.center_in_hand[0] - 0.0175 == pytest.approx(0.0425)  # the palm plane 42.5 mm above its top
+    # Longer along the fingers than the cube, a box keeps its near face (the thumb's) where the cube's is,
+    # turned or not; up to the cube's length, its centre stays exactly where the cube's is.
+    assert NEAR_FACE_ALONG == pytest.approx(0.0545)
+    for text in ("box:x=0.09,y=0.1,z=0.05,mu=0.8,mass=0.1", "box:x=0.1,y=0.09,z=0.05,mu=0.8,mass=0.1"):
+        assert object_grasp(parse_object_spec(text)).center_in_hand[2] - 0.045 == pytest.approx(NEAR_FACE_ALONG)
+    for length in (0.04, CUBE_SIZE):
+        short = object_grasp(parse_object_spec(f"box:x={length},y=0.06,z=0.05,mu=0.8,mass=0.1"))
+        assert short.center_in_hand[2] == ALONG_FINGERS
     # An off-centre model (the mustard's collision box sits 15 mm along its y): the box, not the
     # body origin, is centred at the presets' place and under the hand.
     mustard = object_grasp(parse_object_spec("ycb:006_mustard_bottle"), str(drake_models_dir))
@@ -177,7 +192,9 @@ def test_grasp_rule_uses_only_the_resting_box(drake_models_dir):
     centre_W = np.asarray(mustard.object.xyz[:2]) + 0.5 * (lo + hi)[:2]
     assert centre_W == pytest.approx([0.55, 0.0], abs=1e-9) and abs(0.5 * (lo + hi)[1]) > 0.01
     above = max(PALM_ABOVE_TOP, PALM_ABOVE_TABLE - (hi - lo)[2])  # its collision box: 53 mm high
-    assert mustard.center_in_hand == pytest.approx((hi[2] + above, -0.5 * (lo + hi)[1], ALONG_FINGERS))
+    along = NEAR_FACE_ALONG + 0.5 * (hi - lo)[0] - 0.5 * (lo + hi)[0]  # 91 mm along the fingers
+    assert mustard.center_in_hand == pytest.approx((hi[2] + above, -0.5 * (lo + hi)[1], along))
+    assert mustard.center_in_hand[2] == pytest.approx(0.100, abs=1e-4)
 
 
 def test_resting_box_follows_the_orientation():
