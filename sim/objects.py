@@ -95,7 +95,7 @@ SPHERE_PALM_ABOVE_TABLE = 2.0 * (SPHERE_RADIUS - ObjectConfig.collision_inset) +
 NEAR_FACE_ALONG = ALONG_FINGERS - 0.5 * CUBE_SIZE
 # Likewise a sphere larger than the preset keeps its nearest point along the fingers where the
 # preset's is: SPHERE_ALONG_FINGERS less the preset's collision radius, 65.5 mm [m]. (Centred where the
-# preset is, a 49 mm sphere was pushed out along the fingers by the thumb, 15-20 mm in 0.5 s, in each of
+# preset is, a 49 mm sphere rolled 13-19 mm out along the fingers while only the thumb closed, in each of
 # three failed trials traced; the fingers then pressed it on the table and it squirted out in the rise.)
 SPHERE_NEAR_ALONG = SPHERE_ALONG_FINGERS - (SPHERE_RADIUS - ObjectConfig.collision_inset)
 # The top grasp's turn about z_W [rad] for an object narrower along y_W than along x_W: the fingers
