@@ -183,8 +183,7 @@ def _trial_scene(spec: TrialSpec, rng: np.random.Generator):
     config.plant = dataclasses.replace(config.plant, time_step=spec.time_step)
     config.controller = dataclasses.replace(config.controller, type=spec.controller)
     config.objects = [obj]
-    trajectory = dataclasses.replace(protocol_trajectory(), top_yaw=preset.hand_yaw)
-    return preset, offset, config, _approach_trajectory(trajectory, spec.approach, obj, config)
+    return preset, offset, config, object_trajectory(protocol_trajectory(), preset, spec.approach, config)
 
 
 def _trial_operator(spec: TrialSpec, rng: np.random.Generator, close_at: float, noise_seed: int, obj):
@@ -265,6 +264,13 @@ def _row(spec: TrialSpec, result: dict, movement_id, trajectory, offset, run: di
 def row_trace(trace: dict) -> dict:
     """A result row's height trace: every TRACE_STRIDE-th sample of a trial's (t [s], height [m])."""
     return {"t": trace["t"][::TRACE_STRIDE], "height": trace["height"][::TRACE_STRIDE]}
+
+
+def object_trajectory(base, preset, approach: str, sim_config):
+    """The arm path `base` (a TrajectoryConfig) flown to the object `preset` (object_setup's): its top-grasp
+    turn (hand_yaw) and the approach, with the object's visible box for side and auto."""
+    turned = dataclasses.replace(base, top_yaw=float(preset.hand_yaw))
+    return _approach_trajectory(turned, approach, preset.object, sim_config)
 
 
 def _approach_trajectory(trajectory, approach: str, obj, sim_config):
@@ -845,14 +851,12 @@ def _camera_trial_files(folder: Path, name: str, preset, offset, approach: str):
 
 
 def camera_trajectory(preset, approach: str):
-    """The arm path of a live trial of the object `preset` (object_setup's): the simulated trials' top-grasp
-    turn and approach (_trial_scene; the object's visible box for side and auto) at the arm commander's own,
-    slower pace (the default TrajectoryConfig: time for a person to watch and close). The trial's arm
-    config is this path and the preset's grasp point (p_HG = center_in_hand)."""
+    """The arm path of a live trial of the object `preset` (object_setup's): object_trajectory, as the
+    simulated trials fly it, at the arm commander's own, slower pace (the default TrajectoryConfig: time
+    for a person to watch and close). The trial's arm config is this path and p_HG = center_in_hand."""
     from synteleop.sim.arm_plan import TrajectoryConfig
 
-    trajectory = dataclasses.replace(TrajectoryConfig(), top_yaw=float(preset.hand_yaw))
-    return _approach_trajectory(trajectory, approach, preset.object, _base_sim_config())
+    return object_trajectory(TrajectoryConfig(), preset, approach, _base_sim_config())
 
 
 def camera_retarget_config(retargeter: str, map_name: str, synergy_space: str, basis_file: str) -> dict:
