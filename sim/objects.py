@@ -84,8 +84,9 @@ SPHERE_ALONG_FINGERS = 0.105
 # pressed 10-20 N on the table from the start of the hold, the sphere untouched until the rise).
 # (Heights of the presets' collision geometry: the cube's corner spheres touch its visual corners,
 # the sphere's collision sphere is inset.)
+SPHERE_COLLISION_RADIUS = SPHERE_RADIUS - ObjectConfig.collision_inset  # the sphere presets' [m]
 PALM_ABOVE_TABLE = CUBE_SIZE + PALM_ABOVE_TOP
-SPHERE_PALM_ABOVE_TABLE = 2.0 * (SPHERE_RADIUS - ObjectConfig.collision_inset) + SPHERE_PALM_ABOVE_TOP
+SPHERE_PALM_ABOVE_TABLE = 2.0 * SPHERE_COLLISION_RADIUS + SPHERE_PALM_ABOVE_TOP
 # An object longer along the fingers (z_H) than the cube keeps its near face, the one the thumb closes
 # on, where the cube's is: ALONG_FINGERS - CUBE_SIZE / 2 = 54.5 mm out along the fingers [m]. Centred
 # where the cube is, a longer box's near face is nearer the palm, and the sweeping thumb struck it and
@@ -97,7 +98,7 @@ NEAR_FACE_ALONG = ALONG_FINGERS - 0.5 * CUBE_SIZE
 # preset's is: SPHERE_ALONG_FINGERS less the preset's collision radius, 65.5 mm [m]. (Centred where the
 # preset is, a 49 mm sphere rolled 13-19 mm out along the fingers while only the thumb closed, in each of
 # three failed trials traced; the fingers then pressed it on the table and it squirted out in the rise.)
-SPHERE_NEAR_ALONG = SPHERE_ALONG_FINGERS - (SPHERE_RADIUS - ObjectConfig.collision_inset)
+SPHERE_NEAR_ALONG = SPHERE_ALONG_FINGERS - SPHERE_COLLISION_RADIUS
 # The top grasp's turn about z_W [rad] for an object narrower along y_W than along x_W: the fingers
 # then point along +y_W and the thumb towards the robot. Either quarter turn leaves the arm's path
 # the same least joint-limit margin (0.34 rad at joint 6, the box 70 x 50 x 80 mm).
@@ -130,7 +131,7 @@ def grasp_center_in_hand(lo: np.ndarray, hi: np.ndarray, sphere: bool = False) -
     across = float(-centre[1]) + 0.0  # + 0.0: 0.0, not -0.0, for a centred box
     if sphere:
         above, along, floor = SPHERE_PALM_ABOVE_TOP, SPHERE_ALONG_FINGERS, SPHERE_PALM_ABOVE_TABLE
-        half = SPHERE_RADIUS - ObjectConfig.collision_inset  # SPHERE_NEAR_ALONG = along - half
+        half = SPHERE_COLLISION_RADIUS  # SPHERE_NEAR_ALONG = along - half
     else:
         above, along, floor, half = PALM_ABOVE_TOP, ALONG_FINGERS, PALM_ABOVE_TABLE, 0.5 * CUBE_SIZE
     above = max(above, floor - float(hi[2] - lo[2]))
