@@ -17,7 +17,7 @@ from .conftest import require, wait_until
 
 SWEEP = ["--operator", "top_grasp", "--objects", "cube_mu0.8", "--conditions", "all,2", "--trials", "2", "--seed", "3"]
 TWO_TRIALS = ["--operator", "top_grasp", "--objects", "cube_mu0.8", "--conditions", "2", "--trials", "2", "--seed", "3"]
-TIMING_KEYS = ("wall_time_s",)
+TIMING_KEYS = ("wall_time_s", "cpu_time_s")
 
 
 def _square(x: int) -> int:

@@ -31,7 +31,7 @@ def test_reduced_sweep_writes_consistent_results(tmp_path, capsys, drake_models_
                      "--jobs", "2", "--out", str(out), "--json"])  # fmt: skip
     assert code == 0
     last = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    assert set(last) == {"lift_rate", "grasp_rate", "wall_time_s", "errors", "landmarks_rejected"}
+    assert set(last) == {"lift_rate", "grasp_rate", "wall_time_s", "cpu_time_s", "errors", "landmarks_rejected"}
     assert last["errors"] == 0 and last["landmarks_rejected"] == 0
     rows = list(csv.DictReader((out / "results.csv").open()))
     assert len(rows) == len(SWEEP) * 2 * 2
@@ -47,6 +47,10 @@ def test_reduced_sweep_writes_consistent_results(tmp_path, capsys, drake_models_
             pair = [r for r in rows if r["object"] == obj and r["trial"] == str(i)]
             assert len({(r["movement"], r["offset_x_m"], r["offset_y_m"]) for r in pair}) == 1
     summary = json.loads((out / "results.json").read_text())["summary"]
+    # CPU time: each trial's own (simulating 10.8 s takes well over 0.1 s of CPU), summed into the sweep's.
+    cpu = [float(r["cpu_time_s"]) for r in rows]
+    assert all(0.1 < c for c in cpu), cpu
+    assert last["cpu_time_s"] == pytest.approx(sum(cpu)) and summary["cpu_time_s"] == pytest.approx(sum(cpu))
     for t in summary["table"]:
         rate = t["lifted"] / t["n"]
         assert t["lift_ci"][0] <= rate <= t["lift_ci"][1]

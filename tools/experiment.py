@@ -157,7 +157,7 @@ def run_one(spec: TrialSpec) -> dict:
         if spec.record
         else None
     )
-    start = time.perf_counter()
+    start, cpu_start = time.perf_counter(), time.process_time()
     try:
         server = _simulation(spec, config, preset.object, offset)
         result = run_trial(config, trial, log_path=log_path, operator=operator, server=server, log_status=True)
@@ -166,7 +166,8 @@ def run_one(spec: TrialSpec) -> dict:
         result = {"grasped": False, "lifted": False, "lift_height_m": float("nan"), "max_object_speed": float("nan"),
                   "sim_time_s": 0.0, "landmarks_rejected": 0, "trace": {"t": [], "height": []}}  # fmt: skip
         error = f"{type(exc).__name__}: {exc}"
-    run = {"wall_time_s": time.perf_counter() - start, "log": str(log_path) if log_path else "", "error": error}
+    run = {"wall_time_s": time.perf_counter() - start, "cpu_time_s": time.process_time() - cpu_start,
+           "log": str(log_path) if log_path else "", "error": error}  # fmt: skip
     return _row(spec, result, movement_id, trajectory, offset, run)
 
 
@@ -232,7 +233,8 @@ def _trial_config(spec: TrialSpec, trajectory, close_at: float, preset, noise_se
 
 
 def _row(spec: TrialSpec, result: dict, movement_id, trajectory, offset, run: dict) -> dict:
-    """The result row of one trial; `run` holds its wall time, log path and error."""
+    """The result row of one trial; `run` holds its wall and CPU time [s] (the worker process's CPU time, which
+    tells a slow or busy host from a slow trial), log path and error."""
     return {
         "object": spec.object_key,
         "condition": spec.condition,
@@ -478,7 +480,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--offset", type=float, default=0.01, help="largest random object offset in x and y [m]")
     parser.add_argument("--no-logs", action="store_true", help="do not record an LCM log per trial")
-    parser.add_argument("--json", action="store_true", help="last line: JSON with lift_rate, grasp_rate, wall_time_s")
+    parser.add_argument(
+        "--json", action="store_true", help="last line: JSON with lift_rate, grasp_rate, wall_time_s, cpu_time_s"
+    )
     parser.add_argument("--camera", default="0", help="--operator camera: camera index (or a video file, for tests)")
     parser.add_argument(
         "--no-wait", action="store_true", help="--operator camera: do not wait for Enter between trials"
@@ -527,14 +531,14 @@ def run(args: argparse.Namespace) -> int:
     rows.sort(key=lambda r: (_object_order(r["object"], objects), r["condition"], r["trial"]))
     summary = summarise(rows, objects, conditions + ([CONTROL] if args.control_row else []))
     summary["wall_time_s"] = wall
+    summary["cpu_time_s"] = sum(r["cpu_time_s"] for r in rows)
     summary["trials"] = len(rows)
     summary["landmarks_rejected"] = sum(r["landmarks_rejected"] for r in rows)
     summary["command"] = "synteleop experiment " + " ".join(sys.argv[2:] if len(sys.argv) > 2 else [])
     write_outputs(out, rows, summary, objects)
     print_table(summary, objects)
-    print(
-        f"{len(rows)} trials in {wall:.0f} s ({len(rows) / wall * 60:.1f} trials/min, {args.jobs} jobs); results in {out}"
-    )
+    print(f"{len(rows)} trials in {wall:.0f} s ({len(rows) / wall * 60:.1f} trials/min, {args.jobs} jobs; "
+          f"{_cpu_note(summary['cpu_time_s'], len(rows))}); results in {out}")  # fmt: skip
     print(f"landmarks frames rejected (NaN/inf or degenerate hand, held as lost): {summary['landmarks_rejected']}")
     failed = [r for r in rows if r["error"]]
     if failed:
@@ -543,8 +547,14 @@ def run(args: argparse.Namespace) -> int:
               + "; ".join(kinds[:3]), file=sys.stderr)  # fmt: skip
     if args.json:
         print(json.dumps({"lift_rate": summary["lift_rate"], "grasp_rate": summary["grasp_rate"], "wall_time_s": wall,
-                          "errors": len(failed), "landmarks_rejected": summary["landmarks_rejected"]}))  # fmt: skip
+                          "cpu_time_s": summary["cpu_time_s"], "errors": len(failed),
+                          "landmarks_rejected": summary["landmarks_rejected"]}))  # fmt: skip
     return 1 if failed else 0
+
+
+def _cpu_note(cpu_s: float, trials: int) -> str:
+    """The sweep's CPU time in words: the same trials cost more of it on a slower or busier host."""
+    return f"CPU {cpu_s:.0f} s in the trials, {cpu_s / trials:.2f} s a trial" if trials else "no trial ran"
 
 
 def check_executor(executor: str, address: str | None, operator: str) -> str:
