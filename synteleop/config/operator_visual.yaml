@@ -4,7 +4,7 @@
 hold_open: true       # our open hand until closing starts, not the glove's resting posture
 amplitude_from: open  # amplitude scales each closing joint's excursion from that open hand
 delay_s: 0.2          # visuomotor delay (Keele & Posner 1968: 190-260 ms)
-grasp_s: 0.6          # playing the fingers' part of the recorded movement
+grasp_s: 0.4          # playing the fingers' part of the recorded movement (0.6 before 2026-12-24: README)
 thumb_s: 1.2          # playing the thumb's part: the Allegro thumb needs it to tuck before it turns in
 thumb_pace: even      # ... along its recorded path at an even speed (the glove's abduction jumps early)
 close_rate: 2.0       # amplitude per second added while no grasp is seen
