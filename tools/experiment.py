@@ -1,6 +1,6 @@
 """`synteleop experiment`: the published grasp-and-lift protocol, run through the whole pipeline.
 
-    synteleop experiment [--objects KEYS] [--object SPEC ...] [--conditions all,1,2,3,4] [--trials N]
+    synteleop experiment [--objects KEYS] [--object SPEC ...] [--object-set NAME ...] [--conditions all,1,2,3,4] [--trials N]
                          [--seed S] [--jobs J] [--out DIR]
                          [--operator human|top_grasp|power_grasp|pinch_grasp] [--approach top|side|auto]
                          [--feedback visual|none] [--map coupled|sequenced|calibrated|published|FILE] [--control-row] [--json]
@@ -23,7 +23,8 @@ before any trial. Such an object rests in its model orientation with its
 bounding box centred where the presets stand and is grasped by one rule from
 that box, with the sphere preset's clearance for a sphere and the cube
 preset's for the rest (sim/objects.py grasp_center_in_hand); results are keyed by the spec
-as given. Conditions: all DOF, 1..4
+as given. `--object-set NAME` adds a named set of specs (synteleop/object_sets.py: the README's
+untuned objects). Conditions: all DOF, 1..4
 synergies (default basis, linear projection). Each trial is the whole
 pipeline in simulation time (synteleop.tools.deterministic.run_trial): the
 operator's landmarks go through the retargeting service's code into the
@@ -70,6 +71,7 @@ from pathlib import Path
 import numpy as np
 
 from synteleop.lcm_url import private_lcm_url
+from synteleop.object_sets import set_specs
 from synteleop.object_spec import PRESETS, ObjectSpecError, parse_object_spec, ycb_names
 
 from .executors import EXECUTORS, options_problem
@@ -416,6 +418,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="repeatable: a key above, ycb:NAME[,mu=M] (a drake_models/ycb model), sphere:r=R,mu=M,mass=KG, "
              "box:x=X,y=Y,z=Z,mu=M,mass=KG or cylinder:r=R,h=H,mu=M,mass=KG (m, kg)",
     )  # fmt: skip
+    parser.add_argument(
+        "--object-set", action="append", default=[], metavar="NAME",
+        help="repeatable: a named set of specs from synteleop/config/object_sets.yaml (A-F, the README's "
+             "untuned objects; python -m synteleop.object_sets lists them), added after the --object specs",
+    )  # fmt: skip
     parser.add_argument("--conditions", default="all,1,2,3,4", help="comma-separated: all (all DOF), 1, 2, 3, 4")
     parser.add_argument("--trials", type=int, default=10, help="trials per object and condition")
     parser.add_argument("--seed", type=int, default=0)
@@ -495,7 +502,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     if args.fit_jitter:
         return _fit_jitter(args.fit_jitter)
-    keys = [o.strip() for o in (args.objects or ("" if args.object else ",".join(OBJECTS))).split(",") if o.strip()]
+    given = args.object or args.object_set
+    keys = [o.strip() for o in (args.objects or ("" if given else ",".join(OBJECTS))).split(",") if o.strip()]
     conditions = [c.strip() for c in args.conditions.split(",") if c.strip()]
     bad = [o for o in keys if o not in OBJECTS] + [c for c in conditions if c not in CONDITIONS]
     if bad:
@@ -506,7 +514,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"synteleop experiment: {executor_error}", file=sys.stderr)
         return 2
     try:
-        objects = resolve_objects(keys, args.object)
+        objects = resolve_objects(keys, args.object + [s for name in args.object_set for s in set_specs(name)])
         basis_file = check_synergy_space(args.synergy_space, args.basis, args.retargeter, conditions)
     except (ObjectSpecError, RuntimeError, ValueError, FileNotFoundError) as exc:
         print(f"synteleop experiment: {exc}", file=sys.stderr)
