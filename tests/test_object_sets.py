@@ -44,12 +44,13 @@ NAMED = {
 
 def test_the_packaged_sets_are_the_readmes():
     sets = load_object_sets()
-    assert list(sets) == ["A", "B", "C", "D", "E", "F"]
+    assert list(sets) == ["A", "B", "C", "D", "E", "F", "G"]
     assert set_specs("C", sets) == SET_C
     assert set_specs("E", sets) == SET_E
     for name, named in NAMED.items():
         specs = set_specs(name, sets)
         assert len(specs) == 12 and set(named) <= set(specs), name
+    assert len(set_specs("G", sets)) == 12 and set_specs("G", sets)[0] == "ycb:006_mustard_bottle,mu=0.32"
     assert len(set_specs("A", sets)) == 12
     for name in sets:
         specs = set_specs(name, sets)
@@ -76,7 +77,7 @@ def test_a_draw_is_its_seed_and_ranges():
 
 
 def test_unknown_set_names_the_known_ones():
-    with pytest.raises(ConfigError, match=r"unknown object set 'Z'; known: A, B, C, D, E, F"):
+    with pytest.raises(ConfigError, match=r"unknown object set 'Z'; known: A, B, C, D, E, F, G"):
         set_specs("Z")
 
 

@@ -104,7 +104,7 @@ def test_ycb_names_lists_the_folder(drake_models_dir):
         (["--object", "box:x=0.05"], "missing keys y, z, mu, mass"),
         (["--object", "cube_mu0.8", "--object", "ycb:nope"], "unknown ycb model 'nope'; available: 003_cracker_box"),
         (["--objects", "cube_mu0.8", "--object", "torus:r=1"], "unknown kind 'torus'"),
-        (["--object", "cube_mu0.8", "--object-set", "Z"], "unknown object set 'Z'; known: A, B, C, D, E, F"),
+        (["--object", "cube_mu0.8", "--object-set", "Z"], "unknown object set 'Z'; known: A, B, C, D, E, F, G"),
     ],
 )
 def test_cli_bad_spec_exits_2_with_one_line_before_any_trial(tmp_path, argv, field):

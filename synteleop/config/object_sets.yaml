@@ -62,3 +62,13 @@ sets:
       sphere_r: [0.025, 0.04]
       ycb_models: [003_cracker_box, 004_sugar_box, 005_tomato_soup_can, 006_mustard_bottle,
                    009_gelatin_box, 010_potted_meat_can]
+  G:
+    about: >
+      Drawn in the twelfth session (2026-12-24), after the last change to the operator and the
+      placement rules, with the widest ranges (spheres r 25-50 mm) and a YCB model drawn from
+      all six: the clean test of the defaults as they stand. Committed before it was run.
+    draw:
+      seed: 43
+      count: 11
+      ycb_models: [003_cracker_box, 004_sugar_box, 005_tomato_soup_can, 006_mustard_bottle,
+                   009_gelatin_box, 010_potted_meat_can]
