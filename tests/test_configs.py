@@ -177,6 +177,7 @@ def _load_shipped(relative: Path):
     """Load one shipped YAML with the loader its folder and name say; an unknown kind fails the test."""
     from synteleop.allegro_map import AllegroLimits, AllegroMap, load_map_rules
     from synteleop.map_calibration import CalibrationConfig
+    from synteleop.object_sets import ObjectSets
     from synteleop.sim.config import load_sim_config
     from synteleop.tools import procman
     from synteleop.vector_retarget import VectorRetargetConfig
@@ -195,6 +196,8 @@ def _load_shipped(relative: Path):
         return load_config(CalibrationConfig, path)
     if parts == ("synteleop", "config", "operator_visual.yaml"):
         return load_config(VisualFeedbackConfig, path)
+    if parts == ("synteleop", "config", "object_sets.yaml"):
+        return load_config(ObjectSets, path)
     raise AssertionError(f"{relative}: no loader registered for this shipped YAML (add it to tests/test_configs.py)")
 
 

@@ -6,6 +6,7 @@ processes are awaited by their heartbeats.
 """
 
 import json
+import os
 import subprocess
 import sys
 import threading
@@ -13,8 +14,14 @@ import threading
 import numpy as np
 import pytest
 
+from synteleop.processes.sim import KEPT_REALTIME_S
+
 from .conftest import require_shared, stop_process, wait_until
 
+# Niceness of the demo under busy_cores. At 0 a fast host's paced simulation took its small share from the spinners
+# and kept real time (largest lag 0.01-0.10 s, 0.06 s unloaded, on 2026-12-24's AMD host); at 15 it fell 0.53 s
+# behind there (0.89-1.04 s at 19).
+DEMO_NICE = 15
 # The simulation publishes in simulation time: utime steps of exactly its period (sim/scene.yaml), in us.
 SIM_PERIODS_US = {"IIWA_STATUS": 5000, "ALLEGRO_STATUS": 3000, "OBJECT_STATE": 10000, "CONTACT_SUMMARY": 10000}
 
@@ -51,9 +58,9 @@ def _decode_log(path):
 
 @pytest.fixture
 def busy_cores():
-    """Every core kept busy by a spinning process at normal priority while the test runs (a loaded host)."""
-    import os
-
+    """Every core kept busy by a spinning process at normal priority while the test runs (a loaded host). On a fast
+    host a paced simulation takes its small share from spinners of equal priority and keeps real time, so a test
+    that must feel the load runs its processes niced by DEMO_NICE."""
     spinners = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(os.cpu_count() or 2)]
     try:
         yield len(spinners)
@@ -69,7 +76,8 @@ def test_scripted_grasp_through_synteleop_up(tmp_path, lcm_url, drake_models_dir
     the run down without changing it); clean stop."""
     cmd = [sys.executable, "-m", "synteleop.cli", "demo", "--meshcat", "off", "--lcm-port", str(_port(lcm_url)),
            "--out", str(tmp_path)]  # fmt: skip
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            preexec_fn=lambda: os.nice(DEMO_NICE))  # fmt: skip
     try:
         output, _ = proc.communicate(timeout=420)
     finally:
@@ -79,12 +87,14 @@ def test_scripted_grasp_through_synteleop_up(tmp_path, lcm_url, drake_models_dir
     assert proc.returncode == 0, output[-3000:]
     result = json.loads(output.strip().splitlines()[-1])
     assert result["lifted"] is True, output[-3000:]
-    # The load was felt: the simulation fell behind the wall clock (0.25-11.8 s in 20 runs with two spinners on
-    # 2 cores), and still the cube was lifted. The summary says whether it kept real time.
-    assert result["behind_max_s"] > 0.05, f"the busy cores did not slow the simulation: {result['behind_max_s']}"
-    assert result["kept_realtime"] == (result["behind_max_s"] <= 0.1)
+    # The load was felt: the simulation fell behind real time (0.25-11.8 s in 20 runs with two spinners on 2 cores
+    # before DEMO_NICE, on slower hosts), and still the cube was lifted. The summary says it did not keep real time.
+    assert result["behind_max_s"] > KEPT_REALTIME_S, (
+        f"the busy cores did not slow the simulation: {result['behind_max_s']}"
+    )
+    assert result["kept_realtime"] is False
     assert 0.0 < result["behind_max_at_s"] <= 20.0  # the sim time of the worst lag, within the demo's 18 s
-    assert "kept real time: " + ("yes" if result["kept_realtime"] else "NO") in output
+    assert "kept real time: NO" in output
     assert "killed" not in output.lower(), output[-3000:]
     assert "arm-scripted: exited 0" in output
     for name in ("sim", "retarget", "tracker-synthetic", "logger"):
