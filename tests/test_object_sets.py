@@ -33,6 +33,21 @@ SET_E = [
     "sphere:r=0.045,mu=0.41,mass=0.17",
     "sphere:r=0.042,mu=0.61,mass=0.15",
 ]
+# Set G as the README's per-object table gives it (drawn and committed before it was run).
+SET_G = [
+    "ycb:006_mustard_bottle,mu=0.32",
+    "box:x=0.067,y=0.047,z=0.076,mu=0.31,mass=0.18",
+    "box:x=0.088,y=0.084,z=0.050,mu=0.51,mass=0.12",
+    "sphere:r=0.025,mu=0.44,mass=0.11",
+    "box:x=0.064,y=0.062,z=0.087,mu=0.78,mass=0.18",
+    "sphere:r=0.050,mu=0.6,mass=0.19",
+    "sphere:r=0.028,mu=0.36,mass=0.16",
+    "sphere:r=0.039,mu=0.47,mass=0.1",
+    "box:x=0.042,y=0.054,z=0.063,mu=0.53,mass=0.13",
+    "sphere:r=0.035,mu=0.45,mass=0.11",
+    "sphere:r=0.040,mu=0.59,mass=0.06",
+    "sphere:r=0.046,mu=0.34,mass=0.13",
+]
 # Objects the README names in sets B, D and F (the per-object tables and the grasp_s screen).
 NAMED = {
     "B": ["ycb:006_mustard_bottle", "sphere:r=0.049,mu=0.53,mass=0.19", "cylinder:r=0.035,h=0.092,mu=0.32,mass=0.05"],
@@ -50,7 +65,7 @@ def test_the_packaged_sets_are_the_readmes():
     for name, named in NAMED.items():
         specs = set_specs(name, sets)
         assert len(specs) == 12 and set(named) <= set(specs), name
-    assert len(set_specs("G", sets)) == 12 and set_specs("G", sets)[0] == "ycb:006_mustard_bottle,mu=0.32"
+    assert set_specs("G", sets) == SET_G
     assert len(set_specs("A", sets)) == 12
     for name in sets:
         specs = set_specs(name, sets)
