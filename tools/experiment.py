@@ -420,7 +420,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )  # fmt: skip
     parser.add_argument(
         "--object-set", action="append", default=[], metavar="NAME",
-        help="repeatable: a named set of specs from synteleop/config/object_sets.yaml (A-F, the README's "
+        help="repeatable: a named set of specs from synteleop/config/object_sets.yaml (the README's "
              "untuned objects; python -m synteleop.object_sets lists them), added after the --object specs",
     )  # fmt: skip
     parser.add_argument("--conditions", default="all,1,2,3,4", help="comma-separated: all (all DOF), 1, 2, 3, 4")
