@@ -71,7 +71,7 @@ from pathlib import Path
 import numpy as np
 
 from synteleop.lcm_url import private_lcm_url
-from synteleop.object_sets import set_specs
+from synteleop.object_sets import load_object_sets, set_specs
 from synteleop.object_spec import PRESETS, ObjectSpecError, parse_object_spec, ycb_names
 
 from .executors import EXECUTORS, options_problem
@@ -514,7 +514,8 @@ def run(args: argparse.Namespace) -> int:
         print(f"synteleop experiment: {executor_error}", file=sys.stderr)
         return 2
     try:
-        objects = resolve_objects(keys, args.object + [s for name in args.object_set for s in set_specs(name)])
+        sets = load_object_sets() if args.object_set else {}
+        objects = resolve_objects(keys, args.object + [s for name in args.object_set for s in set_specs(name, sets)])
         basis_file = check_synergy_space(args.synergy_space, args.basis, args.retargeter, conditions)
     except (ObjectSpecError, RuntimeError, ValueError, FileNotFoundError) as exc:
         print(f"synteleop experiment: {exc}", file=sys.stderr)
