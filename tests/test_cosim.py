@@ -7,21 +7,27 @@ processes are awaited by their heartbeats.
 
 import json
 import os
+import signal
 import subprocess
 import sys
 import threading
+import time
+from pathlib import Path
 
 import numpy as np
 import pytest
 
+from synteleop.channels import Channels
 from synteleop.processes.sim import KEPT_REALTIME_S
 
 from .conftest import require_shared, stop_process, wait_until
 
-# Niceness of the demo under busy_cores. At 0 a fast host's paced simulation took its small share from the spinners
-# and kept real time (largest lag 0.01-0.10 s, 0.06 s unloaded, on 2026-12-24's AMD host); at 15 it fell 0.53 s
-# behind there (0.89-1.04 s at 19).
-DEMO_NICE = 15
+# A stalled host: the demo's simulation process is stopped (SIGSTOP) once for STALL_S, at STALL_AFTER IIWA_STATUS
+# messages (3 s of sim time at 200 Hz), so the test covers a simulation behind real time on any host. Spinners alone
+# did not do that on a fast one: on 2026-12-24's AMD host the sim kept real time under them (0.01-0.10 s behind,
+# 0.06 s unloaded), also with the demo niced to 15 (0.06-0.53 s).
+STALL_S = 0.5
+STALL_AFTER = 600
 # The simulation publishes in simulation time: utime steps of exactly its period (sim/scene.yaml), in us.
 SIM_PERIODS_US = {"IIWA_STATUS": 5000, "ALLEGRO_STATUS": 3000, "OBJECT_STATE": 10000, "CONTACT_SUMMARY": 10000}
 
@@ -58,15 +64,53 @@ def _decode_log(path):
 
 @pytest.fixture
 def busy_cores():
-    """Every core kept busy by a spinning process at normal priority while the test runs (a loaded host). On a fast
-    host a paced simulation takes its small share from spinners of equal priority and keeps real time, so a test
-    that must feel the load runs its processes niced by DEMO_NICE."""
+    """Every core kept busy by a spinning process at normal priority while the test runs (a loaded host)."""
     spinners = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(os.cpu_count() or 2)]
     try:
         yield len(spinners)
     finally:
         for spinner in spinners:
             stop_process(spinner)
+
+
+def _descendant(root: int, needle: str) -> int | None:
+    """The pid of a process below `root` whose command line holds `needle` (None if there is none yet)."""
+    parents, cmdlines = {}, {}
+    for proc in Path("/proc").iterdir():
+        try:
+            stat = (proc / "stat").read_text()
+            cmdlines[int(proc.name)] = (proc / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+        except (OSError, ValueError):
+            continue
+        parents[int(proc.name)] = int(stat.rsplit(")", 1)[1].split()[1])
+    for pid, cmdline in cmdlines.items():
+        ancestor = parents.get(pid)
+        while ancestor and ancestor != root:
+            ancestor = parents.get(ancestor)
+        if needle in cmdline and ancestor == root:
+            return pid
+    return None
+
+
+def _stall_simulation(lcm_url: str, demo: subprocess.Popen, stalled: list) -> None:
+    """Once the simulation has published STALL_AFTER IIWA_STATUS messages, stop its process for STALL_S (a stalled
+    host) and let it go on; appends the stall's length [s] to `stalled`."""
+    import lcm
+
+    lc, seen = lcm.LCM(lcm_url), []
+    lc.subscribe(Channels().iiwa_status, lambda _c, _d: seen.append(1))
+    while len(seen) < STALL_AFTER and demo.poll() is None:
+        lc.handle_timeout(100)
+    pid = _descendant(demo.pid, "synteleop.cli sim ")
+    if pid is None or demo.poll() is not None:
+        return
+    start = time.monotonic()
+    os.kill(pid, signal.SIGSTOP)
+    try:
+        time.sleep(STALL_S)
+    finally:
+        os.kill(pid, signal.SIGCONT)
+    stalled.append(time.monotonic() - start)
 
 
 @pytest.mark.slow
@@ -76,19 +120,23 @@ def test_scripted_grasp_through_synteleop_up(tmp_path, lcm_url, drake_models_dir
     the run down without changing it); clean stop."""
     cmd = [sys.executable, "-m", "synteleop.cli", "demo", "--meshcat", "off", "--lcm-port", str(_port(lcm_url)),
            "--out", str(tmp_path)]  # fmt: skip
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                            preexec_fn=lambda: os.nice(DEMO_NICE))  # fmt: skip
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    stalled = []
+    staller = threading.Thread(target=_stall_simulation, args=(lcm_url, proc, stalled), daemon=True)
+    staller.start()
     try:
         output, _ = proc.communicate(timeout=420)
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.wait(10)
+        staller.join(10)
     assert proc.returncode == 0, output[-3000:]
+    assert stalled and stalled[0] >= STALL_S, "the simulation was not stalled"
     result = json.loads(output.strip().splitlines()[-1])
     assert result["lifted"] is True, output[-3000:]
-    # The load was felt: the simulation fell behind real time (0.25-11.8 s in 20 runs with two spinners on 2 cores
-    # before DEMO_NICE, on slower hosts), and still the cube was lifted. The summary says it did not keep real time.
+    # The stall was felt: the simulation fell behind real time, and still the cube was lifted (the arm and the
+    # operator wait for its clock). The summary says it did not keep real time.
     assert result["behind_max_s"] > KEPT_REALTIME_S, (
         f"the busy cores did not slow the simulation: {result['behind_max_s']}"
     )
