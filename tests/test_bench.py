@@ -16,7 +16,7 @@ def test_ratios_against_targets_and_peer():
             "ratio_vector": {"median_speedup": 12.0, "error_ratio": 0.99},
         },
         "latency_ms": {"camera": {"capture_to_applied": {"median": 50.0}}},
-        "experiment_trials_per_min": {"jobs_2": 20.0},
+        "experiment_trials_per_min": {"jobs_2": 20.0, "jobs_2_system_allocator": 16.0},
         "sim_rtf": {"meshcat": {"realtime_factor": 1.5}},
     }
     r = ratios(results)
@@ -26,6 +26,7 @@ def test_ratios_against_targets_and_peer():
     assert r["dex_over_ours_vector_median"] == 12.0 and r["ours_over_dex_vector_tip_error"] == 0.99
     assert r["capture_to_applied_in_frames_at_30fps"] == pytest.approx(1.5)
     assert r["trials_per_min_jobs_2_vs_25_target"] == pytest.approx(0.8)
+    assert r["mimalloc_over_system_allocator_throughput_jobs_2"] == pytest.approx(1.25)
     assert r["sim_meshcat_vs_realtime"] == 1.5
     assert "trials_per_min_jobs_1_vs_25_target" not in r  # absent rows give no ratio
     assert ratios({"retarget_vs_dex": {"dex": "skipped: not installed"}}) == {}

@@ -11,13 +11,16 @@ from pathlib import Path
 import pytest
 
 from synteleop import cli
+from synteleop.tools.allocator import loaded_allocator, mimalloc_path
 from synteleop.tools.executors import run_tasks
 
 from .conftest import require, wait_until
 
 SWEEP = ["--operator", "top_grasp", "--objects", "cube_mu0.8", "--conditions", "all,2", "--trials", "2", "--seed", "3"]
 TWO_TRIALS = ["--operator", "top_grasp", "--objects", "cube_mu0.8", "--conditions", "2", "--trials", "2", "--seed", "3"]
-TIMING_KEYS = ("wall_time_s", "cpu_time_s")
+# How a trial ran, not what it gave: its timings and its worker's C allocator (the pool's workers preload mimalloc,
+# Ray's and jobs=1 do not, and their rows and logs must be the same bits).
+RUN_KEYS = ("wall_time_s", "cpu_time_s", "allocator")
 
 
 def _square(x: int) -> int:
@@ -31,6 +34,26 @@ def test_local_tasks_in_any_order_and_bad_options():
         run_tasks(_square, [1], executor="dask")
     with pytest.raises(ValueError, match="--address is for --executor ray"):
         run_tasks(_square, [1], address="127.0.0.1:6379")
+
+
+def _allocator(_item) -> str:
+    return loaded_allocator()
+
+
+def test_the_pool_workers_preload_mimalloc_unless_told_not_to(monkeypatch, tmp_path, capsys):
+    assert mimalloc_path(), "the cmeel-mimalloc wheel is a dependency: make install"
+    before = os.environ.get("LD_PRELOAD")
+    assert run_tasks(_allocator, range(2), jobs=2) == ["mimalloc", "mimalloc"]
+    assert os.environ.get("LD_PRELOAD") == before and loaded_allocator() == "system"  # the driver is as it was
+    assert run_tasks(_allocator, range(2), jobs=1) == ["system", "system"]  # jobs=1 runs in this process
+    monkeypatch.setenv("SYNTELEOP_ALLOCATOR", "system")
+    assert run_tasks(_allocator, range(2), jobs=2) == ["system", "system"]
+    monkeypatch.setenv("SYNTELEOP_ALLOCATOR", "jemalloc")
+    with pytest.raises(ValueError, match="SYNTELEOP_ALLOCATOR='jemalloc': use one of"):
+        run_tasks(_allocator, range(2), jobs=2)
+    out = tmp_path / "never"
+    assert cli.main(["experiment", *SWEEP, "--out", str(out)]) == 2
+    assert "SYNTELEOP_ALLOCATOR='jemalloc'" in capsys.readouterr().err and not out.exists()
 
 
 def test_executor_options_are_checked_before_any_trial(tmp_path, capsys):
@@ -60,7 +83,7 @@ def _sweep(out: Path, *extra: str, sweep=SWEEP) -> tuple[list[dict], dict[str, b
     assert "experiment: 100%" in proc.stderr  # the progress bar ran to the end
     rows = json.loads((out / "results.json").read_text())["trials"]
     for row in rows:
-        for key in TIMING_KEYS:
+        for key in RUN_KEYS:
             row.pop(key)
         assert Path(row["log"]).parent == out / "logs"  # written where the driver's --out says, on any executor
         row["log"] = Path(row["log"]).name

@@ -347,33 +347,53 @@ def pose_filter_lag() -> dict:
 
 
 def experiment_row(trials: int, objects: tuple[str, ...]) -> dict:
-    """Trials per minute of `synteleop experiment` (all DOF, logs recorded) with 1 and 2 local jobs, and with
+    """Trials per minute of `synteleop experiment` (all DOF, logs recorded) with 1 and 2 local jobs, with 2 local
+    jobs on the system allocator (SYNTELEOP_ALLOCATOR=system; the pool preloads mimalloc), and with
     `--executor ray` on a Ray of 2 CPUs started for the run (its start and stop included), when Ray is installed.
 
     The default operator (real West & Hogan movements) when its data is there, else the scripted top
     grasp; `trials` per object, grouped by object as in a sweep (each worker builds one scene per object).
     """
-    import tempfile
-
-    from synteleop.tools.experiment import TrialSpec, _run_all
-
     operator = "human" if shared.west_hogan_file("X_R2G_bySubject.mat") is not None else "top_grasp"
     row = {"operator": operator, "objects": list(objects)}
-    runs = [("local", 1), ("local", 2)] + ([("ray", 2)] if importlib.util.find_spec("ray") else [])
-    for executor, jobs in runs:
-        key = f"jobs_{jobs}" if executor == "local" else f"ray_jobs_{jobs}"
-        with tempfile.TemporaryDirectory() as tmp:
-            specs = [TrialSpec(o, "all", i, 0, operator, "pd", 0.002, 0.01, tmp, True)
-                     for o in objects for i in range(trials * jobs)]  # fmt: skip
-            start = time.perf_counter()
-            rows = _run_all(specs, jobs, executor)
-            row[key] = len(specs) / (time.perf_counter() - start) * 60.0
-            errors = [r["error"] for r in rows if r["error"]]
-            if errors:
-                row[f"{key}_errors"] = errors[:3]
+    runs = [("jobs_1", "local", 1, "mimalloc"), ("jobs_2", "local", 2, "mimalloc"),
+            ("jobs_2_system_allocator", "local", 2, "system")]  # fmt: skip
+    if importlib.util.find_spec("ray"):
+        runs.append(("ray_jobs_2", "ray", 2, "mimalloc"))
+    for key, executor, jobs, allocator in runs:
+        rows, row[key] = _timed_trials(operator, objects, trials * jobs, jobs, executor, allocator)
+        row[f"{key}_allocator"] = "/".join(sorted({r["allocator"] for r in rows}))  # what the workers really had
+        errors = [r["error"] for r in rows if r["error"]]
+        if errors:
+            row[f"{key}_errors"] = errors[:3]
     if "ray_jobs_2" not in row:
         row["ray"] = "skipped: Ray is not installed (the cluster extra)"
     return row
+
+
+def _timed_trials(operator: str, objects, per_object: int, jobs: int, executor: str, allocator: str):
+    """(rows, trials per minute) of `per_object` all-DOF trials of each object, logs recorded, with
+    SYNTELEOP_ALLOCATOR set to `allocator` (which only the local pool's workers, jobs > 1, follow)."""
+    import tempfile
+
+    from synteleop.tools.allocator import ALLOCATOR_ENV
+    from synteleop.tools.experiment import TrialSpec, _run_all
+
+    before = os.environ.get(ALLOCATOR_ENV)
+    os.environ[ALLOCATOR_ENV] = allocator
+    try:
+        with tempfile.TemporaryDirectory() as tmp:
+            specs = [TrialSpec(o, "all", i, 0, operator, "pd", 0.002, 0.01, tmp, True)
+                     for o in objects for i in range(per_object)]  # fmt: skip
+            start = time.perf_counter()
+            rows = _run_all(specs, jobs, executor)
+            rate = len(specs) / (time.perf_counter() - start) * 60.0
+    finally:
+        if before is None:
+            os.environ.pop(ALLOCATOR_ENV)
+        else:
+            os.environ[ALLOCATOR_ENV] = before
+    return rows, rate
 
 
 def latency_row(seconds: float) -> dict:
@@ -571,6 +591,9 @@ def ratios(results: dict) -> dict:
     ray_rate, local_rate = get("experiment_trials_per_min", "ray_jobs_2"), get("experiment_trials_per_min", "jobs_2")
     if ray_rate is not None and local_rate:
         out["ray_over_local_throughput_jobs_2"] = ray_rate / local_rate
+    system_rate = get("experiment_trials_per_min", "jobs_2_system_allocator")
+    if system_rate and local_rate:
+        out["mimalloc_over_system_allocator_throughput_jobs_2"] = local_rate / system_rate
     return out
 
 

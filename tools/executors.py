@@ -10,6 +10,9 @@ the workers see the driver's SYNTELEOP_* settings (the Drake models folder, the 
 the job's runtime environment, so on a cluster of several machines those paths must exist on every
 node, as the project must be installed there (README, "Sweeps on a Ray cluster"). Ray is the optional
 `cluster` extra and is imported only here, only for `executor="ray"`.
+
+The local pool's workers preload mimalloc as their C allocator (tools/allocator.py); Ray's workers and
+`jobs=1` (this process) run with the allocator they were started with. The results are the same bits.
 """
 
 from __future__ import annotations
@@ -20,6 +23,8 @@ import socket
 import sys
 from collections.abc import Callable, Iterable, Iterator
 from typing import Any
+
+from .allocator import allocator_problem, preloaded, worker_preload
 
 EXECUTORS = ("local", "ray")
 # Settings a worker needs to find what the driver finds (synteleop.drake_models, synteleop.shared, channels).
@@ -54,14 +59,16 @@ def run_tasks(
 
 
 def options_problem(executor: str, address: str | None, *, probe: bool = True) -> str:
-    """Why these options cannot run ("" when they can): an unknown executor, an address without Ray; with
-    `probe`, also Ray not installed and an address where no cluster answers."""
+    """Why these options cannot run ("" when they can): an unknown executor, an address without Ray, an unknown
+    SYNTELEOP_ALLOCATOR; with `probe`, also Ray not installed and an address where no cluster answers."""
     import importlib.util
 
     if executor not in EXECUTORS:
         return f"unknown executor {executor!r}; use one of {list(EXECUTORS)}"
     if address and executor != "ray":
         return "--address is for --executor ray"
+    if problem := allocator_problem():
+        return problem
     if not probe:
         return ""
     if executor == "ray" and importlib.util.find_spec("ray") is None:
@@ -96,7 +103,9 @@ def _local(fn, items: list, jobs: int, _address) -> Iterator[Any]:
         return
     import multiprocessing as mp
 
-    with mp.get_context("spawn").Pool(jobs, initializer=quiet_worker) as pool:
+    with preloaded(worker_preload()):
+        pool = mp.get_context("spawn").Pool(jobs, initializer=quiet_worker)
+    with pool:
         yield from pool.imap_unordered(fn, items, chunksize=1)
 
 

@@ -74,6 +74,7 @@ from synteleop.lcm_url import private_lcm_url
 from synteleop.object_sets import load_object_sets, set_specs
 from synteleop.object_spec import PRESETS, ObjectSpecError, parse_object_spec, ycb_names
 
+from .allocator import loaded_allocator
 from .executors import EXECUTORS, options_problem
 
 # The published protocol's five objects: key -> (sim/objects.py object_preset, mu).
@@ -169,7 +170,7 @@ def run_one(spec: TrialSpec) -> dict:
                   "sim_time_s": 0.0, "landmarks_rejected": 0, "trace": {"t": [], "height": []}}  # fmt: skip
         error = f"{type(exc).__name__}: {exc}"
     run = {"wall_time_s": time.perf_counter() - start, "cpu_time_s": time.process_time() - cpu_start,
-           "log": str(log_path) if log_path else "", "error": error}  # fmt: skip
+           "allocator": loaded_allocator(), "log": str(log_path) if log_path else "", "error": error}  # fmt: skip
     return _row(spec, result, movement_id, trajectory, offset, run)
 
 
@@ -236,7 +237,7 @@ def _trial_config(spec: TrialSpec, trajectory, close_at: float, preset, noise_se
 
 def _row(spec: TrialSpec, result: dict, movement_id, trajectory, offset, run: dict) -> dict:
     """The result row of one trial; `run` holds its wall and CPU time [s] (the worker process's CPU time, which
-    tells a slow or busy host from a slow trial), log path and error."""
+    tells a slow or busy host from a slow trial), the worker's C allocator, log path and error."""
     return {
         "object": spec.object_key,
         "condition": spec.condition,
@@ -542,12 +543,13 @@ def run(args: argparse.Namespace) -> int:
     summary["wall_time_s"] = wall
     summary["cpu_time_s"] = sum(r["cpu_time_s"] for r in rows)
     summary["trials"] = len(rows)
+    summary["allocators"] = {a: sum(r["allocator"] == a for r in rows) for a in sorted({r["allocator"] for r in rows})}
     summary["landmarks_rejected"] = sum(r["landmarks_rejected"] for r in rows)
     summary["command"] = "synteleop experiment " + " ".join(sys.argv[2:] if len(sys.argv) > 2 else [])
     write_outputs(out, rows, summary, objects)
     print_table(summary, objects)
     print(f"{len(rows)} trials in {wall:.0f} s ({len(rows) / wall * 60:.1f} trials/min, {args.jobs} jobs; "
-          f"{_cpu_note(summary['cpu_time_s'], len(rows))}); results in {out}")  # fmt: skip
+          f"{_cpu_note(summary['cpu_time_s'], rows)}); results in {out}")  # fmt: skip
     print(f"landmarks frames rejected (NaN/inf or degenerate hand, held as lost): {summary['landmarks_rejected']}")
     failed = [r for r in rows if r["error"]]
     if failed:
@@ -561,9 +563,13 @@ def run(args: argparse.Namespace) -> int:
     return 1 if failed else 0
 
 
-def _cpu_note(cpu_s: float, trials: int) -> str:
-    """The sweep's CPU time in words: the same trials cost more of it on a slower or busier host."""
-    return f"CPU {cpu_s:.0f} s in the trials, {cpu_s / trials:.2f} s a trial" if trials else "no trial ran"
+def _cpu_note(cpu_s: float, rows: list[dict]) -> str:
+    """The sweep's CPU time in words, with the workers' allocator: the same trials cost more of it on a slower or
+    busier host, and about a quarter more with the system allocator (tools/executors.py)."""
+    if not rows:
+        return "no trial ran"
+    allocators = "/".join(sorted({r["allocator"] for r in rows}))
+    return f"CPU {cpu_s:.0f} s in the trials, {cpu_s / len(rows):.2f} s a trial, {allocators} allocator"
 
 
 def check_executor(executor: str, address: str | None, operator: str) -> str:
