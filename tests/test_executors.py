@@ -18,8 +18,8 @@ from .conftest import require, wait_until
 
 SWEEP = ["--operator", "top_grasp", "--objects", "cube_mu0.8", "--conditions", "all,2", "--trials", "2", "--seed", "3"]
 TWO_TRIALS = ["--operator", "top_grasp", "--objects", "cube_mu0.8", "--conditions", "2", "--trials", "2", "--seed", "3"]
-# How a trial ran, not what it gave: its timings and its worker's C allocator (the pool's workers preload mimalloc,
-# Ray's and jobs=1 do not, and their rows and logs must be the same bits).
+# How a trial ran, not what it gave: its timings and its worker's C allocator (the pool's and Ray's workers preload
+# mimalloc, jobs=1 runs in the driver with glibc's, and their rows and logs must be the same bits).
 RUN_KEYS = ("wall_time_s", "cpu_time_s", "allocator")
 
 
@@ -75,13 +75,14 @@ def test_executor_options_are_checked_before_any_trial(tmp_path, capsys):
     assert not out.exists()
 
 
-def _sweep(out: Path, *extra: str, sweep=SWEEP) -> tuple[list[dict], dict[str, bytes]]:
-    """Rows of a small sweep (timing keys dropped) and its logs' bytes by file name."""
+def _sweep(out: Path, *extra: str, sweep=SWEEP, allocator="mimalloc") -> tuple[list[dict], dict[str, bytes]]:
+    """Rows of a small sweep (RUN_KEYS dropped, the allocator checked first) and its logs' bytes by file name."""
     cmd = [sys.executable, "-m", "synteleop.cli", "experiment", *sweep, "--out", str(out), "--json", *extra]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-3000:]
     assert "experiment: 100%" in proc.stderr  # the progress bar ran to the end
     rows = json.loads((out / "results.json").read_text())["trials"]
+    assert {row["allocator"] for row in rows} == {allocator}
     for row in rows:
         for key in RUN_KEYS:
             row.pop(key)
@@ -188,7 +189,7 @@ def test_ray_runs_on_an_existing_cluster_of_two_nodes(tmp_path, drake_models_dir
     finally:
         for node in reversed(nodes):
             _ray_stop(node)
-    local_rows, local_logs = _sweep(tmp_path / "local", "--jobs", "1", sweep=TWO_TRIALS)
+    local_rows, local_logs = _sweep(tmp_path / "local", "--jobs", "1", sweep=TWO_TRIALS, allocator="system")
     key = lambda r: (r["object"], r["condition"], r["trial"])  # noqa: E731
     assert sorted(ray_rows, key=key) == sorted(local_rows, key=key)
     assert len(ray_logs) == 2 and ray_logs == local_logs

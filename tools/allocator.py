@@ -2,12 +2,13 @@
 
 Drake's discrete step and the message code allocate and free many small blocks every step; with
 glibc's malloc a sweep trial takes about a quarter more CPU (README, "The sweep's wall time"). The
-allocator changes no result: the same trials give the same bits (tests/test_executors.py compares a
-pool's rows and logs with Ray's and with jobs=1, which keep the system allocator).
+allocator changes no result: the same trials give the same bits (tests/test_executors.py compares the
+rows and logs of a pool and of Ray, both on mimalloc, with jobs=1's, which runs in the driver on glibc's).
 
 Preloading needs the library in the process from its start (LD_PRELOAD), so it is given to processes
-as they are started: the experiment's local worker pool (tools/executors.py). SYNTELEOP_ALLOCATOR=system
-keeps glibc's allocator everywhere.
+as they are started: the experiment's local worker pool and Ray's workers (tools/executors.py). The live
+simulation gains nothing measurable and keeps the system allocator. SYNTELEOP_ALLOCATOR=system keeps
+glibc's allocator everywhere.
 """
 
 from __future__ import annotations
@@ -56,12 +57,16 @@ def mimalloc_path() -> str:
     return str(found[0]) if found and found[0].exists() else ""
 
 
+def preload_env(library: str) -> dict[str, str]:
+    """The environment that preloads `library` before whatever LD_PRELOAD has now ({} for "")."""
+    return {"LD_PRELOAD": " ".join(p for p in (library, os.environ.get("LD_PRELOAD")) if p)} if library else {}
+
+
 @contextlib.contextmanager
 def preloaded(library: str):
     """Within: LD_PRELOAD has `library` first (nothing changes for ""), for the processes started inside."""
     before = os.environ.get("LD_PRELOAD")
-    if library:
-        os.environ["LD_PRELOAD"] = " ".join(p for p in (library, before) if p)
+    os.environ.update(preload_env(library))
     try:
         yield
     finally:

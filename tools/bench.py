@@ -348,7 +348,7 @@ def pose_filter_lag() -> dict:
 
 def experiment_row(trials: int, objects: tuple[str, ...]) -> dict:
     """Trials per minute of `synteleop experiment` (all DOF, logs recorded) with 1 and 2 local jobs, with 2 local
-    jobs on the system allocator (SYNTELEOP_ALLOCATOR=system; the pool preloads mimalloc), and with
+    jobs on the system allocator (SYNTELEOP_ALLOCATOR=system; the workers preload mimalloc), and with
     `--executor ray` on a Ray of 2 CPUs started for the run (its start and stop included), when Ray is installed.
 
     The default operator (real West & Hogan movements) when its data is there, else the scripted top
@@ -373,7 +373,7 @@ def experiment_row(trials: int, objects: tuple[str, ...]) -> dict:
 
 def _timed_trials(operator: str, objects, per_object: int, jobs: int, executor: str, allocator: str):
     """(rows, trials per minute) of `per_object` all-DOF trials of each object, logs recorded, with
-    SYNTELEOP_ALLOCATOR set to `allocator` (which only the local pool's workers, jobs > 1, follow)."""
+    SYNTELEOP_ALLOCATOR set to `allocator` (which the workers follow: a local pool, jobs > 1, and Ray's)."""
     import tempfile
 
     from synteleop.tools.allocator import ALLOCATOR_ENV

@@ -11,8 +11,9 @@ the job's runtime environment, so on a cluster of several machines those paths m
 node, as the project must be installed there (README, "Sweeps on a Ray cluster"). Ray is the optional
 `cluster` extra and is imported only here, only for `executor="ray"`.
 
-The local pool's workers preload mimalloc as their C allocator (tools/allocator.py); Ray's workers and
-`jobs=1` (this process) run with the allocator they were started with. The results are the same bits.
+The local pool's workers and Ray's (through the job's env_vars) preload mimalloc as their C allocator
+(tools/allocator.py); `jobs=1` runs in this process, with the allocator it was started with. The results are
+the same bits.
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ import sys
 from collections.abc import Callable, Iterable, Iterator
 from typing import Any
 
-from .allocator import allocator_problem, preloaded, worker_preload
+from .allocator import allocator_problem, preload_env, preloaded, worker_preload
 
 EXECUTORS = ("local", "ray")
 # Settings a worker needs to find what the driver finds (synteleop.drake_models, synteleop.shared, channels).
@@ -130,7 +131,9 @@ def _ray(fn, items: list, jobs: int, address: str | None) -> Iterator[Any]:
         include_dashboard=False,
         log_to_driver=False,
         logging_level=logging.WARNING,
-        runtime_env={"env_vars": forwarded_env()},
+        # Ray sets a job's env_vars before it starts the job's workers, so they preload the library at the
+        # driver's path; on a node without it there, ld.so warns and the worker keeps its allocator.
+        runtime_env={"env_vars": forwarded_env() | preload_env(worker_preload())},
     )
     try:
         # A task whose worker dies (out of memory, a lost node) runs again, up to WORKER_RETRIES times: the

@@ -429,8 +429,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument(
         "--jobs", type=int, default=min(2, os.cpu_count() or 1),
-        help="parallel processes (local; with 2 or more they preload mimalloc as their C allocator, "
-        "SYNTELEOP_ALLOCATOR=system keeps glibc's), or the CPUs of the Ray cluster started for the sweep (--executor ray)",
+        help="parallel processes (local; with 2 or more they preload mimalloc as their C allocator, as Ray's workers "
+        "do; SYNTELEOP_ALLOCATOR=system keeps glibc's), or the CPUs of the Ray cluster started for the sweep "
+        "(--executor ray)",
     )  # fmt: skip
     parser.add_argument(
         "--executor", default="local", choices=EXECUTORS,
