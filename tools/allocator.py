@@ -1,7 +1,8 @@
 """The C allocator of the processes that simulate: mimalloc (the cmeel-mimalloc wheel), preloaded.
 
-Drake's discrete step and the message code allocate and free many small blocks every step; with
-glibc's malloc a sweep trial takes about a quarter more CPU (README, "The sweep's wall time"). The
+Drake's discrete step and the message code allocate and free many small blocks every step, and glibc's
+heap slows down over a worker's many trials: with mimalloc the default sweep took 44 % less CPU (README,
+"The sweep's wall time"). The
 allocator changes no result: the same trials give the same bits (tests/test_executors.py compares the
 rows and logs of a pool and of Ray, both on mimalloc, with jobs=1's, which runs in the driver on glibc's).
 
@@ -14,6 +15,7 @@ glibc's allocator everywhere.
 from __future__ import annotations
 
 import contextlib
+import functools
 import logging
 import os
 from pathlib import Path
@@ -35,7 +37,7 @@ def allocator_problem() -> str:
 
 
 def worker_preload() -> str:
-    """The shared library the local pool's workers preload: mimalloc's path, or "" for the system allocator
+    """The shared library a sweep's workers preload: mimalloc's path, or "" for the system allocator
     (SYNTELEOP_ALLOCATOR=system, or the cmeel-mimalloc wheel not installed: a warning, and the sweep runs)."""
     if os.environ.get(ALLOCATOR_ENV, "mimalloc") == "system":
         return ""
@@ -63,21 +65,24 @@ def preload_env(library: str) -> dict[str, str]:
 
 
 @contextlib.contextmanager
-def preloaded(library: str):
-    """Within: LD_PRELOAD has `library` first (nothing changes for ""), for the processes started inside."""
-    before = os.environ.get("LD_PRELOAD")
-    os.environ.update(preload_env(library))
+def environment(values: dict[str, str]):
+    """Within: os.environ has `values` (for the processes started inside); afterwards, those keys as they were."""
+    before = {k: os.environ.get(k) for k in values}
+    os.environ.update(values)
     try:
         yield
     finally:
-        if before is None:
-            os.environ.pop("LD_PRELOAD", None)
-        else:
-            os.environ["LD_PRELOAD"] = before
+        for key, value in before.items():
+            if value is None:
+                os.environ.pop(key, None)
+            else:
+                os.environ[key] = value
 
 
+@functools.cache
 def loaded_allocator() -> str:
-    """The C allocator of this process: "mimalloc" when libmimalloc is mapped into it, else "system"."""
+    """The C allocator of this process: "mimalloc" when libmimalloc is mapped into it, else "system" (fixed at
+    the process's start, so read once)."""
     try:
         maps = Path("/proc/self/maps").read_text()
     except OSError:

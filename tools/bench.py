@@ -376,24 +376,15 @@ def _timed_trials(operator: str, objects, per_object: int, jobs: int, executor: 
     SYNTELEOP_ALLOCATOR set to `allocator` (which the workers follow: a local pool, jobs > 1, and Ray's)."""
     import tempfile
 
-    from synteleop.tools.allocator import ALLOCATOR_ENV
+    from synteleop.tools.allocator import ALLOCATOR_ENV, environment
     from synteleop.tools.experiment import TrialSpec, _run_all
 
-    before = os.environ.get(ALLOCATOR_ENV)
-    os.environ[ALLOCATOR_ENV] = allocator
-    try:
-        with tempfile.TemporaryDirectory() as tmp:
-            specs = [TrialSpec(o, "all", i, 0, operator, "pd", 0.002, 0.01, tmp, True)
-                     for o in objects for i in range(per_object)]  # fmt: skip
-            start = time.perf_counter()
-            rows = _run_all(specs, jobs, executor)
-            rate = len(specs) / (time.perf_counter() - start) * 60.0
-    finally:
-        if before is None:
-            os.environ.pop(ALLOCATOR_ENV)
-        else:
-            os.environ[ALLOCATOR_ENV] = before
-    return rows, rate
+    with environment({ALLOCATOR_ENV: allocator}), tempfile.TemporaryDirectory() as tmp:
+        specs = [TrialSpec(o, "all", i, 0, operator, "pd", 0.002, 0.01, tmp, True)
+                 for o in objects for i in range(per_object)]  # fmt: skip
+        start = time.perf_counter()
+        rows = _run_all(specs, jobs, executor)
+        return rows, len(specs) / (time.perf_counter() - start) * 60.0
 
 
 def latency_row(seconds: float) -> dict:

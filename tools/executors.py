@@ -25,7 +25,7 @@ import sys
 from collections.abc import Callable, Iterable, Iterator
 from typing import Any
 
-from .allocator import allocator_problem, preload_env, preloaded, worker_preload
+from .allocator import allocator_problem, environment, preload_env, worker_preload
 
 EXECUTORS = ("local", "ray")
 # Settings a worker needs to find what the driver finds (synteleop.drake_models, synteleop.shared, channels).
@@ -104,7 +104,7 @@ def _local(fn, items: list, jobs: int, _address) -> Iterator[Any]:
         return
     import multiprocessing as mp
 
-    with preloaded(worker_preload()):
+    with environment(preload_env(worker_preload())):
         pool = mp.get_context("spawn").Pool(jobs, initializer=quiet_worker)
     with pool:
         yield from pool.imap_unordered(fn, items, chunksize=1)

@@ -567,7 +567,7 @@ def run(args: argparse.Namespace) -> int:
 
 def _cpu_note(cpu_s: float, rows: list[dict]) -> str:
     """The sweep's CPU time in words, with the workers' allocator: the same trials cost more of it on a slower or
-    busier host, and about a quarter more with the system allocator (tools/executors.py)."""
+    busier host, and more with the system allocator (tools/allocator.py)."""
     if not rows:
         return "no trial ran"
     allocators = "/".join(sorted({r["allocator"] for r in rows}))
