@@ -51,7 +51,7 @@ def test_reduced_sweep_writes_consistent_results(tmp_path, capsys, drake_models_
     cpu = [float(r["cpu_time_s"]) for r in rows]
     assert all(0.1 < c for c in cpu), cpu
     assert last["cpu_time_s"] == pytest.approx(sum(cpu)) and summary["cpu_time_s"] == pytest.approx(sum(cpu))
-    # The pool's workers ran with mimalloc preloaded (tools/executors.py), and the summary says so.
+    # The pool's workers ran with mimalloc preloaded (tools/allocator.py), and the summary says so.
     assert {r["allocator"] for r in rows} == {"mimalloc"} and summary["allocators"] == {"mimalloc": len(rows)}
     for t in summary["table"]:
         rate = t["lifted"] / t["n"]

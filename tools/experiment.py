@@ -59,6 +59,7 @@ results.csv / results.json (one row per trial), summary.md (rates with Wilson
 from __future__ import annotations
 
 import argparse
+import collections
 import csv
 import dataclasses
 import json
@@ -545,13 +546,13 @@ def run(args: argparse.Namespace) -> int:
     summary["wall_time_s"] = wall
     summary["cpu_time_s"] = sum(r["cpu_time_s"] for r in rows)
     summary["trials"] = len(rows)
-    summary["allocators"] = {a: sum(r["allocator"] == a for r in rows) for a in sorted({r["allocator"] for r in rows})}
+    summary["allocators"] = dict(sorted(collections.Counter(r["allocator"] for r in rows).items()))
     summary["landmarks_rejected"] = sum(r["landmarks_rejected"] for r in rows)
     summary["command"] = "synteleop experiment " + " ".join(sys.argv[2:] if len(sys.argv) > 2 else [])
     write_outputs(out, rows, summary, objects)
     print_table(summary, objects)
     print(f"{len(rows)} trials in {wall:.0f} s ({len(rows) / wall * 60:.1f} trials/min, {args.jobs} jobs; "
-          f"{_cpu_note(summary['cpu_time_s'], rows)}); results in {out}")  # fmt: skip
+          f"{_cpu_note(summary['cpu_time_s'], len(rows), summary['allocators'])}); results in {out}")  # fmt: skip
     print(f"landmarks frames rejected (NaN/inf or degenerate hand, held as lost): {summary['landmarks_rejected']}")
     failed = [r for r in rows if r["error"]]
     if failed:
@@ -565,13 +566,12 @@ def run(args: argparse.Namespace) -> int:
     return 1 if failed else 0
 
 
-def _cpu_note(cpu_s: float, rows: list[dict]) -> str:
-    """The sweep's CPU time in words, with the workers' allocator: the same trials cost more of it on a slower or
-    busier host, and more with the system allocator (tools/allocator.py)."""
-    if not rows:
+def _cpu_note(cpu_s: float, trials: int, allocators: dict[str, int]) -> str:
+    """The sweep's CPU time in words, with the workers' allocators (name -> trials): the same trials cost more of it
+    on a slower or busier host, and more with the system allocator (tools/allocator.py)."""
+    if not trials:
         return "no trial ran"
-    allocators = "/".join(sorted({r["allocator"] for r in rows}))
-    return f"CPU {cpu_s:.0f} s in the trials, {cpu_s / len(rows):.2f} s a trial, {allocators} allocator"
+    return f"CPU {cpu_s:.0f} s in the trials, {cpu_s / trials:.2f} s a trial, {'/'.join(allocators)} allocator"
 
 
 def check_executor(executor: str, address: str | None, operator: str) -> str:
